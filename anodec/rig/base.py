@@ -1,0 +1,82 @@
+"""The :class:`Rig` protocol: what ANODEC needs from a plant, real or simulated."""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+__all__ = ["Rig", "check_rig"]
+
+
+@runtime_checkable
+class Rig(Protocol):
+    """A sampled SISO plant that ANODEC can probe and control.
+
+    Attributes
+    ----------
+    dt : float
+        Sample period in seconds (0.01 for the paper's 100 Hz loop).
+    u_min, u_max : float
+        Feasible input range; every command is clipped to it.
+    phi_min, phi_max : float
+        Feasible output range (angles in rad for the pneumatic arm).
+
+    Notes
+    -----
+    Timing convention: ``phi_0 = reset()`` is the angle at ``t_0``.
+    ``phi_{k+1} = step(u_k)`` applies ``u_k`` on ``[t_k, t_{k+1})``
+    (zero-order hold) and returns the angle measured at ``t_{k+1}``.
+    """
+
+    dt: float
+    u_min: float
+    u_max: float
+    phi_min: float
+    phi_max: float
+
+    def reset(self) -> float:
+        """Drive the plant to the saturated start state; return the first angle."""
+        ...
+
+    def step(self, u: float) -> float:
+        """Apply ``u`` for one period; return the angle measured at its end."""
+        ...
+
+
+def check_rig(rig: object) -> None:
+    """Raise a clear error if ``rig`` does not satisfy :class:`Rig`.
+
+    Parameters
+    ----------
+    rig : object
+        The candidate plant.
+
+    Raises
+    ------
+    TypeError
+        If an attribute or method is missing.
+    ValueError
+        If ``dt <= 0``, ``u_min >= u_max`` or ``phi_min >= phi_max``, or a
+        bound is not finite.
+    """
+    import math
+
+    name = type(rig).__name__
+    for attr in ("dt", "u_min", "u_max", "phi_min", "phi_max"):
+        if not hasattr(rig, attr):
+            raise TypeError(f"rig {name} has no attribute {attr!r}; a Rig needs dt, u_min, u_max, phi_min, phi_max")
+        value = getattr(rig, attr)
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise TypeError(f"rig {name}.{attr} must be a number, got {value!r}") from None
+        if not math.isfinite(value):
+            raise ValueError(f"rig {name}.{attr} must be finite, got {value!r}")
+    for method in ("reset", "step"):
+        if not callable(getattr(rig, method, None)):
+            raise TypeError(f"rig {name} has no method {method}(); a Rig needs reset() -> float and step(u) -> float")
+    if not float(rig.dt) > 0:
+        raise ValueError(f"rig {name}.dt must be > 0 s, got {rig.dt!r}")
+    if not float(rig.u_min) < float(rig.u_max):
+        raise ValueError(f"rig {name}: u_min must be < u_max, got u_min={rig.u_min!r}, u_max={rig.u_max!r}")
+    if not float(rig.phi_min) < float(rig.phi_max):
+        raise ValueError(f"rig {name}: phi_min must be < phi_max, got phi_min={rig.phi_min!r}, phi_max={rig.phi_max!r}")
