@@ -1,0 +1,50 @@
+# anodec: the two commands of the README are `make reproduce` and `make test`.
+# Each creates or updates the local virtual environment .venv from pyproject.toml
+# (versions pinned by constraints.txt), so nothing is installed by hand.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+JOBS   ?= 2
+SETUP  ?= all
+SEED   ?= 0
+
+.PHONY: all venv test test-fast reproduce bench lab data clean
+
+all: test
+
+$(STAMP): pyproject.toml constraints.txt
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[notebooks,test]'
+	$(BIN)/python -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (anodec)" >/dev/null
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+## Unit, property, smoke and rig tests, plus every notebook under nbval in quick mode.
+test: $(STAMP)
+	ANODEC_QUICK=1 $(BIN)/python -m pytest -q -m "not slow" tests notebooks --nbval-lax -p no:cacheprovider
+
+## Only the library tests (no notebooks).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow" tests
+
+## Everything: both setups at paper scale through papermill, then Table I. FORCE=1 retrains.
+reproduce: $(STAMP)
+	$(BIN)/python -m anodec reproduce --setup $(SETUP) --seed $(SEED) --jobs $(JOBS) $(if $(FORCE),--force,)
+
+## Regenerate the raw data in data/ from the twin (bit for bit).
+data: $(STAMP)
+	$(BIN)/python -m anodec.datasets --out data
+
+## Training-speed and deployment benchmarks (JAX comparison needs `pip install -e '.[bench]'`).
+bench: $(STAMP)
+	$(BIN)/python benchmarks/train_speed.py
+	$(BIN)/python benchmarks/controller_deploy.py
+
+lab: $(STAMP)
+	$(BIN)/jupyter lab notebooks
+
+clean:
+	rm -rf build .pytest_cache

@@ -1,0 +1,250 @@
+"""Controllers: the neural-ODE controller of eq. (controller_ode) and a PID baseline.
+
+A controller used on a rig provides ``runtime(dt)``, which returns a stateful
+object with ``reset()`` and ``step(phi, reference) -> u``: given the angle
+measured at ``t_k`` and the reference there, it returns the command ``u_k``
+held over ``[t_k, t_{k+1})``. Any object with ``reset()`` and ``step()`` can
+also be passed to :func:`anodec.evaluate` directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from .models import init_uniform
+
+__all__ = ["NeuralODEController", "NeuralControllerRuntime", "PID", "PIDRuntime", "fold_linear_rk4"]
+
+
+def fold_linear_rk4(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fold one 3/8-rule RK4 step of ``dx/dt = A x + B w`` (``w`` held) into matrices.
+
+    For a linear ODE every RK4 stage is linear in ``(x, w)``, so the step is
+    ``x_{k+1} = M x_k + N w_k`` with ``M = P(A dt)``,
+    ``N = dt (I + A dt/2 + (A dt)^2/6 + (A dt)^3/24) B`` and
+    ``P(Z) = I + Z + Z^2/2 + Z^3/6 + Z^4/24`` (the same for every 4-stage,
+    4th-order explicit RK method on linear, autonomous systems).
+
+    Parameters
+    ----------
+    A : numpy.ndarray
+        ``(n, n)`` state matrix.
+    B : numpy.ndarray
+        ``(n, m)`` input matrix.
+    dt : float
+        Step (s).
+
+    Returns
+    -------
+    M, N : numpy.ndarray
+        ``(n, n)`` and ``(n, m)``.
+    """
+    n = A.shape[0]
+    eye = np.eye(n)
+    Z = A * dt
+    Z2 = Z @ Z
+    Z3 = Z2 @ Z
+    M = eye + Z + Z2 / 2 + Z3 / 6 + Z3 @ Z / 24
+    N = dt * (eye + Z / 2 + Z2 / 6 + Z3 / 24) @ B
+    return M, N
+
+
+class NeuralODEController(nn.Module):
+    """Neural-ODE output-feedback controller (paper eq. controller_ode).
+
+    ``dxi/dt = A1 [xi; phi; phi_ref] + b1`` and
+    ``u = (u_max - u_min) (0.5 tanh(A2 xi + b2) + 0.5) + u_min``, so ``u`` lies
+    in ``[u_min, u_max]`` by construction. With latent size 5: 46 parameters.
+
+    Parameters
+    ----------
+    latent_size : int
+        Dimension of the controller state (5 in the paper).
+    u_min, u_max : float
+        Output range (bar).
+    seed : int
+        Seed of the parameter initialisation.
+    dtype : torch.dtype
+        Floating-point type of the parameters.
+    """
+
+    def __init__(
+        self,
+        latent_size: int = 5,
+        u_min: float = -6.0,
+        u_max: float = 6.0,
+        *,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        super().__init__()
+        if int(latent_size) != latent_size or latent_size < 1:
+            raise ValueError(f"latent_size must be a positive integer, got {latent_size!r}")
+        if not (math.isfinite(u_min) and math.isfinite(u_max)) or u_min >= u_max:
+            raise ValueError(f"u_min must be < u_max (both finite), got u_min={u_min!r}, u_max={u_max!r}")
+        self.latent_size = int(latent_size)
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        gen = torch.Generator().manual_seed(int(seed))
+        n = self.latent_size
+        self.A1 = init_uniform((n, n + 2), n + 2, gen, dtype)
+        self.b1 = init_uniform((n,), n + 2, gen, dtype)
+        self.A2 = init_uniform((1, n), n, gen, dtype)
+        self.b2 = init_uniform((1,), n, gen, dtype)
+
+    def rhs(self, xi: torch.Tensor, phi: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """Time derivative of the controller state, ``(B, Lc)``."""
+        n = self.latent_size
+        return xi @ self.A1[:, :n].T + phi[:, None] * self.A1[:, n] + reference[:, None] * self.A1[:, n + 1] + self.b1
+
+    def output(self, xi: torch.Tensor) -> torch.Tensor:
+        """Bounded command ``u``, shape ``(B,)``."""
+        u_bar = torch.tanh(xi @ self.A2[0] + self.b2[0])
+        u = (self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min
+        # The clamp is the identity in exact arithmetic; it removes 1-ulp rounding past the bounds.
+        return torch.clamp(u, self.u_min, self.u_max)
+
+    def runtime(self, dt: float) -> "NeuralControllerRuntime":
+        """The sampled controller for a rig running at period ``dt``."""
+        return NeuralControllerRuntime(self, dt)
+
+    def hyperparameters(self) -> dict:
+        """Constructor arguments, for the checkpoint sidecar."""
+        return {
+            "latent_size": self.latent_size,
+            "u_min": self.u_min,
+            "u_max": self.u_max,
+            "dtype": str(self.A1.dtype).removeprefix("torch."),
+        }
+
+
+class NeuralControllerRuntime:
+    """The neural-ODE controller in its deployed, sampled form (NumPy, float64).
+
+    At ``t_k`` it returns ``u_k`` computed from ``xi(t_k)``, then advances ``xi``
+    by one RK4 step with ``phi_k`` and ``phi_ref,k`` held. The step is folded
+    into ``xi <- M xi + N [phi, ref, 1]`` (see :func:`fold_linear_rk4`).
+
+    Parameters
+    ----------
+    controller : NeuralODEController
+        The trained controller (its parameters are copied).
+    dt : float
+        Sample period (s).
+    """
+
+    def __init__(self, controller: NeuralODEController, dt: float) -> None:
+        n = controller.latent_size
+        A1 = controller.A1.detach().double().numpy()
+        b1 = controller.b1.detach().double().numpy()
+        B = np.column_stack([A1[:, n], A1[:, n + 1], b1])
+        self.M, self.N = fold_linear_rk4(A1[:, :n], B, float(dt))
+        self.a2 = controller.A2.detach().double().numpy()[0].copy()
+        self.b2 = float(controller.b2.detach()[0])
+        self.u_min, self.u_max = controller.u_min, controller.u_max
+        self.xi = np.zeros(n)
+        self._w = np.ones(3)
+
+    def reset(self) -> None:
+        """Zero the controller state (start of a trial)."""
+        self.xi[:] = 0.0
+
+    def step(self, phi: float, reference: float) -> float:
+        """Return ``u_k`` and advance the state by one period."""
+        u_bar = math.tanh(float(self.a2 @ self.xi) + self.b2)
+        u = min(max((self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min, self.u_min), self.u_max)
+        self._w[0] = phi
+        self._w[1] = reference
+        self.xi = self.M @ self.xi + self.N @ self._w
+        return u
+
+
+@dataclass
+class PID:
+    """PID baseline with clipped output (the paper's PI: ``kp=2, ki=30, kd=0``).
+
+    ``u_k = clip(ff * r_k + kp e_k + ki I_k + kd d_k, u_min, u_max)`` with
+    ``e = r - phi``. Anti-windup by conditional integration: the integral is
+    not advanced while the output is saturated and the error would drive it
+    further into saturation (the paper only says the output is clipped).
+    The derivative acts on the measurement (no kick on reference steps)
+    through a first-order filter with time constant ``derivative_filter``.
+
+    Parameters
+    ----------
+    kp : float
+        Proportional gain (bar/rad).
+    ki : float
+        Integral gain (bar/(rad s)).
+    kd : float
+        Derivative gain (bar s/rad).
+    u_min, u_max : float
+        Output range (bar).
+    feedforward : float
+        Static reference feedforward gain (bar/rad); 0 for the paper's PI.
+    derivative_filter : float
+        Time constant of the derivative filter (s).
+    anti_windup : bool
+        Conditional integration on (default) or plain clipping only.
+    """
+
+    kp: float = 2.0
+    ki: float = 30.0
+    kd: float = 0.0
+    u_min: float = -6.0
+    u_max: float = 6.0
+    feedforward: float = 0.0
+    derivative_filter: float = 0.02
+    anti_windup: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.u_min) and math.isfinite(self.u_max)) or self.u_min >= self.u_max:
+            raise ValueError(f"u_min must be < u_max (both finite), got u_min={self.u_min!r}, u_max={self.u_max!r}")
+        for name in ("kp", "ki", "kd", "feedforward", "derivative_filter"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ValueError(f"PID.{name} must be finite, got {value!r}")
+        if self.derivative_filter < 0:
+            raise ValueError(f"PID.derivative_filter must be >= 0 s, got {self.derivative_filter!r}")
+
+    def runtime(self, dt: float) -> "PIDRuntime":
+        """The stateful sampled PID for period ``dt``."""
+        return PIDRuntime(self, dt)
+
+
+@dataclass
+class PIDRuntime:
+    """Stateful sampled form of :class:`PID` (see there)."""
+
+    pid: PID
+    dt: float
+    integral: float = 0.0
+    derivative: float = 0.0
+    _last_phi: float | None = field(default=None, repr=False)
+
+    def reset(self) -> None:
+        """Zero the integral and derivative states."""
+        self.integral = 0.0
+        self.derivative = 0.0
+        self._last_phi = None
+
+    def step(self, phi: float, reference: float) -> float:
+        """Return ``u_k`` for the angle and reference at ``t_k``."""
+        p = self.pid
+        error = reference - phi
+        if p.kd != 0.0 and self._last_phi is not None:
+            raw = -(phi - self._last_phi) / self.dt
+            alpha = self.dt / (p.derivative_filter + self.dt)
+            self.derivative += alpha * (raw - self.derivative)
+        self._last_phi = phi
+        unclipped = p.feedforward * reference + p.kp * error + p.ki * self.integral + p.kd * self.derivative
+        u = min(max(unclipped, p.u_min), p.u_max)
+        saturated_up = unclipped > p.u_max and error > 0
+        saturated_down = unclipped < p.u_min and error < 0
+        if not (p.anti_windup and (saturated_up or saturated_down)):
+            self.integral += error * self.dt
+        return u

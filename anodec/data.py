@@ -1,0 +1,680 @@
+"""Recording format: one CSV of samples plus a JSON sidecar, written atomically.
+
+A recording ``<stem>`` is two files:
+
+``<stem>.csv``
+    A header line with the column names, then one line per sample. Required
+    columns: ``t`` (s), ``u`` (bar), ``phi`` (rad) for a trial
+    (``meta["kind"] == "trial"``), or ``t`` and ``reference`` (rad) for an
+    evaluation reference (``kind == "reference"``). Optional columns:
+    ``reference`` and extras such as ``p1``, ``p2`` (bar); every column needs a
+    unit in ``meta["units"]``.
+``<stem>.json``
+    The metadata (:data:`REQUIRED_META`), the column order, the row count and
+    the SHA-256 of the CSV bytes.
+
+Both files are written to a temporary file in the same folder, fsynced and
+moved into place with :func:`os.replace`, CSV first, so a crash leaves either
+the old pair, or a new CSV whose checksum the old sidecar rejects.
+:func:`load_recording` validates everything and raises :class:`RecordingError`
+naming the file, the line/row and the field. :class:`RecordingWriter` streams
+rows during a trial and always saves what it has, flagged ``interrupted``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import io
+import json
+import math
+import os
+import pathlib
+import tempfile
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = [
+    "FORMAT_VERSION",
+    "REQUIRED_META",
+    "Recording",
+    "RecordingError",
+    "RecordingWriter",
+    "save_recording",
+    "load_recording",
+    "validate_recording",
+    "rounded",
+    "recording_paths",
+    "software_version",
+    "utc_now_iso",
+]
+
+FORMAT_VERSION = 1
+
+#: metadata keys every recording must have
+REQUIRED_META = (
+    "kind", "setup", "sample_rate_hz", "units", "seed", "source", "start_time", "software_version",
+    "interrupted", "interrupt_reason", "param_hash", "u_min", "u_max", "phi_min", "phi_max",
+)
+
+_REQUIRED_COLUMNS = {"trial": ("t", "u", "phi"), "reference": ("t", "reference")}
+_DEFAULT_UNITS = {"t": "s", "u": "bar", "phi": "rad", "reference": "rad", "p1": "bar", "p2": "bar"}
+#: significant digits written per column (t gets more so long trials keep 1 us)
+_DIGITS = {"t": 9, "reference": 6, "p1": 5, "p2": 5}
+_DEFAULT_DIGITS = 7
+#: default tolerance on |phi| beyond [phi_min, phi_max] (compliant end stops, sensor offset)
+DEFAULT_PHI_MARGIN = 0.1
+
+
+class RecordingError(ValueError):
+    """A recording is malformed; the message names the file, the row/line and the field."""
+
+
+def software_version() -> str:
+    """The installed ``anodec`` version string."""
+    try:
+        from importlib.metadata import version
+
+        return version("anodec")
+    except Exception:  # pragma: no cover - not installed
+        return "0.1.0"
+
+
+def utc_now_iso() -> str:
+    """The current time as ISO 8601 UTC with seconds, e.g. ``2025-01-31T12:00:00Z``."""
+    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+
+
+def recording_paths(path: str | os.PathLike) -> tuple[pathlib.Path, pathlib.Path]:
+    """``(<stem>.csv, <stem>.json)`` for ``path`` given with or without a ``.csv``/``.json`` suffix."""
+    p = pathlib.Path(path)
+    if p.suffix in (".csv", ".json"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".csv"), p.with_name(p.name + ".json")
+
+
+@dataclass
+class Recording:
+    """Samples and metadata of one trial or one evaluation reference.
+
+    Attributes
+    ----------
+    columns : dict of str to numpy.ndarray
+        Equal-length 1-D float arrays; ``t`` (s), ``u`` (bar), ``phi`` (rad),
+        optional ``reference`` (rad) and extras (``p1``, ``p2`` in bar, ...).
+    meta : dict
+        At least :data:`REQUIRED_META`. ``units`` maps every column to its
+        unit; ``u_min``/``u_max``/``phi_min``/``phi_max`` bound the values
+        (``phi`` may exceed by ``meta.get("phi_margin", 0.1)`` rad).
+    """
+
+    columns: dict[str, np.ndarray]
+    meta: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times (s)."""
+        return self.columns["t"]
+
+    @property
+    def u(self) -> np.ndarray:
+        """Commands (bar)."""
+        return self.columns["u"]
+
+    @property
+    def phi(self) -> np.ndarray:
+        """Measured angles (rad)."""
+        return self.columns["phi"]
+
+    @property
+    def reference(self) -> np.ndarray | None:
+        """Reference angles (rad), or None."""
+        return self.columns.get("reference")
+
+    @property
+    def n_samples(self) -> int:
+        """Number of rows."""
+        return len(self.columns["t"]) if "t" in self.columns else 0
+
+    @classmethod
+    def new(
+        cls,
+        columns: Mapping[str, Sequence[float]],
+        *,
+        setup: int,
+        source: str,
+        seed: int | None = None,
+        param_hash: str | None = None,
+        kind: str = "trial",
+        sample_rate_hz: float = 100.0,
+        u_min: float = -6.0,
+        u_max: float = 6.0,
+        phi_min: float = -1.0,
+        phi_max: float = 1.0,
+        start_time: str | None = None,
+        units: Mapping[str, str] | None = None,
+        **extra: Any,
+    ) -> "Recording":
+        """Build a recording with complete metadata (defaults for the paper's rig).
+
+        Parameters
+        ----------
+        columns : mapping of str to array_like
+            The samples.
+        setup : int
+            Setup number (1 or 2).
+        source : {"twin", "rig", "reference"}
+            Where the samples come from.
+        seed, param_hash : optional
+            Seed and twin parameter hash (None for the real rig).
+        kind : {"trial", "reference"}
+            Which required columns apply.
+        sample_rate_hz, u_min, u_max, phi_min, phi_max : float
+            Sampling and declared ranges.
+        start_time : str, optional
+            ISO 8601 UTC; default now.
+        units : mapping, optional
+            Units of non-standard columns.
+        **extra
+            Further metadata.
+
+        Returns
+        -------
+        Recording
+        """
+        cols = {k: np.asarray(v, float) for k, v in columns.items()}
+        all_units = {k: _DEFAULT_UNITS.get(k, "") for k in cols}
+        all_units.update(units or {})
+        meta = {
+            "kind": kind, "setup": setup, "sample_rate_hz": float(sample_rate_hz), "units": all_units,
+            "seed": seed, "source": source, "start_time": start_time or utc_now_iso(),
+            "software_version": software_version(), "interrupted": False, "interrupt_reason": None,
+            "param_hash": param_hash, "u_min": float(u_min), "u_max": float(u_max),
+            "phi_min": float(phi_min), "phi_max": float(phi_max),
+        }
+        meta.update(extra)
+        return cls(cols, meta)
+
+
+# ---------------------------------------------------------------------------
+# validation
+
+def _fail(where: str, msg: str) -> RecordingError:
+    return RecordingError(f"{where}: {msg}")
+
+
+def _check_meta(meta: Mapping, where: str) -> None:
+    missing = [k for k in REQUIRED_META if k not in meta]
+    if missing:
+        raise _fail(where, f"metadata is missing {missing}; a recording needs {list(REQUIRED_META)}")
+    if meta["kind"] not in _REQUIRED_COLUMNS:
+        raise _fail(where, f"meta field 'kind' must be one of {sorted(_REQUIRED_COLUMNS)}, got {meta['kind']!r}")
+    for key in ("sample_rate_hz", "u_min", "u_max", "phi_min", "phi_max"):
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise _fail(where, f"meta field {key!r} must be a finite number, got {v!r}")
+    if meta["sample_rate_hz"] <= 0:
+        raise _fail(where, f"meta field 'sample_rate_hz' must be > 0, got {meta['sample_rate_hz']!r}")
+    if not meta["u_min"] < meta["u_max"] or not meta["phi_min"] < meta["phi_max"]:
+        raise _fail(where, f"meta ranges need u_min < u_max and phi_min < phi_max, got u=[{meta['u_min']}, "
+                           f"{meta['u_max']}], phi=[{meta['phi_min']}, {meta['phi_max']}]")
+    if not isinstance(meta["interrupted"], bool):
+        raise _fail(where, f"meta field 'interrupted' must be true/false, got {meta['interrupted']!r}")
+    if meta["interrupted"] and not meta["interrupt_reason"]:
+        raise _fail(where, "meta field 'interrupt_reason' must say why when 'interrupted' is true")
+    if not isinstance(meta["units"], Mapping):
+        raise _fail(where, f"meta field 'units' must map column -> unit, got {meta['units']!r}")
+
+
+def _row_label(i: int, header: bool) -> str:
+    return f"line {i + 2} (data row {i + 1})" if header else f"row {i}"
+
+
+def validate_recording(rec: Recording, where: str = "<recording>", *, from_file: bool = False) -> None:
+    """Check a recording; raise :class:`RecordingError` naming ``where``, the row and the field.
+
+    Checks: metadata keys and ranges, required and declared columns, equal
+    lengths, 1-D finite values, uniform sampling at ``1/sample_rate_hz``
+    starting anywhere, ``u`` within ``[u_min, u_max]``, ``phi`` and
+    ``reference`` within ``[phi_min, phi_max]`` (``phi`` with ``phi_margin``).
+
+    Parameters
+    ----------
+    rec : Recording
+    where : str
+        Name used in messages (the file name).
+    from_file : bool
+        Report rows as file lines (header is line 1).
+    """
+    meta = rec.meta
+    _check_meta(meta, where)
+    cols = rec.columns
+    required = _REQUIRED_COLUMNS[meta["kind"]]
+    missing = [c for c in required if c not in cols]
+    if missing:
+        raise _fail(where, f"missing column(s) {missing}; a {meta['kind']} needs {list(required)}, got {list(cols)}")
+    no_unit = [c for c in cols if c not in meta["units"]]
+    if no_unit:
+        raise _fail(where, f"column(s) {no_unit} have no unit in meta['units'] ({meta['units']})")
+    n = None
+    for name, arr in cols.items():
+        a = np.asarray(arr)
+        if a.ndim != 1:
+            raise _fail(where, f"column {name!r} must be 1-D, got shape {a.shape}")
+        if n is None:
+            n, first = a.shape[0], name
+        elif a.shape[0] != n:
+            raise _fail(where, f"length mismatch: column {name!r} has {a.shape[0]} rows, {first!r} has {n}")
+        bad = ~np.isfinite(a.astype(float))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise _fail(where, f"{_row_label(i, from_file)}, field {name!r}: value {float(a[i])!r} is not finite "
+                               "(expected a finite number)")
+    if n == 0:
+        raise _fail(where, "no samples")
+    t = np.asarray(cols["t"], float)
+    dt = 1.0 / float(meta["sample_rate_hz"])
+    if n > 1:
+        expected = t[0] + np.arange(n) * dt
+        dev = np.abs(t - expected)
+        tol = 1e-6 + 1e-9 * np.abs(expected)
+        if (dev > tol).any():
+            i = int(np.argmax(dev > tol))
+            step = t[i] - t[i - 1] if i > 0 else float("nan")
+            raise _fail(where, f"{_row_label(i, from_file)}, field 't': {float(t[i])!r} s, expected {float(expected[i])!r} s "
+                               f"(uniform sampling at sample_rate_hz={meta['sample_rate_hz']}, dt={dt} s; "
+                               f"step here {float(step)!r} s)")
+    eps = 1e-9
+    checks = [("u", meta["u_min"], meta["u_max"])]
+    margin = float(meta.get("phi_margin", DEFAULT_PHI_MARGIN))
+    checks.append(("phi", meta["phi_min"] - margin, meta["phi_max"] + margin))
+    checks.append(("reference", meta["phi_min"], meta["phi_max"]))
+    for name, lo, hi in checks:
+        if name not in cols:
+            continue
+        a = np.asarray(cols[name], float)
+        bad = (a < lo - eps) | (a > hi + eps)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise _fail(where, f"{_row_label(i, from_file)}, field {name!r}: value {float(a[i])!r} outside the declared "
+                               f"range [{lo!r}, {hi!r}]")
+
+
+# ---------------------------------------------------------------------------
+# writing
+
+def _fmt(name: str) -> str:
+    return f"%.{_DIGITS.get(name, _DEFAULT_DIGITS)}g"
+
+
+def _csv_bytes(rec: Recording, order: Sequence[str]) -> bytes:
+    buf = io.StringIO()
+    buf.write(",".join(order) + "\n")
+    arrays = [np.asarray(rec.columns[c], float) for c in order]
+    fmts = [_fmt(c) for c in order]
+    for i in range(arrays[0].shape[0]):
+        buf.write(",".join(f % a[i] for f, a in zip(fmts, arrays)) + "\n")
+    return buf.getvalue().encode("ascii")
+
+
+def _atomic_write(path: pathlib.Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    try:  # persist the rename itself
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:  # pragma: no cover - e.g. platforms without directory fsync
+        pass
+
+
+def _canonical_order(cols: Sequence[str]) -> list[str]:
+    head = [c for c in ("t", "u", "phi", "reference") if c in cols]
+    return head + [c for c in cols if c not in head]
+
+
+def rounded(values: np.ndarray, name: str = "u") -> np.ndarray:
+    """``values`` rounded to the digits the CSV stores for column ``name`` (so a file round-trips exactly)."""
+    f = _fmt(name)
+    return np.array([float(f % v) for v in np.asarray(values, float).ravel()]).reshape(np.shape(values))
+
+
+def save_recording(path: str | os.PathLike, recording: Recording) -> pathlib.Path:
+    """Validate and write ``<path>.csv`` and ``<path>.json`` atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        The stem (a ``.csv`` or ``.json`` suffix is dropped). The folder must exist.
+    recording : Recording
+
+    Returns
+    -------
+    pathlib.Path
+        The CSV path.
+
+    Raises
+    ------
+    RecordingError
+        If the recording is invalid (nothing is written).
+    """
+    csv_path, json_path = recording_paths(path)
+    validate_recording(recording, str(csv_path))
+    order = _canonical_order(list(recording.columns))
+    data = _csv_bytes(recording, order)
+    meta = dict(recording.meta)
+    meta.update({
+        "format_version": FORMAT_VERSION,
+        "columns": order,
+        "n_rows": int(recording.n_samples),
+        "csv_file": csv_path.name,
+        "csv_sha256": hashlib.sha256(data).hexdigest(),
+    })
+    side = (json.dumps(meta, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+    _atomic_write(csv_path, data)
+    _atomic_write(json_path, side)
+    return csv_path
+
+
+# ---------------------------------------------------------------------------
+# loading
+
+def load_recording(path: str | os.PathLike) -> Recording:
+    """Read and validate a recording written by :func:`save_recording`.
+
+    Parameters
+    ----------
+    path : path-like
+        The stem, or the ``.csv`` / ``.json`` file.
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    RecordingError
+        Missing sidecar or CSV, bad JSON, missing metadata, checksum mismatch,
+        missing or extra columns, rows with the wrong field count, unparsable,
+        NaN or inf values, wrong row count, non-uniform or wrong sampling,
+        values outside the declared ranges.
+    """
+    csv_path, json_path = recording_paths(path)
+    if not csv_path.is_file():
+        raise RecordingError(f"{csv_path}: CSV file not found")
+    if not json_path.is_file():
+        raise RecordingError(f"{json_path}: JSON sidecar not found (every recording needs <stem>.csv and "
+                             f"<stem>.json)")
+    try:
+        meta = json.loads(json_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"{json_path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise RecordingError(f"{json_path}: expected a JSON object, got {type(meta).__name__}")
+    for key in ("columns", "n_rows", "csv_sha256"):
+        if key not in meta:
+            raise RecordingError(f"{json_path}: sidecar field {key!r} missing")
+    _check_meta(meta, str(json_path))
+    data = csv_path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != meta["csv_sha256"]:
+        raise RecordingError(f"{csv_path}: checksum mismatch: sha256 {digest}, sidecar {json_path.name} says "
+                             f"{meta['csv_sha256']} (file changed or truncated)")
+    where = str(csv_path)
+    try:
+        text = data.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{where}: not ASCII text ({exc})") from None
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    if not lines:
+        raise RecordingError(f"{where}: empty file (expected a header line)")
+    header = lines[0].split(",")
+    declared = list(meta["columns"])
+    missing = [c for c in declared if c not in header]
+    extra = [c for c in header if c not in declared]
+    if missing or extra or len(set(header)) != len(header):
+        raise RecordingError(f"{where}: line 1 (header): columns {header} do not match the sidecar's {declared}"
+                             f" (missing {missing}, extra {extra})")
+    ncol = len(header)
+    rows = lines[1:]
+    if len(rows) != meta["n_rows"]:
+        raise RecordingError(f"{where}: length mismatch: {len(rows)} data rows, sidecar says n_rows={meta['n_rows']}")
+    values = np.empty((len(rows), ncol))
+    for i, line in enumerate(rows):
+        fields = line.split(",")
+        if len(fields) != ncol:
+            raise RecordingError(f"{where}: {_row_label(i, True)}: {len(fields)} fields, expected {ncol} ({header})")
+        for j, s in enumerate(fields):
+            try:
+                values[i, j] = float(s)
+            except ValueError:
+                raise RecordingError(f"{where}: {_row_label(i, True)}, field {header[j]!r}: {s!r} is not a number"
+                                     ) from None
+    columns = {name: values[:, j].copy() for j, name in enumerate(header)}
+    for key in ("columns", "n_rows", "csv_file", "csv_sha256", "format_version"):
+        meta.pop(key, None)
+    rec = Recording(columns, meta)
+    validate_recording(rec, where, from_file=True)
+    return rec
+
+
+# ---------------------------------------------------------------------------
+# streaming
+
+class RecordingWriter:
+    """Stream rows of a trial to disk and always end with a saved recording.
+
+    Rows are kept in memory and appended (flushed, not fsynced, every
+    ``flush_every`` rows) to ``<stem>.partial.csv`` so even a hard crash
+    leaves data; :meth:`recover` turns that into a recording. :meth:`close`
+    (or leaving the ``with`` block) saves ``<stem>.csv/.json`` atomically and
+    removes the partial file. On an exception inside the ``with`` block, or
+    when fewer than ``expected_rows`` rows arrived, the recording is saved
+    with ``interrupted=True`` and a reason, and the exception propagates.
+
+    Parameters
+    ----------
+    path : path-like
+        Stem of the recording.
+    columns : sequence of str
+        Column names in row order (``t``, ``u``, ``phi`` for a trial).
+    meta : dict
+        Metadata as for :meth:`Recording.new` (missing standard keys get
+        defaults: ``kind="trial"``, ``interrupted=False``, ``start_time=now``...).
+    expected_rows : int, optional
+        Planned number of rows; fewer at close means interrupted.
+    flush_every : int
+        Rows between flushes of the partial file.
+
+    Examples
+    --------
+    >>> with RecordingWriter(stem, ["t", "u", "phi"], meta, expected_rows=500) as w:  # doctest: +SKIP
+    ...     for k in range(500):
+    ...         w.append(k * 0.01, u[k], phi[k])
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        columns: Sequence[str],
+        meta: Mapping,
+        *,
+        expected_rows: int | None = None,
+        flush_every: int = 100,
+    ) -> None:
+        self.csv_path, self.json_path = recording_paths(path)
+        self.stem = self.csv_path.with_suffix("")
+        self.columns = list(columns)
+        if len(set(self.columns)) != len(self.columns) or not self.columns:
+            raise ValueError(f"columns must be non-empty and unique, got {self.columns}")
+        m = dict(meta)
+        m.setdefault("kind", "trial")
+        m.setdefault("start_time", utc_now_iso())
+        m.setdefault("software_version", software_version())
+        m.setdefault("interrupted", False)
+        m.setdefault("interrupt_reason", None)
+        m.setdefault("seed", None)
+        m.setdefault("param_hash", None)
+        m.setdefault("sample_rate_hz", 100.0)
+        for k, v in (("u_min", -6.0), ("u_max", 6.0), ("phi_min", -1.0), ("phi_max", 1.0)):
+            m.setdefault(k, v)
+        units = {c: _DEFAULT_UNITS.get(c, "") for c in self.columns}
+        units.update(m.get("units") or {})
+        m["units"] = units
+        _check_meta(m, str(self.csv_path))
+        required = _REQUIRED_COLUMNS[m["kind"]]
+        if any(c not in self.columns for c in required):
+            raise RecordingError(f"{self.csv_path}: columns {self.columns} lack required {list(required)}")
+        self.meta = m
+        self.expected_rows = expected_rows
+        self.flush_every = max(1, int(flush_every))
+        self._rows: list[tuple[float, ...]] = []
+        self._closed = False
+        self._result: pathlib.Path | None = None
+        self.partial_path = self.stem.with_name(self.stem.name + ".partial.csv")
+        self._partial_meta = self.stem.with_name(self.stem.name + ".partial.json")
+        self._partial_meta.write_text(json.dumps(self.meta, sort_keys=True) + "\n")
+        self._fh = open(self.partial_path, "w")
+        self._fh.write(",".join(self.columns) + "\n")
+        self._fmts = [_fmt(c) for c in self.columns]
+        m2 = self.meta
+        margin = float(m2.get("phi_margin", DEFAULT_PHI_MARGIN))
+        self._bounds = {"u": (m2["u_min"], m2["u_max"]), "phi": (m2["phi_min"] - margin, m2["phi_max"] + margin),
+                        "reference": (m2["phi_min"], m2["phi_max"])}
+
+    def append(self, *values: float, **named: float) -> None:
+        """Add one row, positionally in column order or by name.
+
+        Raises
+        ------
+        RecordingError
+            If a value is missing, not finite, or outside the declared range
+            (the row is not added).
+        """
+        if self._closed:
+            raise RuntimeError(f"{self.csv_path}: RecordingWriter is closed")
+        if named:
+            if values:
+                raise TypeError("give the row positionally or by name, not both")
+            missing = [c for c in self.columns if c not in named]
+            extra = [k for k in named if k not in self.columns]
+            if missing or extra:
+                raise RecordingError(f"{self.csv_path}: row {len(self._rows)}: missing fields {missing}, "
+                                     f"unknown fields {extra}")
+            values = tuple(named[c] for c in self.columns)
+        if len(values) != len(self.columns):
+            raise RecordingError(f"{self.csv_path}: row {len(self._rows)}: {len(values)} values, expected "
+                                 f"{len(self.columns)} ({self.columns})")
+        row = tuple(float(v) for v in values)
+        for name, v in zip(self.columns, row):
+            if not math.isfinite(v):
+                raise RecordingError(f"{self.csv_path}: row {len(self._rows)}, field {name!r}: {v!r} is not finite")
+            if name in self._bounds:
+                lo, hi = self._bounds[name]
+                if not lo - 1e-9 <= v <= hi + 1e-9:
+                    raise RecordingError(f"{self.csv_path}: row {len(self._rows)}, field {name!r}: {v!r} outside "
+                                         f"[{lo}, {hi}]")
+        self._rows.append(row)
+        self._fh.write(",".join(f % v for f, v in zip(self._fmts, row)) + "\n")
+        if len(self._rows) % self.flush_every == 0:
+            self._fh.flush()
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def close(self, *, interrupted: bool = False, reason: str | None = None) -> pathlib.Path | None:
+        """Save what was recorded; returns the CSV path (None if no row arrived: nothing to save).
+
+        Parameters
+        ----------
+        interrupted : bool
+            Mark the recording interrupted.
+        reason : str, optional
+            Why (required wording is free; default explains a short count).
+        """
+        if self._closed:
+            return self._result
+        self._closed = True
+        self._fh.close()
+        n = len(self._rows)
+        if self.expected_rows is not None and n < self.expected_rows and not interrupted:
+            interrupted, reason = True, reason or f"closed after {n} of {self.expected_rows} expected rows"
+        meta = dict(self.meta)
+        if interrupted:
+            meta["interrupted"] = True
+            meta["interrupt_reason"] = reason or "interrupted"
+        if n == 0:
+            self._result = None
+        else:
+            arr = np.asarray(self._rows, float)
+            rec = Recording({c: arr[:, j] for j, c in enumerate(self.columns)}, meta)
+            self._result = save_recording(self.stem, rec)
+        for p in (self.partial_path, self._partial_meta):
+            try:
+                p.unlink()
+            except FileNotFoundError:
+                pass
+        return self._result
+
+    def __enter__(self) -> "RecordingWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.close(interrupted=True, reason=f"{exc_type.__name__}: {exc}")
+
+    @staticmethod
+    def recover(path: str | os.PathLike) -> pathlib.Path:
+        """Turn a leftover ``<stem>.partial.csv`` (after a hard crash) into an interrupted recording.
+
+        A torn last line is dropped. Returns the CSV path of the saved recording.
+        """
+        csv_path, _ = recording_paths(path)
+        stem = csv_path.with_suffix("")
+        part = stem.with_name(stem.name + ".partial.csv")
+        part_meta = stem.with_name(stem.name + ".partial.json")
+        if not part.is_file() or not part_meta.is_file():
+            raise RecordingError(f"{part}: no partial recording to recover")
+        meta = json.loads(part_meta.read_text())
+        lines = part.read_text().split("\n")
+        header = lines[0].split(",")
+        rows = []
+        for line in lines[1:]:
+            try:
+                vals = [float(s) for s in line.split(",")]
+            except ValueError:
+                break
+            if len(vals) != len(header) or not all(math.isfinite(v) for v in vals):
+                break
+            rows.append(vals)
+        if not rows:
+            raise RecordingError(f"{part}: no complete row to recover")
+        arr = np.asarray(rows, float)
+        meta["interrupted"] = True
+        meta["interrupt_reason"] = meta.get("interrupt_reason") or "recovered from a partial file after a crash"
+        out = save_recording(stem, Recording({c: arr[:, j] for j, c in enumerate(header)}, meta))
+        part.unlink()
+        part_meta.unlink()
+        return out

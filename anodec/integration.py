@@ -1,0 +1,226 @@
+"""Time integration: fixed-step RK4 and a torchdiffeq path, behind one interface.
+
+Conventions (see ``docs/architecture.md``):
+
+* RK4 is the 3/8 rule, the tableau of torchdiffeq's fixed-grid ``rk4``, with
+  stages at ``t_k + (0, 1/3, 2/3, 1) dt``.
+* Sampled signals (a recorded input ``u``, a reference) are linearly
+  interpolated between samples, so they are continuous and adaptive solvers
+  can integrate them too.
+* Latent states start at zero.
+
+Backends
+--------
+``"fast"``
+    Fused numba kernels with a hand-derived reverse pass (:mod:`anodec.kernels`).
+``"torch"``
+    A plain RK4 loop in eager torch (slow, obviously correct).
+``"torchdiffeq"``
+    :func:`torchdiffeq.odeint` with any of its solvers (``method=...``).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+__all__ = [
+    "BACKENDS",
+    "rk4_step",
+    "rk4_solve",
+    "linear_interpolant",
+    "simulate_model",
+    "simulate_closed_loop",
+]
+
+BACKENDS = ("fast", "torch", "torchdiffeq")
+
+
+def rk4_step(f: Callable[[float, torch.Tensor], torch.Tensor], t: float, x: torch.Tensor, dt: float) -> torch.Tensor:
+    """One 3/8-rule RK4 step of ``dx/dt = f(t, x)``.
+
+    Parameters
+    ----------
+    f : callable
+        Right-hand side ``f(t, x)``.
+    t : float
+        Current time.
+    x : torch.Tensor
+        Current state.
+    dt : float
+        Step.
+
+    Returns
+    -------
+    torch.Tensor
+        The state at ``t + dt``.
+    """
+    k1 = f(t, x)
+    k2 = f(t + dt / 3, x + dt * k1 / 3)
+    k3 = f(t + 2 * dt / 3, x + dt * (k2 - k1 / 3))
+    k4 = f(t + dt, x + dt * (k1 - k2 + k3))
+    return x + dt * (k1 + 3 * (k2 + k3) + k4) / 8
+
+
+def rk4_solve(f: Callable[[float, torch.Tensor], torch.Tensor], x0: torch.Tensor, n_steps: int, dt: float) -> torch.Tensor:
+    """Integrate ``n_steps`` RK4 steps from ``x0``; return all ``n_steps + 1`` states stacked on dim 0."""
+    states = [x0]
+    x = x0
+    for k in range(n_steps):
+        x = rk4_step(f, k * dt, x, dt)
+        states.append(x)
+    return torch.stack(states)
+
+
+def linear_interpolant(samples: torch.Tensor, dt: float) -> Callable[[float | torch.Tensor], torch.Tensor]:
+    """Piecewise-linear interpolation of ``(B, N)`` samples at ``t_k = k dt``.
+
+    Parameters
+    ----------
+    samples : torch.Tensor
+        ``(B, N)`` samples.
+    dt : float
+        Sample period.
+
+    Returns
+    -------
+    callable
+        ``g(t) -> (B,)``; constant beyond the last sample.
+    """
+    n = samples.shape[1]
+
+    def g(t: float | torch.Tensor) -> torch.Tensor:
+        position = float(t.detach() if isinstance(t, torch.Tensor) else t) / dt
+        index = min(max(int(position), 0), n - 2)
+        s = min(max(position - index, 0.0), 1.0)
+        return samples[:, index] * (1 - s) + samples[:, index + 1] * s
+
+    return g
+
+
+def _check_signal(name: str, x: torch.Tensor) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor of shape (B, N), got {type(x).__name__}")
+    if x.ndim != 2 or x.shape[1] < 2:
+        raise ValueError(f"{name} must have shape (B, N) with N >= 2 samples, got {tuple(x.shape)}")
+    if not torch.isfinite(x).all():
+        bad = torch.nonzero(~torch.isfinite(x))[0].tolist()
+        raise ValueError(f"{name} contains NaN or inf (first at batch {bad[0]}, sample {bad[1]})")
+    return x
+
+
+def _check_backend(backend: str) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+
+
+def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4", **odeint_kwargs) -> torch.Tensor:
+    """Simulate a :class:`~anodec.models.NeuralODEModel` driven by sampled inputs.
+
+    Parameters
+    ----------
+    model : NeuralODEModel
+        The model.
+    u : torch.Tensor
+        ``(B, N)`` input samples at ``t_k = k dt``, linearly interpolated.
+    dt : float
+        Sample period (s); also the RK4 step.
+    backend : {"fast", "torch", "torchdiffeq"}
+        Integrator.
+    method : str
+        torchdiffeq solver (``backend="torchdiffeq"`` only).
+    **odeint_kwargs
+        Extra arguments to :func:`torchdiffeq.odeint` (``rtol``, ``atol``, ``options``).
+
+    Returns
+    -------
+    torch.Tensor
+        ``(B, N)`` predicted angles at the sample times.
+    """
+    _check_backend(backend)
+    u = _check_signal("u", u).to(model.A1.dtype)
+    batch, n = u.shape
+    if backend == "fast":
+        from .kernels import model_rollout
+
+        return model_rollout(model.A1, model.b1, model.A2, model.b2, u, dt)
+    u_of_t = linear_interpolant(u, dt)
+
+    def f(t, xi):
+        return model.rhs(xi, u_of_t(t))
+
+    xi0 = torch.zeros(batch, model.latent_size, dtype=u.dtype)
+    if backend == "torch":
+        xs = rk4_solve(f, xi0, n - 1, dt)
+    else:
+        from torchdiffeq import odeint
+
+        t = torch.arange(n, dtype=u.dtype) * dt
+        xs = odeint(f, xi0, t, method=method, **odeint_kwargs)
+    return model.output(xs.reshape(-1, model.latent_size)).reshape(n, batch).T
+
+
+def simulate_closed_loop(
+    model, controller, reference: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4", **odeint_kwargs
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Simulate the closed loop of a model and a neural-ODE controller.
+
+    The joint state ``[xi_m; xi_c]`` starts at zero; ``u`` is a continuous
+    function of the controller state and the reference is linearly
+    interpolated between samples.
+
+    Parameters
+    ----------
+    model : NeuralODEModel
+        The (frozen) plant model.
+    controller : NeuralODEController
+        The controller.
+    reference : torch.Tensor
+        ``(B, N)`` reference samples (constant rows in training).
+    dt : float
+        Sample period and RK4 step (s).
+    backend : {"fast", "torch", "torchdiffeq"}
+        Integrator.
+    method : str
+        torchdiffeq solver (``backend="torchdiffeq"`` only).
+    **odeint_kwargs
+        Extra arguments to :func:`torchdiffeq.odeint`.
+
+    Returns
+    -------
+    phi_hat, u : torch.Tensor
+        ``(B, N)`` predicted angles and commands at the sample times.
+    """
+    _check_backend(backend)
+    reference = _check_signal("reference", reference).to(controller.A1.dtype)
+    batch, n = reference.shape
+    if backend == "fast":
+        from .kernels import closed_loop_rollout
+
+        return closed_loop_rollout(
+            model.A1, model.b1, model.A2, model.b2,
+            controller.A1, controller.b1, controller.A2, controller.b2,
+            reference, dt, controller.u_min, controller.u_max,
+        )
+    ref_of_t = linear_interpolant(reference, dt)
+    lm = model.latent_size
+
+    def f(t, x):
+        xi_m, xi_c = x[:, :lm], x[:, lm:]
+        u = controller.output(xi_c)
+        phi = model.output(xi_m)
+        return torch.cat([model.rhs(xi_m, u), controller.rhs(xi_c, phi, ref_of_t(t))], dim=1)
+
+    x0 = torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype)
+    if backend == "torch":
+        xs = rk4_solve(f, x0, n - 1, dt)
+    else:
+        from torchdiffeq import odeint
+
+        t = torch.arange(n, dtype=reference.dtype) * dt
+        xs = odeint(f, x0, t, method=method, **odeint_kwargs)
+    flat = xs.reshape(-1, xs.shape[-1])
+    phi = model.output(flat[:, :lm]).reshape(n, batch).T
+    u = controller.output(flat[:, lm:]).reshape(n, batch).T
+    return phi, u

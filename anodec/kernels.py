@@ -1,0 +1,1180 @@
+"""Fast fused RK4 rollouts with a hand-derived reverse pass.
+
+The two training rollouts of ANODEC (the model on recorded inputs, and the
+closed loop of model and controller) are written here as single numba kernels
+with a discrete adjoint through the four RK4 stages, wrapped as
+:class:`torch.autograd.Function` objects. Gradients are those of the discrete
+RK4 solution (what backprop through torchdiffeq's fixed-grid ``rk4`` gives),
+not of a continuous adjoint.
+
+Conventions (binding, ``docs/architecture.md``):
+
+* RK4 is the 3/8 rule (torchdiffeq's ``rk4`` / ``rk4_alt_step_func``), stages at
+  ``t_k + (0, 1/3, 2/3, 1) dt``.
+* Sampled signals (``u``, ``ref``) are linearly interpolated at stage times.
+* Latent states start at zero; outputs are returned at the grid points.
+
+Implementation notes
+--------------------
+* Trajectories are processed in chunks of ``_W = 8`` lanes, layout
+  ``[chunk, ..., variable, lane]``. The lane count is a compile-time constant,
+  so every inner loop is a fixed-length unit-stride loop that LLVM turns into
+  straight SIMD code. The batch is zero-padded to a multiple of ``_W``; padded
+  lanes get zero output cotangents, so they add exactly nothing to gradients.
+* ``tanh`` is a branch-free ``expm1`` by argument halving and squaring
+  (:func:`_tanh`, specialised per dtype). numba's ``math.tanh`` is a scalar
+  libm call that blocks vectorisation unless Intel SVML is installed; this one
+  vectorises and is accurate to <= 7 ulp in float64 and float32.
+* Work buffers are pooled per shape and dtype, so a training loop allocates
+  nothing large after its first step.
+* Weight gradients are accumulated per lane and reduced once at the end (in
+  float64).
+* Chunks can be split over threads (:func:`set_num_threads`, default 1); the
+  kernels release the GIL.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import torch
+from numba import njit, types
+from numba.core.compiler import Compiler
+from numba.extending import overload
+
+__all__ = [
+    "model_rollout",
+    "closed_loop_rollout",
+    "model_rollout_reference",
+    "closed_loop_rollout_reference",
+    "fold_linear_rk4",
+    "controller_step_matrix",
+    "controller_deploy_step",
+    "set_num_threads",
+    "get_num_threads",
+    "warmup",
+    "LANES",
+]
+
+
+
+class _NoAliasCompiler(Compiler):
+    """numba's default pipeline with ``noalias`` on array arguments.
+
+    Without it LLVM must assume any two arrays may overlap and the SLP
+    vectoriser leaves the fixed 8-lane loops scalar (about 4x slower). Every
+    kernel below is only ever called with distinct (or disjoint, or
+    read-only) arrays, which is what ``noalias`` promises.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.state.flags.noalias = True
+
+
+_JIT = dict(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False,
+            pipeline_class=_NoAliasCompiler)
+# The cores and their helpers allocate nothing, so they run without numba's
+# reference counting: otherwise every array handed to an inlined helper costs
+# an atomic incref/decref pair inside the stage loop (measured: ~45% of the
+# time went to NRT_incref/decref).
+_JIT_NONRT = dict(_JIT, _nrt=False)
+
+#: Trajectories per SIMD chunk (compile-time constant of the kernels).
+LANES = 8
+_W = LANES
+
+# Layout of the per-call constant vector ``cs`` (cast to the input dtype so
+# float32 kernels never promote to float64 through Python float literals).
+_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO = range(12)
+_NCS = 12
+
+
+def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0) -> np.ndarray:
+    cs = np.zeros(_NCS, dtype=np.float64)
+    cs[_H] = dt
+    cs[_H3] = dt / 3.0
+    cs[_H8] = dt / 8.0
+    cs[_H38] = 3.0 * dt / 8.0
+    cs[_F0], cs[_F1], cs[_F2], cs[_F3] = 0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0  # stage times / dt
+    cs[_ONE] = 1.0
+    cs[_C0] = c0
+    cs[_C1] = c1
+    return cs.astype(dtype)
+
+
+# --------------------------------------------------------------------------
+# tanh that vectorises (no SVML needed)
+# --------------------------------------------------------------------------
+def _tanh(x):
+    """tanh(x); numba specialises it per dtype (see :func:`_tanh_impl`)."""
+    return math.tanh(x)
+
+
+def _make_tanh(T, m: int, n: int, clamp: float):
+    """Build the dtype-specific tanh: m squarings, n Taylor terms, |x| clamp."""
+    one, two, cl, sc = T(1.0), T(2.0), T(clamp), T(2.0 / 2.0**m)
+    c = [T(1.0 / (j + 2)) for j in range(n - 1)]
+    # Straight-line code (no tuple loop) so LLVM vectorises it.
+    src = ["def impl(x):", "    a = abs(x)", "    a = a if a < cl else cl", "    r = a * sc", "    p = one"]
+    src += [f"    p = one + r * c{j} * p" for j in range(n - 2, -1, -1)]
+    src += ["    e = r * p"] + ["    e = e * (e + two)"] * m
+    src += ["    return math.copysign(e / (e + two), x)"]
+    env = dict(math=math, one=one, two=two, cl=cl, sc=sc, **{f"c{j}": v for j, v in enumerate(c)})
+    exec("\n".join(src), env)  # noqa: S102 - fixed, local source
+    return env["impl"]
+
+
+_TANH32 = _make_tanh(np.float32, 6, 7, 9.0)  # r <= 0.28, truncation 3e-9 (rel.)
+_TANH64 = _make_tanh(np.float64, 9, 9, 20.0)  # r <= 0.078, truncation 3e-17 (rel.)
+
+
+@overload(_tanh, jit_options=dict(fastmath=True))
+def _tanh_impl(x):
+    """tanh(x) = e / (e + 2) with e = expm1(2|x|), by halving and squaring.
+
+    expm1 of the reduced argument r = 2|x| / 2^m comes from its Taylor series
+    (relative accuracy, no cancellation near 0); each squaring
+    e <- e (e + 2) maps expm1(r) to expm1(2r) and keeps relative accuracy.
+    |x| is clamped where tanh rounds to 1 in the dtype.
+    """
+    if x == types.float32:
+        return _TANH32
+    if x == types.float64:
+        return _TANH64
+    return None
+
+
+@njit(**_JIT)
+def tanh_kernel(x, out):
+    """Elementwise :func:`_tanh` (for tests)."""
+    for i in range(x.shape[0]):
+        out[i] = _tanh(x[i])
+
+
+# --------------------------------------------------------------------------
+# shared stage helpers (one chunk of _W lanes)
+# --------------------------------------------------------------------------
+@njit(**_JIT_NONRT)
+def _stage_input(Xc, Kc, k, s, y, nx, cs):
+    """Stage-s input of the 3/8 rule from x_k = Xc[k] and the slopes Kc[k] (4, nx, W)."""
+    h = cs[_H]
+    h3 = cs[_H3]
+    if s == 0:
+        for i in range(nx):
+            for b in range(_W):
+                y[i, b] = Xc[k, i, b]
+    elif s == 1:
+        for i in range(nx):
+            for b in range(_W):
+                y[i, b] = Xc[k, i, b] + h3 * Kc[k, 0, i, b]
+    elif s == 2:
+        for i in range(nx):
+            for b in range(_W):
+                y[i, b] = Xc[k, i, b] + (h * Kc[k, 1, i, b] - h3 * Kc[k, 0, i, b])
+    else:
+        for i in range(nx):
+            for b in range(_W):
+                y[i, b] = Xc[k, i, b] + h * (Kc[k, 0, i, b] - Kc[k, 1, i, b] + Kc[k, 2, i, b])
+
+
+@njit(**_JIT_NONRT)
+def _interp(sT, k, s, out, cs):
+    """Signal at t_k + f_s dt, linear between samples k and k+1; sT (N, W)."""
+    f = cs[_F0 + s]
+    g = cs[_ONE] - f
+    for b in range(_W):
+        out[b] = g * sT[k, b] + f * sT[k + 1, b]
+
+
+@njit(**_JIT_NONRT)
+def _interp_adj(gT, k, s, g, cs):
+    """Adjoint of :func:`_interp`: scatter g into gT rows k, k+1."""
+    f = cs[_F0 + s]
+    q = cs[_ONE] - f
+    for b in range(_W):
+        gT[k, b] += q * g[b]
+        gT[k + 1, b] += f * g[b]
+
+
+@njit(**_JIT_NONRT)
+def _rk4_combine(Xc, Kc, k, nx, cs):
+    """x_{k+1} = x_k + dt/8 (k1 + 3 k2 + 3 k3 + k4)."""
+    h8 = cs[_H8]
+    h38 = cs[_H38]
+    for i in range(nx):
+        for b in range(_W):
+            Xc[k + 1, i, b] = Xc[k, i, b] + (h8 * (Kc[k, 0, i, b] + Kc[k, 3, i, b]) + h38 * (Kc[k, 1, i, b] + Kc[k, 2, i, b]))
+
+
+@njit(**_JIT_NONRT)
+def _seed_slopes(lam, gx, gk, nx, cs):
+    """Cotangents of x_k and of the four slopes from that of x_{k+1}."""
+    h8 = cs[_H8]
+    h38 = cs[_H38]
+    for i in range(nx):
+        for b in range(_W):
+            g = lam[i, b]
+            gx[i, b] = g
+            gk[0, i, b] = h8 * g
+            gk[1, i, b] = h38 * g
+            gk[2, i, b] = h38 * g
+            gk[3, i, b] = h8 * g
+
+
+@njit(**_JIT_NONRT)
+def _push(gx, gk, j, s, v, cs):
+    """Add a stage-input cotangent v (row j) to x and to the slopes it was built from."""
+    h = cs[_H]
+    h3 = cs[_H3]
+    if s == 3:
+        for b in range(_W):
+            gx[j, b] += v[b]
+            gk[0, j, b] += h * v[b]
+            gk[1, j, b] -= h * v[b]
+            gk[2, j, b] += h * v[b]
+    elif s == 2:
+        for b in range(_W):
+            gx[j, b] += v[b]
+            gk[1, j, b] += h * v[b]
+            gk[0, j, b] -= h3 * v[b]
+    elif s == 1:
+        for b in range(_W):
+            gx[j, b] += v[b]
+            gk[0, j, b] += h3 * v[b]
+    else:
+        for b in range(_W):
+            gx[j, b] += v[b]
+
+
+@njit(**_JIT_NONRT)
+def _tanh_layer(W, bias, y, us, Kc, k, s, L, z):
+    """Kc[k, s, i] = tanh(bias[i] + W[i, :L] y + W[i, L] us) for one chunk; z (L*W) scratch."""
+    for i in range(L):
+        wu = W[i, L]
+        bi = bias[i]
+        o = i * _W
+        for b in range(_W):
+            z[o + b] = bi + wu * us[b]
+    for j in range(L):
+        for i in range(L):
+            wij = W[i, j]
+            o = i * _W
+            for b in range(_W):
+                z[o + b] += wij * y[j, b]
+    # one long runtime-length loop: the loop vectoriser handles the tanh chain
+    for q in range(z.shape[0]):
+        z[q] = _tanh(z[q])
+    for i in range(L):
+        o = i * _W
+        for b in range(_W):
+            Kc[k, s, i, b] = z[o + b]
+
+
+# --------------------------------------------------------------------------
+# model rollout: dxi/dt = tanh(W [xi; u] + b1), phi = a2 . xi + b2
+# --------------------------------------------------------------------------
+@njit(**_JIT_NONRT)
+def _model_fwd_core(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
+        y, us, z):
+    """Forward model rollout of chunks [c_lo, c_hi).
+
+    uT (C, N, W) inputs; fills X (C, N, L, W) grid states,
+    K (C, N-1, 4, L, W) stage slopes and phiT (C, N, W) outputs.
+    """
+    N = uT.shape[1]
+    L = W.shape[0]
+    dt = X.dtype
+    for c in range(c_lo, c_hi):
+        Xc = X[c]
+        Kc = K[c]
+        uc = uT[c]
+        for i in range(L):
+            for b in range(_W):
+                Xc[0, i, b] = cs[_ZERO]
+        for k in range(N - 1):
+            for s in range(4):
+                _stage_input(Xc, Kc, k, s, y, L, cs)
+                _interp(uc, k, s, us, cs)
+                _tanh_layer(W, b1, y, us, Kc, k, s, L, z)
+            _rk4_combine(Xc, Kc, k, L, cs)
+        ph = phiT[c]
+        for k in range(N):
+            for b in range(_W):
+                ph[k, b] = b2[0]
+            for i in range(L):
+                ai = a2[i]
+                for b in range(_W):
+                    ph[k, b] += ai * Xc[k, i, b]
+
+
+@njit(**_JIT)
+def _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi):
+    """Allocate the scratch rows and run :func:`_model_fwd_core`.
+
+    Scratch arrays are separate (noalias) arguments of the core, so LLVM
+    may keep them apart from the big buffers when vectorising.
+    """
+    L = W.shape[0]
+    dt = X.dtype
+    _model_fwd_core(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
+        np.empty((L, _W), dtype=dt), np.empty(_W, dtype=dt), np.empty(L * _W, dtype=dt))
+
+
+@njit(**_JIT_NONRT)
+def _model_bwd_core(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi,
+        lam, gx, gk, y, dz, v, us, gu):
+    """Discrete adjoint of :func:`_model_fwd` for chunks [c_lo, c_hi).
+
+    Per-lane gradients (zeroed here): gW (C, L, L+1, W), gb1 (C, L, W),
+    ga2 (C, L, W), gb2 (C, W); if ``want_u`` also guT (C, N, W).
+    """
+    N = uT.shape[1]
+    L = W.shape[0]
+    one = cs[_ONE]
+    zero = cs[_ZERO]
+    dt = X.dtype
+    for c in range(c_lo, c_hi):
+        Xc = X[c]
+        Kc = K[c]
+        uc = uT[c]
+        gp = gphiT[c]
+        gWc = gW[c]
+        gb1c = gb1[c]
+        ga2c = ga2[c]
+        gb2c = gb2[c]
+        gWc[...] = zero
+        gb1c[...] = zero
+        ga2c[...] = zero
+        gb2c[...] = zero
+        if want_u:
+            guc = guT[c]
+            guc[...] = zero
+        else:
+            guc = guT[0]
+        for i in range(L):
+            for b in range(_W):
+                lam[i, b] = zero
+        for k in range(N - 1, -1, -1):
+            if k < N - 1:
+                _seed_slopes(lam, gx, gk, L, cs)
+                for s in range(3, -1, -1):
+                    _stage_input(Xc, Kc, k, s, y, L, cs)
+                    _interp(uc, k, s, us, cs)
+                    for i in range(L):
+                        for b in range(_W):
+                            kk = Kc[k, s, i, b]
+                            dz[i, b] = gk[s, i, b] * (one - kk * kk)
+                    for i in range(L):
+                        for j in range(L):
+                            for b in range(_W):
+                                gWc[i, j, b] += dz[i, b] * y[j, b]
+                        for b in range(_W):
+                            gWc[i, L, b] += dz[i, b] * us[b]
+                            gb1c[i, b] += dz[i, b]
+                    if want_u:
+                        for b in range(_W):
+                            gu[b] = zero
+                        for i in range(L):
+                            wu = W[i, L]
+                            for b in range(_W):
+                                gu[b] += wu * dz[i, b]
+                        _interp_adj(guc, k, s, gu, cs)
+                    for j in range(L):
+                        for b in range(_W):
+                            v[b] = zero
+                        for i in range(L):
+                            wij = W[i, j]
+                            for b in range(_W):
+                                v[b] += wij * dz[i, b]
+                        _push(gx, gk, j, s, v, cs)
+            else:
+                for i in range(L):
+                    for b in range(_W):
+                        gx[i, b] = zero
+            # output phi_k = a2 . x_k + b2
+            for b in range(_W):
+                gb2c[b] += gp[k, b]
+            for i in range(L):
+                ai = a2[i]
+                for b in range(_W):
+                    g = gp[k, b]
+                    lam[i, b] = gx[i, b] + ai * g
+                    ga2c[i, b] += g * Xc[k, i, b]
+
+
+@njit(**_JIT)
+def _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi):
+    """Allocate the scratch rows and run :func:`_model_bwd_core`.
+
+    Scratch arrays are separate (noalias) arguments of the core, so LLVM
+    may keep them apart from the big buffers when vectorising.
+    """
+    L = W.shape[0]
+    dt = X.dtype
+    _model_bwd_core(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi,
+        np.empty((L, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty((4, L, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt))
+
+
+# --------------------------------------------------------------------------
+# closed loop: joint state [xi_m (L); xi_c (Lc)]
+# --------------------------------------------------------------------------
+@njit(**_JIT_NONRT)
+def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs):
+    """phi, tanh(controller pre-activation) and u at a stage input y (one chunk)."""
+    c0 = cs[_C0]
+    c1 = cs[_C1]
+    for b in range(_W):
+        ph[b] = mb2[0]
+        tn[b] = cb2[0]
+    for i in range(L):
+        ai = ma2[i]
+        for b in range(_W):
+            ph[b] += ai * y[i, b]
+    for i in range(Lc):
+        ci = ca2[i]
+        for b in range(_W):
+            tn[b] += ci * y[L + i, b]
+    for b in range(tn.shape[0]):  # runtime length, see _tanh_layer
+        tn[b] = _tanh(tn[b])
+    for b in range(_W):
+        us[b] = c0 + c1 * tn[b]
+
+
+@njit(**_JIT_NONRT)
+def _cl_fwd_core(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
+        y, z, rs, ph, tn, us):
+    """Forward closed-loop rollout of chunks [c_lo, c_hi).
+
+    rT (C, N, W) references; fills X (C, N, L+Lc, W) grid states,
+    K (C, N-1, 4, L+Lc, W) stage slopes, TN/PH (C, N-1, 4, W) stage tanh and
+    phi, phiT/uoT (C, N, W) outputs and TG (C, N, W) the controller tanh at
+    the grid points.
+    """
+    N = rT.shape[1]
+    L = mW.shape[0]
+    Lc = cW.shape[0]
+    nx = L + Lc
+    c0 = cs[_C0]
+    c1 = cs[_C1]
+    dt = X.dtype
+    for c in range(c_lo, c_hi):
+        Xc = X[c]
+        Kc = K[c]
+        rc = rT[c]
+        TNc = TN[c]
+        PHc = PH[c]
+        for i in range(nx):
+            for b in range(_W):
+                Xc[0, i, b] = cs[_ZERO]
+        for k in range(N - 1):
+            for s in range(4):
+                _stage_input(Xc, Kc, k, s, y, nx, cs)
+                _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs)
+                _interp(rc, k, s, rs, cs)
+                for b in range(_W):
+                    TNc[k, s, b] = tn[b]
+                    PHc[k, s, b] = ph[b]
+                _tanh_layer(mW, mb1, y, us, Kc, k, s, L, z)
+                # controller slopes (linear in [xi_c; phi; ref])
+                for i in range(Lc):
+                    wp = cW[i, Lc]
+                    wr = cW[i, Lc + 1]
+                    bi = cb1[i]
+                    for b in range(_W):
+                        z[b] = bi + wp * ph[b] + wr * rs[b]
+                    for j in range(Lc):
+                        wij = cW[i, j]
+                        for b in range(_W):
+                            z[b] += wij * y[L + j, b]
+                    for b in range(_W):
+                        Kc[k, s, L + i, b] = z[b]
+            _rk4_combine(Xc, Kc, k, nx, cs)
+        # outputs at the grid points: stage 0 of step k sits at x_k
+        pc = phiT[c]
+        uc = uoT[c]
+        tg = TG[c]
+        for k in range(N - 1):
+            for b in range(_W):
+                pc[k, b] = PHc[k, 0, b]
+                tg[k, b] = TNc[k, 0, b]
+                uc[k, b] = c0 + c1 * TNc[k, 0, b]
+        Xl = Xc[N - 1]
+        for i in range(nx):
+            for b in range(_W):
+                y[i, b] = Xl[i, b]
+        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs)
+        for b in range(_W):
+            pc[N - 1, b] = ph[b]
+            tg[N - 1, b] = tn[b]
+            uc[N - 1, b] = us[b]
+
+
+@njit(**_JIT)
+def _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi):
+    """Allocate the scratch rows and run :func:`_cl_fwd_core`.
+
+    Scratch arrays are separate (noalias) arguments of the core, so LLVM
+    may keep them apart from the big buffers when vectorising.
+    """
+    L = mW.shape[0]
+    nx = L + cW.shape[0]
+    dt = X.dtype
+    _cl_fwd_core(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
+        np.empty((nx, _W), dtype=dt), np.empty(L * _W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt))
+
+
+@njit(**_JIT_NONRT)
+def _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
+            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
+        lam, gx, gk, y, dz, v, gu, gp, gr, gs, rs):
+    """Discrete adjoint of :func:`_cl_fwd` for chunks [c_lo, c_hi).
+
+    Per-lane gradients (zeroed here): controller gcW (C, Lc, Lc+2, W),
+    gcb1, gca2 (C, Lc, W), gcb2 (C, W); model (if ``want_m``)
+    gmW (C, L, L+1, W), gmb1, gma2 (C, L, W), gmb2 (C, W); reference
+    (if ``want_r``) grT (C, N, W).
+    """
+    N = rT.shape[1]
+    L = mW.shape[0]
+    Lc = cW.shape[0]
+    nx = L + Lc
+    one = cs[_ONE]
+    zero = cs[_ZERO]
+    c0 = cs[_C0]
+    c1 = cs[_C1]
+    dt = X.dtype
+    for c in range(c_lo, c_hi):
+        Xc = X[c]
+        Kc = K[c]
+        rc = rT[c]
+        TNc = TN[c]
+        PHc = PH[c]
+        tg = TG[c]
+        gpo = gphiT[c]
+        guo = guoT[c]
+        gcWc = gcW[c]
+        gcb1c = gcb1[c]
+        gca2c = gca2[c]
+        gcb2c = gcb2[c]
+        gcWc[...] = zero
+        gcb1c[...] = zero
+        gca2c[...] = zero
+        gcb2c[...] = zero
+        if want_m:
+            gmWc = gmW[c]
+            gmb1c = gmb1[c]
+            gma2c = gma2[c]
+            gmb2c = gmb2[c]
+            gmWc[...] = zero
+            gmb1c[...] = zero
+            gma2c[...] = zero
+            gmb2c[...] = zero
+        else:
+            gmWc = gmW[0]
+            gmb1c = gmb1[0]
+            gma2c = gma2[0]
+            gmb2c = gmb2[0]
+        if want_r:
+            grc = grT[c]
+            grc[...] = zero
+        else:
+            grc = grT[0]
+        for i in range(nx):
+            for b in range(_W):
+                lam[i, b] = zero
+        for k in range(N - 1, -1, -1):
+            if k < N - 1:
+                _seed_slopes(lam, gx, gk, nx, cs)
+                for s in range(3, -1, -1):
+                    _stage_input(Xc, Kc, k, s, y, nx, cs)
+                    _interp(rc, k, s, rs, cs)
+                    # model part: dz = gk_m (1 - k^2); gu = wu . dz
+                    for b in range(_W):
+                        gu[b] = zero
+                    for i in range(L):
+                        wu = mW[i, L]
+                        for b in range(_W):
+                            kk = Kc[k, s, i, b]
+                            d = gk[s, i, b] * (one - kk * kk)
+                            dz[i, b] = d
+                            gu[b] += wu * d
+                    if want_m:
+                        for i in range(L):
+                            for j in range(L):
+                                for b in range(_W):
+                                    gmWc[i, j, b] += dz[i, b] * y[j, b]
+                            for b in range(_W):
+                                gmWc[i, L, b] += dz[i, b] * (c0 + c1 * TNc[k, s, b])
+                                gmb1c[i, b] += dz[i, b]
+                    # controller part: slopes are linear in [xi_c; phi; r]
+                    for b in range(_W):
+                        gp[b] = zero
+                        gr[b] = zero
+                    for i in range(Lc):
+                        wp = cW[i, Lc]
+                        wr = cW[i, Lc + 1]
+                        for b in range(_W):
+                            g = gk[s, L + i, b]
+                            gp[b] += wp * g
+                            gr[b] += wr * g
+                            gcWc[i, Lc, b] += g * PHc[k, s, b]
+                            gcWc[i, Lc + 1, b] += g * rs[b]
+                            gcb1c[i, b] += g
+                        for j in range(Lc):
+                            for b in range(_W):
+                                gcWc[i, j, b] += gk[s, L + i, b] * y[L + j, b]
+                    if want_r:
+                        _interp_adj(grc, k, s, gr, cs)
+                    if want_m:
+                        for b in range(_W):
+                            gmb2c[b] += gp[b]
+                        for i in range(L):
+                            for b in range(_W):
+                                gma2c[i, b] += gp[b] * y[i, b]
+                    # u = c0 + c1 tanh(a2 . xi_c + b2)
+                    for b in range(_W):
+                        t = TNc[k, s, b]
+                        gs[b] = gu[b] * c1 * (one - t * t)
+                        gcb2c[b] += gs[b]
+                    for i in range(Lc):
+                        for b in range(_W):
+                            gca2c[i, b] += gs[b] * y[L + i, b]
+                    # stage-input cotangent, model rows then controller rows
+                    for j in range(L):
+                        aj = ma2[j]
+                        for b in range(_W):
+                            v[b] = aj * gp[b]
+                        for i in range(L):
+                            wij = mW[i, j]
+                            for b in range(_W):
+                                v[b] += wij * dz[i, b]
+                        _push(gx, gk, j, s, v, cs)
+                    for j in range(Lc):
+                        aj = ca2[j]
+                        for b in range(_W):
+                            v[b] = aj * gs[b]
+                        for i in range(Lc):
+                            wij = cW[i, j]
+                            for b in range(_W):
+                                v[b] += wij * gk[s, L + i, b]
+                        _push(gx, gk, L + j, s, v, cs)
+            else:
+                for i in range(nx):
+                    for b in range(_W):
+                        gx[i, b] = zero
+            # outputs at grid point k
+            for b in range(_W):
+                t = tg[k, b]
+                gs[b] = guo[k, b] * c1 * (one - t * t)
+                gcb2c[b] += gs[b]
+            for i in range(L):
+                ai = ma2[i]
+                for b in range(_W):
+                    lam[i, b] = gx[i, b] + ai * gpo[k, b]
+            if want_m:
+                for b in range(_W):
+                    gmb2c[b] += gpo[k, b]
+                for i in range(L):
+                    for b in range(_W):
+                        gma2c[i, b] += gpo[k, b] * Xc[k, i, b]
+            for i in range(Lc):
+                ai = ca2[i]
+                for b in range(_W):
+                    lam[L + i, b] = gx[L + i, b] + ai * gs[b]
+                    gca2c[i, b] += gs[b] * Xc[k, L + i, b]
+
+
+@njit(**_JIT)
+def _cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
+            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi):
+    """Allocate the scratch rows and run :func:`_cl_bwd_core`.
+
+    Scratch arrays are separate (noalias) arguments of the core, so LLVM
+    may keep them apart from the big buffers when vectorising.
+    """
+    L = mW.shape[0]
+    nx = L + cW.shape[0]
+    dt = X.dtype
+    _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r, gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
+        np.empty((nx, _W), dtype=dt), np.empty((nx, _W), dtype=dt), np.empty((4, nx, _W), dtype=dt), np.empty((nx, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt))
+
+
+# --------------------------------------------------------------------------
+# deployment: the controller ODE is linear, so one RK4 step is one matrix
+# --------------------------------------------------------------------------
+def fold_linear_rk4(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fold one 3/8-rule RK4 step of a linear ODE into two matrices.
+
+    For ``dx/dt = A x + B w`` with ``w`` held over the step,
+    ``x_{k+1} = M x_k + N w`` exactly (up to rounding) as the RK4 step.
+
+    Parameters
+    ----------
+    A : numpy.ndarray
+        ``(n, n)`` state matrix.
+    B : numpy.ndarray
+        ``(n, m)`` input matrix.
+    dt : float
+        Step.
+
+    Returns
+    -------
+    M, N : numpy.ndarray
+        ``(n, n)`` and ``(n, m)`` float64 matrices.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    n, m = A.shape[0], B.shape[1]
+    # Run the step on the columns of [I | 0] (x part) and [0 | I] (w part).
+    E = np.hstack([np.eye(n), np.zeros((n, m))])
+    Bw = np.hstack([np.zeros((n, n)), B])
+
+    def f(Y: np.ndarray) -> np.ndarray:
+        return A @ Y + Bw
+
+    k1 = f(E)
+    k2 = f(E + dt * k1 / 3.0)
+    k3 = f(E + dt * (k2 - k1 / 3.0))
+    k4 = f(E + dt * (k1 - k2 + k3))
+    G = E + (k1 + 3.0 * (k2 + k3) + k4) * dt * 0.125
+    return G[:, :n].copy(), G[:, n:].copy()
+
+
+def controller_step_matrix(cA1, cb1, dt: float) -> np.ndarray:
+    """One deployed RK4 step of the controller ODE as one matrix.
+
+    Parameters
+    ----------
+    cA1 : array_like
+        ``(Lc, Lc+2)`` controller matrix acting on ``[xi_c; phi; ref]``.
+    cb1 : array_like
+        ``(Lc,)`` bias.
+    dt : float
+        Sample period.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``G`` of shape ``(Lc, Lc+3)`` with
+        ``xi_c(t_{k+1}) = G @ [xi_c(t_k); phi_k; ref_k; 1]`` (phi, ref held).
+    """
+    cA1 = np.asarray(torch.as_tensor(cA1).detach().double())
+    cb1 = np.asarray(torch.as_tensor(cb1).detach().double()).reshape(-1, 1)
+    lc = cA1.shape[0]
+    M, N = fold_linear_rk4(cA1[:, :lc], np.hstack([cA1[:, lc:], cb1]), dt)
+    return np.hstack([M, N])
+
+
+@njit(cache=True, fastmath=True, nogil=True)
+def controller_deploy_step(G, a2, b2, c0, c1, x, phi, ref):
+    """Output ``u_k`` from ``xi_c(t_k)``, then advance ``x`` in place by one step.
+
+    Parameters
+    ----------
+    G : numpy.ndarray
+        ``(Lc, Lc+3)`` matrix from :func:`controller_step_matrix`.
+    a2 : numpy.ndarray
+        ``(Lc,)`` output weights; ``b2`` the output bias (float).
+    c0, c1 : float
+        ``u = c0 + c1 tanh(a2 . x + b2)``: ``c0 = (u_max+u_min)/2``,
+        ``c1 = (u_max-u_min)/2``.
+    x : numpy.ndarray
+        ``(Lc,)`` controller state, updated in place.
+    phi, ref : float
+        Measured angle and reference at ``t_k`` (held over the step).
+
+    Returns
+    -------
+    float
+        The command ``u_k``.
+    """
+    n = x.shape[0]
+    s = b2
+    for i in range(n):
+        s += a2[i] * x[i]
+    u = c0 + c1 * math.tanh(s)
+    xn = np.empty(n)
+    for i in range(n):
+        acc = G[i, n] * phi + G[i, n + 1] * ref + G[i, n + 2]
+        for j in range(n):
+            acc += G[i, j] * x[j]
+        xn[i] = acc
+    for i in range(n):
+        x[i] = xn[i]
+    return u
+
+
+# --------------------------------------------------------------------------
+# threads and work-buffer pool
+# --------------------------------------------------------------------------
+_THREADS = 1
+_EXECUTOR: ThreadPoolExecutor | None = None
+_POOL: dict = {}
+_POOL_LOCK = threading.Lock()
+_POOL_DEPTH = 4
+
+
+def set_num_threads(n: int) -> None:
+    """Split the lane chunks of each rollout over ``n`` threads (default 1).
+
+    Parameters
+    ----------
+    n : int
+        Number of threads. The kernels release the GIL. Keep 1 when two
+        training processes share two cores.
+    """
+    global _THREADS, _EXECUTOR
+    n = int(n)
+    if n < 1:
+        raise ValueError("n must be >= 1")
+    _THREADS = n
+    if _EXECUTOR is not None:
+        _EXECUTOR.shutdown(wait=True)
+        _EXECUTOR = None
+    if n > 1:
+        _EXECUTOR = ThreadPoolExecutor(max_workers=n, thread_name_prefix="anodec-kernels")
+
+
+def get_num_threads() -> int:
+    """Number of threads a rollout uses (see :func:`set_num_threads`)."""
+    return _THREADS
+
+
+def _run_chunks(fn, nchunks: int) -> None:
+    """Call ``fn(c_lo, c_hi)`` over a split of the chunks across the threads."""
+    n = max(1, min(_THREADS, nchunks))
+    if n == 1 or _EXECUTOR is None:
+        fn(0, nchunks)
+        return
+    edges = np.linspace(0, nchunks, n + 1).round().astype(int)
+    futs = [_EXECUTOR.submit(fn, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    for f in futs:
+        f.result()
+
+
+class _Lease:
+    """Pooled work buffers of one rollout, returned to the pool when collected.
+
+    The autograd context keeps the lease alive until its graph is freed, so a
+    second forward before the first backward never reuses live buffers.
+    """
+
+    __slots__ = ("key", "bufs")
+
+    def __init__(self, key: tuple, make):
+        self.key = key
+        with _POOL_LOCK:
+            free = _POOL.get(key)
+            self.bufs = free.pop() if free else None
+        if self.bufs is None:
+            self.bufs = make()
+
+    def __del__(self):
+        with _POOL_LOCK:
+            free = _POOL.setdefault(self.key, [])
+            if len(free) < _POOL_DEPTH:
+                free.append(self.bufs)
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().contiguous().numpy()
+
+
+def _to_lanes(x: np.ndarray, nch: int) -> np.ndarray:
+    """(B, N) -> (C, N, W) contiguous, zero-padded to C*W trajectories."""
+    B, N = x.shape
+    out = np.zeros((nch * _W, N), dtype=x.dtype)
+    out[:B] = x
+    return np.ascontiguousarray(out.reshape(nch, _W, N).transpose(0, 2, 1))
+
+
+def _from_lanes(a: np.ndarray, B: int) -> torch.Tensor:
+    """(C, N, W) -> (B, N) tensor."""
+    nch, N, _ = a.shape
+    return torch.from_numpy(a.transpose(0, 2, 1).reshape(nch * _W, N)[:B])
+
+
+def _lane_sum(a: np.ndarray) -> np.ndarray:
+    """Sum per-lane accumulators (C, ..., W) over chunks and lanes, in float64."""
+    return np.asarray(a.sum(axis=(0, a.ndim - 1), dtype=np.float64))
+
+
+def _check_dtype(*ts: torch.Tensor) -> torch.dtype:
+    dt = ts[0].dtype
+    if dt not in (torch.float32, torch.float64):
+        raise TypeError(f"fast kernels support float32 and float64, got {dt}")
+    for t in ts:
+        if t.dtype != dt:
+            raise TypeError(f"all tensors must share one dtype ({dt}), got {t.dtype}")
+        if t.device.type != "cpu":
+            raise ValueError("fast kernels run on CPU tensors only")
+    return dt
+
+
+# --------------------------------------------------------------------------
+# autograd functions
+# --------------------------------------------------------------------------
+class _ModelRollout(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, A1, b1, A2, b2, u, dt):
+        B, N = u.shape
+        L = A1.shape[0]
+        W, bb1, a2, bb2 = _np(A1), _np(b1), _np(A2).reshape(-1), _np(b2).reshape(-1)
+        npd = W.dtype
+        nch = -(-B // _W)
+        cs = _consts(dt, npd)
+        uL = _to_lanes(u.detach().numpy(), nch)
+        lease = _Lease(("m", L, N, nch, npd.str), lambda: (
+            np.empty((nch, N, L, _W), npd), np.empty((nch, max(N - 1, 0), 4, L, _W), npd)))
+        X, K = lease.bufs
+        phiL = np.empty((nch, N, _W), npd)
+        _run_chunks(lambda lo, hi: _model_fwd(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi), nch)
+        ctx.save_for_backward(A1, b1, A2, b2)
+        ctx.state = (lease, uL, cs, B, N, L, nch)
+        return _from_lanes(phiL, B)
+
+    @staticmethod
+    def backward(ctx, gphi):
+        A1, b1, A2, b2 = ctx.saved_tensors
+        lease, uL, cs, B, N, L, nch = ctx.state
+        X, K = lease.bufs
+        W, a2 = _np(A1), _np(A2).reshape(-1)
+        npd = W.dtype
+        dtp = A1.dtype
+        ni = ctx.needs_input_grad
+        want_u = bool(ni[4])
+        gL = _to_lanes(gphi.detach().to(dtp).numpy(), nch)
+        gW = np.empty((nch, L, L + 1, _W), npd)
+        gb1 = np.empty((nch, L, _W), npd)
+        ga2 = np.empty((nch, L, _W), npd)
+        gb2 = np.empty((nch, _W), npd)
+        gu = np.empty((nch, N, _W), npd) if want_u else np.empty((1, 1, _W), npd)
+        _run_chunks(lambda lo, hi: _model_bwd(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi), nch)
+
+        def out(i, g, shape):
+            return torch.from_numpy(_lane_sum(g)).to(dtp).reshape(shape) if ni[i] else None
+
+        return (out(0, gW, A1.shape), out(1, gb1, b1.shape), out(2, ga2, A2.shape), out(3, gb2, b2.shape),
+                _from_lanes(gu, B) if want_u else None, None)
+
+
+class _ClosedLoopRollout(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max):
+        B, N = ref.shape
+        L, Lc = mA1.shape[0], cA1.shape[0]
+        nx = L + Lc
+        mW, mbb1, ma2, mbb2 = _np(mA1), _np(mb1), _np(mA2).reshape(-1), _np(mb2).reshape(-1)
+        cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
+        npd = mW.dtype
+        nch = -(-B // _W)
+        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min))
+        rL = _to_lanes(ref.detach().numpy(), nch)
+        n1 = max(N - 1, 0)
+        lease = _Lease(("c", L, Lc, N, nch, npd.str), lambda: (
+            np.empty((nch, N, nx, _W), npd), np.empty((nch, n1, 4, nx, _W), npd),
+            np.empty((nch, n1, 4, _W), npd), np.empty((nch, n1, 4, _W), npd), np.empty((nch, N, _W), npd)))
+        X, K, TN, PH, TG = lease.bufs
+        phiL = np.empty((nch, N, _W), npd)
+        uL = np.empty((nch, N, _W), npd)
+        _run_chunks(lambda lo, hi: _cl_fwd(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, rL, cs,
+                                           X, K, TN, PH, phiL, uL, TG, lo, hi), nch)
+        ctx.save_for_backward(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2)
+        ctx.state = (lease, rL, cs, B, N, L, Lc, nch)
+        return _from_lanes(phiL, B), _from_lanes(uL, B)
+
+    @staticmethod
+    def backward(ctx, gphi, gu):
+        mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2 = ctx.saved_tensors
+        lease, rL, cs, B, N, L, Lc, nch = ctx.state
+        X, K, TN, PH, TG = lease.bufs
+        mW, ma2 = _np(mA1), _np(mA2).reshape(-1)
+        cW, ca2 = _np(cA1), _np(cA2).reshape(-1)
+        npd = mW.dtype
+        dtp = mA1.dtype
+        ni = ctx.needs_input_grad
+        want_m = any(ni[:4])
+        want_r = bool(ni[8])
+        gpL = np.zeros((nch, N, _W), npd) if gphi is None else _to_lanes(gphi.detach().to(dtp).numpy(), nch)
+        guL = np.zeros((nch, N, _W), npd) if gu is None else _to_lanes(gu.detach().to(dtp).numpy(), nch)
+        gcW = np.empty((nch, Lc, Lc + 2, _W), npd)
+        gcb1 = np.empty((nch, Lc, _W), npd)
+        gca2 = np.empty((nch, Lc, _W), npd)
+        gcb2 = np.empty((nch, _W), npd)
+        mc = nch if want_m else 1
+        gmW = np.empty((mc, L, L + 1, _W), npd)
+        gmb1 = np.empty((mc, L, _W), npd)
+        gma2 = np.empty((mc, L, _W), npd)
+        gmb2 = np.empty((mc, _W), npd)
+        gr = np.empty((nch if want_r else 1, N, _W), npd)
+        _run_chunks(lambda lo, hi: _cl_bwd(mW, ma2, cW, ca2, rL, cs, X, K, TN, PH, TG, gpL, guL, want_m, want_r,
+                                           gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gr, lo, hi), nch)
+        accs = (gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2)
+        shapes = (mA1.shape, mb1.shape, mA2.shape, mb2.shape, cA1.shape, cb1.shape, cA2.shape, cb2.shape)
+        grads = [torch.from_numpy(np.asarray(_lane_sum(a))).to(dtp).reshape(s) if ni[i] else None
+                 for i, (a, s) in enumerate(zip(accs, shapes))]
+        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None)
+
+
+# --------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------
+def model_rollout(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torch.Tensor,
+                  u: torch.Tensor, dt: float) -> torch.Tensor:
+    """Roll out the neural-ODE model on sampled inputs (fused RK4, fast backward).
+
+    ``dxi/dt = tanh(A1 [xi; u(t)] + b1)``, ``phi_hat = A2 xi + b2``,
+    ``xi(0) = 0``; u linearly interpolated, 3/8-rule RK4 with step ``dt``.
+
+    Parameters
+    ----------
+    A1 : torch.Tensor
+        ``(L, L+1)`` acting on ``[xi; u]``.
+    b1 : torch.Tensor
+        ``(L,)``.
+    A2 : torch.Tensor
+        ``(1, L)``.
+    b2 : torch.Tensor
+        ``(1,)``.
+    u : torch.Tensor
+        ``(B, N)`` input samples at ``t_k = k dt``.
+    dt : float
+        Sample period and RK4 step.
+
+    Returns
+    -------
+    torch.Tensor
+        ``(B, N)`` outputs at the grid points (``phi_hat[:, 0] == b2``).
+        Differentiable w.r.t. ``A1, b1, A2, b2`` and ``u``.
+    """
+    _check_dtype(A1, b1, A2, b2, u)
+    if u.dim() != 2:
+        raise ValueError(f"u must be (B, N), got shape {tuple(u.shape)}")
+    L = A1.shape[0]
+    if A1.shape != (L, L + 1) or b1.numel() != L or A2.numel() != L or b2.numel() != 1:
+        raise ValueError("model tensors must be A1 (L, L+1), b1 (L,), A2 (1, L), b2 (1,)")
+    return _ModelRollout.apply(A1, b1, A2, b2, u, float(dt))
+
+
+def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
+                        u_min: float, u_max: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Roll out the closed loop of model and neural-ODE controller (fused RK4).
+
+    Joint ODE in ``[xi_m; xi_c]`` from zero:
+    ``phi_hat = mA2 xi_m + mb2``,
+    ``u = (u_max-u_min)(0.5 tanh(cA2 xi_c + cb2) + 0.5) + u_min``,
+    ``dxi_m/dt = tanh(mA1 [xi_m; u] + mb1)``,
+    ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``, ref linearly interpolated.
+
+    Parameters
+    ----------
+    mA1, mb1, mA2, mb2 : torch.Tensor
+        Model tensors ``(L, L+1), (L,), (1, L), (1,)``.
+    cA1, cb1, cA2, cb2 : torch.Tensor
+        Controller tensors ``(Lc, Lc+2), (Lc,), (1, Lc), (1,)``.
+    ref : torch.Tensor
+        ``(B, N)`` reference samples.
+    dt : float
+        Sample period and RK4 step.
+    u_min, u_max : float
+        Command range.
+
+    Returns
+    -------
+    phi_hat, u : torch.Tensor
+        ``(B, N)`` at the grid points. Differentiable w.r.t. all eight
+        parameter tensors (each only if it requires grad) and ``ref``.
+    """
+    _check_dtype(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref)
+    if ref.dim() != 2:
+        raise ValueError(f"ref must be (B, N), got shape {tuple(ref.shape)}")
+    L, Lc = mA1.shape[0], cA1.shape[0]
+    if mA1.shape != (L, L + 1) or mb1.numel() != L or mA2.numel() != L or mb2.numel() != 1:
+        raise ValueError("model tensors must be A1 (L, L+1), b1 (L,), A2 (1, L), b2 (1,)")
+    if cA1.shape != (Lc, Lc + 2) or cb1.numel() != Lc or cA2.numel() != Lc or cb2.numel() != 1:
+        raise ValueError("controller tensors must be A1 (Lc, Lc+2), b1 (Lc,), A2 (1, Lc), b2 (1,)")
+    return _ClosedLoopRollout.apply(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, float(dt),
+                                    float(u_min), float(u_max))
+
+
+# --------------------------------------------------------------------------
+# reference: torchdiffeq fixed-grid rk4 (3/8 rule) with linear interpolation
+# --------------------------------------------------------------------------
+def _interp_ref(sig: torch.Tensor, dt: float):
+    """Linear interpolant of (B, N) samples at t_k = k dt (index from float64 time)."""
+    n = sig.shape[1]
+
+    def at(t: torch.Tensor) -> torch.Tensor:
+        s = float(t) / dt
+        k = min(max(int(math.floor(s)), 0), max(n - 2, 0))
+        if n == 1:
+            return sig[:, 0]
+        w = s - k
+        return sig[:, k] * (1.0 - w) + sig[:, k + 1] * w
+
+    return at
+
+
+def model_rollout_reference(A1, b1, A2, b2, u: torch.Tensor, dt: float) -> torch.Tensor:
+    """:func:`model_rollout` by :func:`torchdiffeq.odeint` (``method='rk4'``), for tests.
+
+    Same arguments and result; plain autograd through torchdiffeq.
+    """
+    from torchdiffeq import odeint
+
+    B, N = u.shape
+    u_of_t = _interp_ref(u, dt)
+
+    def f(t, xi):
+        return torch.tanh(torch.cat([xi, u_of_t(t)[:, None]], dim=1) @ A1.T + b1)
+
+    t = torch.arange(N, dtype=torch.float64) * dt
+    xs = odeint(f, torch.zeros(B, A1.shape[0], dtype=A1.dtype), t.to(A1.dtype), method="rk4")
+    return (xs @ A2.reshape(-1, 1))[..., 0].T + b2
+
+
+def closed_loop_rollout_reference(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
+                                  u_min: float, u_max: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`closed_loop_rollout` by :func:`torchdiffeq.odeint` (``method='rk4'``), for tests."""
+    from torchdiffeq import odeint
+
+    B, N = ref.shape
+    L = mA1.shape[0]
+    r_of_t = _interp_ref(ref, dt)
+
+    def outputs(x):
+        phi = x[:, :L] @ mA2.reshape(-1, 1) + mb2
+        u = (u_max - u_min) * (0.5 * torch.tanh(x[:, L:] @ cA2.reshape(-1, 1) + cb2) + 0.5) + u_min
+        return phi, u
+
+    def f(t, x):
+        phi, u = outputs(x)
+        dm = torch.tanh(torch.cat([x[:, :L], u], dim=1) @ mA1.T + mb1)
+        dc = torch.cat([x[:, L:], phi, r_of_t(t)[:, None]], dim=1) @ cA1.T + cb1
+        return torch.cat([dm, dc], dim=1)
+
+    t = torch.arange(N, dtype=torch.float64) * dt
+    x0 = torch.zeros(B, L + cA1.shape[0], dtype=mA1.dtype)
+    xs = odeint(f, x0, t.to(mA1.dtype), method="rk4")
+    phi, u = outputs(xs.reshape(-1, xs.shape[-1]))
+    return phi.reshape(N, B).T, u.reshape(N, B).T
+
+
+def warmup(dtypes=(np.float32, np.float64)) -> None:
+    """Compile (or load from numba's cache) every kernel for the given dtypes."""
+    for d in dtypes:
+        td = torch.float32 if np.dtype(d) == np.float32 else torch.float64
+        g = torch.Generator().manual_seed(0)
+        A1 = torch.randn(2, 3, dtype=td, generator=g, requires_grad=True)
+        b1, A2, b2 = (torch.zeros(s, dtype=td, requires_grad=True) for s in ((2,), (1, 2), (1,)))
+        cA1 = torch.randn(2, 4, dtype=td, generator=g, requires_grad=True)
+        u = torch.randn(2, 4, dtype=td, generator=g, requires_grad=True)
+        model_rollout(A1, b1, A2, b2, u, 0.01).sum().backward()
+        p, uu = closed_loop_rollout(A1, b1, A2, b2, cA1, b1, A2, b2, u, 0.01, -1.0, 1.0)
+        (p.sum() + uu.sum()).backward()
+    x = np.zeros(2)
+    controller_deploy_step(np.zeros((2, 5)), np.zeros(2), 0.0, 0.0, 1.0, x, 0.0, 0.0)

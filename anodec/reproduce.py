@@ -1,0 +1,484 @@
+"""The reproduction pipeline behind the notebooks: data, cached training, evaluation, Table I.
+
+Every notebook in ``notebooks/`` is a thin layer over these functions, so a
+second notebook (or a script) gets the same numbers. Trained weights are cached
+under ``cache/`` with a JSON sidecar, keyed by a hash of the training
+configuration and the data; a matching cache entry is loaded with
+``torch.load(weights_only=True)`` instead of retraining.
+
+Quick mode (environment variable ``ANODEC_QUICK=1``, used by CI and nbval)
+cuts the step counts and writes figures and recordings under ``build/quick/``
+so that the committed ``figures/`` are never overwritten by a quick run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from . import __version__, checkpoint
+from .controllers import PID, NeuralODEController
+from .data import Recording, save_recording
+from .datasets import REFERENCE_FAMILIES, TRIAL_DURATION, TWIN_SEED, load_probing, load_references
+from .design import ProbingData, Trial, evaluate
+from .metrics import mean_std
+from .models import NeuralODEModel
+from .paths import BUILD_DIR, CACHE_DIR, DATA_DIR, FIGURES_DIR
+from .training import FitResult, fit_controller, fit_model
+from .twin import Disturbance, PneumaticArmTwin
+
+__all__ = [
+    "SETUPS",
+    "SETUP_NAMES",
+    "QUICK_MODEL_STEPS",
+    "QUICK_CONTROLLER_STEPS",
+    "PAPER_TABLE1",
+    "TrainConfig",
+    "quick_mode",
+    "quick_steps",
+    "figures_dir",
+    "results_dir",
+    "twin",
+    "probing_data",
+    "learn_model",
+    "learn_controller",
+    "trial_recording",
+    "evaluate_references",
+    "disturbance_trials",
+    "table1",
+    "table1_markdown",
+    "headline",
+]
+
+SETUPS = (1, 2)
+SETUP_NAMES = {1: "Setup 1 (horizontal)", 2: "Setup 2 (vertical, 0.6 kg at 0.25 m)"}
+FAMILY_NAMES = {"step": "Steps", "double_step": "Double Steps", "spline": "Cubic Splines"}
+QUICK_MODEL_STEPS = 300
+QUICK_CONTROLLER_STEPS = 60
+#: Table I of the paper (RMSE in degrees, mean and std), for side-by-side comparison.
+PAPER_TABLE1 = pd.DataFrame(
+    [
+        (1, "step", 2, 12.89, 6.14, 10.03, 4.93),
+        (1, "double_step", 2, 12.86, 2.66, 11.08, 1.37),
+        (1, "spline", 12, 10.01, 1.44, 4.48, 1.11),
+        (2, "step", 2, 4.00, 0.45, 5.54, 0.53),
+        (2, "double_step", 2, 9.50, 4.03, 6.81, 0.75),
+        (2, "spline", 4, 4.56, 0.81, 5.01, 0.79),
+    ],
+    columns=["setup", "references", "n", "pid_mean", "pid_std", "anodec_mean", "anodec_std"],
+)
+# Noise-stream index of the first evaluation trial (probing trials use 0-5).
+_EVAL_TRIAL_BASE = 1000
+
+
+def quick_mode() -> bool:
+    """True when ``ANODEC_QUICK`` is set to a non-empty value other than ``0``."""
+    return os.environ.get("ANODEC_QUICK", "") not in ("", "0")
+
+
+def quick_steps(model_steps: int, controller_steps: int) -> tuple[int, int]:
+    """The step counts to use: cut to the quick values in quick mode, unchanged otherwise."""
+    if quick_mode():
+        return min(model_steps, QUICK_MODEL_STEPS), min(controller_steps, QUICK_CONTROLLER_STEPS)
+    return model_steps, controller_steps
+
+
+def figures_dir() -> Path:
+    """``figures/``, or ``build/quick/figures`` in quick mode."""
+    path = BUILD_DIR / "quick" / "figures" if quick_mode() else FIGURES_DIR
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def results_dir(setup: int) -> Path:
+    """Where evaluation recordings go: ``build/results/setup<N>`` (``build/quick/...`` in quick mode)."""
+    base = BUILD_DIR / "quick" if quick_mode() else BUILD_DIR
+    path = base / "results" / f"setup{setup}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _check_setup(setup: int) -> int:
+    if setup not in SETUPS:
+        raise ValueError(f"setup must be 1 (horizontal) or 2 (vertical with load), got {setup!r}")
+    return int(setup)
+
+
+def twin(setup: int, *, first_trial: int = 0, disturbances=None) -> PneumaticArmTwin:
+    """The digital twin of ``setup`` that produced the committed data (seed ``TWIN_SEED``)."""
+    return PneumaticArmTwin(_check_setup(setup), seed=TWIN_SEED, first_trial=first_trial, disturbances=disturbances)
+
+
+def probing_data(setup: int, data_dir: str | Path | None = None) -> ProbingData:
+    """The six committed probing trials of ``setup`` as a :class:`~anodec.ProbingData`."""
+    recs = load_probing(_check_setup(setup), Path(data_dir) if data_dir else DATA_DIR)
+    rig = twin(setup)
+    return ProbingData(
+        u=np.stack([r.u for r in recs]),
+        phi=np.stack([r.phi for r in recs]),
+        dt=rig.dt,
+        u_min=rig.u_min,
+        u_max=rig.u_max,
+        phi_min=rig.phi_min,
+        phi_max=rig.phi_max,
+    )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a training run (the cache key, with the data hash)."""
+
+    setup: int
+    seed: int = 0
+    model_steps: int = 50_000
+    controller_steps: int = 12_000
+    lr: float = 1e-3
+    backend: str = "fast"
+    dtype: str = "float64"
+
+
+def _cache_paths(kind: str, key: dict) -> tuple[Path, str]:
+    digest = checkpoint.config_hash(key)[:16]
+    return CACHE_DIR / f"setup{key['setup']}" / f"{kind}-{digest}", digest
+
+
+def _save_history(path: Path, result: FitResult) -> None:
+    h = result.history
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        path.with_suffix(".history.npz"),
+        train_loss=np.asarray(h["train_loss"]),
+        val_step=np.asarray(h["val_step"]),
+        val_loss=np.asarray(h["val_loss"]),
+    )
+
+
+def _load_history(path: Path, meta: dict) -> FitResult:
+    with np.load(path.with_suffix(".history.npz"), allow_pickle=False) as z:
+        train = z["train_loss"].tolist()
+        history = {"step": list(range(len(train))), "train_loss": train, "val_step": z["val_step"].tolist(), "val_loss": z["val_loss"].tolist()}
+    fit = meta["extra"]["fit"]
+    return FitResult(history=history, best_step=fit["best_step"], best_val_loss=fit["best_val_loss"], stopped=fit["stopped"], elapsed_s=fit["elapsed_s"], steps_done=fit["steps_done"])
+
+
+def _fit_meta(result: FitResult) -> dict:
+    return {"best_step": result.best_step, "best_val_loss": result.best_val_loss, "stopped": result.stopped, "elapsed_s": result.elapsed_s, "steps_done": result.steps_done}
+
+
+def _cached(path: Path) -> dict | None:
+    if path.with_suffix(".pt").exists() and path.with_suffix(".json").exists() and path.with_suffix(".history.npz").exists():
+        return checkpoint.read_sidecar(path)
+    return None
+
+
+def learn_model(config: TrainConfig, data: ProbingData | None = None, *, force: bool = False, progress: bool = True) -> tuple[NeuralODEModel, FitResult, bool]:
+    """Fit the neural-ODE model of ``config.setup``, or load it from the cache.
+
+    Parameters
+    ----------
+    config : TrainConfig
+        Setup, seed, step counts, backend.
+    data : ProbingData, optional
+        Defaults to the committed probing data of the setup.
+    force : bool
+        Retrain even if the cache matches.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    model : NeuralODEModel
+    result : FitResult
+    cached : bool
+        Whether the model came from the cache.
+    """
+    data = data if data is not None else probing_data(config.setup)
+    key = {"kind": "model", **asdict(config), "data": data.fingerprint(), "anodec": __version__}
+    key.pop("controller_steps")
+    path, _ = _cache_paths("model", key)
+    meta = None if force else _cached(path)
+    if meta is not None and meta.get("extra", {}).get("key") == key:
+        return checkpoint.load(path), _load_history(path, meta), True
+    (u_tr, y_tr), (u_va, y_va) = data.train, data.val
+    model, result = fit_model(
+        u_tr, y_tr, u_va, y_va, dt=data.dt, steps=config.model_steps, lr=config.lr, seed=config.seed,
+        backend=config.backend, dtype=getattr(torch, config.dtype), progress=progress,
+    )
+    if result.stopped == "completed":
+        _save_history(path, result)
+        checkpoint.save(model, path, seed=config.seed, data_hash=data.fingerprint(), extra={"key": key, "fit": _fit_meta(result)})
+    return model, result, False
+
+
+def learn_controller(
+    config: TrainConfig, model: NeuralODEModel, data: ProbingData | None = None, *, force: bool = False, progress: bool = True
+) -> tuple[NeuralODEController, FitResult, bool]:
+    """Train the controller of ``config.setup`` on the frozen ``model``, or load it from the cache.
+
+    Parameters
+    ----------
+    config : TrainConfig
+    model : NeuralODEModel
+        The learned model (its parameters are part of the cache key).
+    data : ProbingData, optional
+        Gives the ranges and horizon; defaults to the committed data.
+    force : bool
+        Retrain even if the cache matches.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    controller : NeuralODEController
+    result : FitResult
+    cached : bool
+    """
+    data = data if data is not None else probing_data(config.setup)
+    model_hash = checkpoint.config_hash({k: v.tolist() for k, v in model.state_dict().items()})
+    key = {"kind": "controller", **asdict(config), "data": data.fingerprint(), "model": model_hash, "anodec": __version__}
+    path, _ = _cache_paths("controller", key)
+    meta = None if force else _cached(path)
+    if meta is not None and meta.get("extra", {}).get("key") == key:
+        return checkpoint.load(path), _load_history(path, meta), True
+    controller, result = fit_controller(
+        model, phi_min=data.phi_min, phi_max=data.phi_max, u_min=data.u_min, u_max=data.u_max,
+        duration=data.duration, dt=data.dt, steps=config.controller_steps, lr=config.lr, seed=config.seed,
+        backend=config.backend, progress=progress,
+    )
+    if result.stopped == "completed":
+        _save_history(path, result)
+        checkpoint.save(controller, path, seed=config.seed, data_hash=data.fingerprint(), extra={"key": key, "fit": _fit_meta(result)})
+    return controller, result, False
+
+
+def trial_recording(trial: Trial, rig: PneumaticArmTwin, **meta) -> Recording:
+    """A :class:`~anodec.data.Recording` of a twin trial (columns t, u, phi, reference)."""
+    columns = {"t": trial.t, "u": trial.u, "phi": trial.phi}
+    if trial.reference is not None:
+        columns["reference"] = trial.reference
+    return Recording.new(
+        columns, setup=rig.setup, source="twin", seed=rig.seed, param_hash=rig.param_hash,
+        u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max,
+        start_time="2025-01-01T00:00:00Z", **meta,
+    )
+
+
+def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None = None) -> tuple[pd.DataFrame, dict]:
+    """Run every committed evaluation reference of ``setup`` with each controller on the twin.
+
+    Each trial starts from the twin's saturated state; a reference and all
+    controllers on it share one sensor-noise stream (a paired comparison).
+
+    Parameters
+    ----------
+    setup : int
+    controllers : dict
+        Name (``"pid"``, ``"anodec"``, ...) to controller.
+    save_to : pathlib.Path, optional
+        Folder for one recording per trial (``<family>_<NN>_<name>``).
+
+    Returns
+    -------
+    rmse : pandas.DataFrame
+        Tidy: ``setup, references, index, controller, rmse_deg``.
+    trials : dict
+        ``(family, index, name) -> Trial``.
+    """
+    refs = load_references(_check_setup(setup), DATA_DIR)
+    rows, trials = [], {}
+    trial_number = _EVAL_TRIAL_BASE
+    for family in (f.name for f in REFERENCE_FAMILIES[setup]):
+        for index, reference in enumerate(refs[family]):
+            for name, controller in controllers.items():
+                rig = twin(setup, first_trial=trial_number)
+                trial = evaluate(rig, controller, reference)
+                trials[(family, index, name)] = trial
+                rows.append({"setup": setup, "references": family, "index": index, "controller": name, "rmse_deg": trial.rmse_deg})
+                if save_to is not None:
+                    save_recording(Path(save_to) / f"{family}_{index:02d}_{name}", trial_recording(trial, rig, controller=name, reference_family=family, reference_index=index))
+            trial_number += 1
+    return pd.DataFrame(rows), trials
+
+
+def disturbance_trials(setup: int, controller, reference_level: float = 0.0, *, duration: float = 10.0) -> dict[str, tuple[Trial, list[Disturbance]]]:
+    """The two disturbed trials of the paper's Fig. 6 on the twin.
+
+    ``"pokes"``: two short pushes; ``"grabs"``: four grab-and-hold disturbances.
+    The reference is constant at ``reference_level``.
+
+    Returns
+    -------
+    dict
+        Name to ``(trial, disturbances)``.
+    """
+    n = int(round(duration / 0.01))
+    spacing = duration / 5
+    scenarios = {
+        "pokes": [Disturbance.poke(duration * 0.3, torque=1.5), Disturbance.poke(duration * 0.65, torque=-1.5)],
+        "grabs": [Disturbance.grab(spacing * (i + 0.8)) for i in range(4)],
+    }
+    out = {}
+    for number, (name, dist) in enumerate(scenarios.items()):
+        rig = twin(setup, first_trial=_EVAL_TRIAL_BASE + 500 + number, disturbances=dist)
+        out[name] = (evaluate(rig, controller, np.full(n, reference_level)), dist)
+    return out
+
+
+def table1(per_reference: pd.DataFrame) -> pd.DataFrame:
+    """Aggregate per-reference RMSE into Table I (mean and std, ``ddof=0``).
+
+    Parameters
+    ----------
+    per_reference : pandas.DataFrame
+        Columns ``setup, references, index, pid_rmse, anodec_rmse``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``setup, references, n, pid_mean, pid_std, anodec_mean, anodec_std``.
+    """
+    rows = []
+    for (setup, family), group in per_reference.groupby(["setup", "references"], sort=False):
+        pid_mean, pid_std = mean_std(group["pid_rmse"])
+        an_mean, an_std = mean_std(group["anodec_rmse"])
+        rows.append({"setup": setup, "references": family, "n": len(group), "pid_mean": pid_mean, "pid_std": pid_std, "anodec_mean": an_mean, "anodec_std": an_std})
+    return pd.DataFrame(rows)
+
+
+def table1_markdown(ours: pd.DataFrame, paper: pd.DataFrame = PAPER_TABLE1) -> str:
+    """Markdown of our Table I beside the paper's (RMSE in degrees, mean ± std)."""
+    lines = [
+        "| setup | references | N | PID (twin) | ANODEC (twin) | PID (paper) | ANODEC (paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, row in ours.iterrows():
+        match = paper[(paper.setup == row.setup) & (paper.references == row.references)]
+        paper_cells = ["–", "–"]
+        if len(match):
+            p = match.iloc[0]
+            paper_cells = [f"{p.pid_mean:.2f} ± {p.pid_std:.2f}", f"{p.anodec_mean:.2f} ± {p.anodec_std:.2f}"]
+        lines.append(
+            f"| {row.setup} | {FAMILY_NAMES.get(row.references, row.references)} | {row.n} | "
+            f"{row.pid_mean:.2f} ± {row.pid_std:.2f} | {row.anodec_mean:.2f} ± {row.anodec_std:.2f} | "
+            + " | ".join(paper_cells) + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def headline(per_reference: pd.DataFrame) -> dict:
+    """The paper's headline figures: mean RMSE reduction and how often ANODEC beats PI.
+
+    The reduction is the mean over references of ``1 - anodec/pid`` (the
+    paper's "on average 45.9 % lower RMSE across all reference signals"),
+    per setup and over all references.
+    """
+    out = {}
+    for label, group in [("all", per_reference), *[(f"setup{s}", g) for s, g in per_reference.groupby("setup")]]:
+        reduction = 1.0 - group["anodec_rmse"] / group["pid_rmse"]
+        out[label] = {
+            "n": int(len(group)),
+            "anodec_wins": int((group["anodec_rmse"] < group["pid_rmse"]).sum()),
+            "mean_reduction_pct": float(100 * reduction.mean()),
+            "mean_rmse_pid": float(group["pid_rmse"].mean()),
+            "mean_rmse_anodec": float(group["anodec_rmse"].mean()),
+        }
+    return out
+
+
+def write_json(path: Path, obj) -> None:
+    """Write JSON with sorted keys and a trailing newline."""
+    Path(path).write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def baseline_pid() -> PID:
+    """The paper's PI baseline: kp=2, ki=30, kd=0, output clipped to [-6, 6] bar."""
+    return PID(kp=2.0, ki=30.0, kd=0.0)
+
+
+__all__ += ["write_json", "baseline_pid", "FAMILY_NAMES", "TRIAL_DURATION"]
+
+
+def record_probing(setup: int) -> ProbingData:
+    """Record the six probing trials of ``setup`` again on the twin (what ``data/`` holds)."""
+    from .datasets import probing_recordings
+
+    recs = probing_recordings(_check_setup(setup))
+    rig = twin(setup)
+    return ProbingData(
+        u=np.stack([r.u for r in recs]), phi=np.stack([r.phi for r in recs]), dt=rig.dt,
+        u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max,
+    )
+
+
+def predict(model: NeuralODEModel, data: ProbingData, backend: str = "fast") -> np.ndarray:
+    """Open-loop model prediction for every trial of ``data``, ``(n_trials, N)``."""
+    from .integration import simulate_model
+
+    with torch.no_grad():
+        u = torch.as_tensor(data.u).to(model.A1.dtype)
+        return simulate_model(model, u, dt=data.dt, backend=backend).double().numpy()
+
+
+def wide_rmse(rmse: pd.DataFrame) -> pd.DataFrame:
+    """Per-reference RMSE in wide form: ``setup, references, index, pid_rmse, anodec_rmse``."""
+    wide = rmse.pivot_table(index=["setup", "references", "index"], columns="controller", values="rmse_deg", sort=False).reset_index()
+    wide.columns.name = None
+    return wide.rename(columns={"pid": "pid_rmse", "anodec": "anodec_rmse"})[["setup", "references", "index", "pid_rmse", "anodec_rmse"]]
+
+
+def run_evaluation(config: TrainConfig, *, force: bool = False, progress: bool = True) -> tuple[pd.DataFrame, dict]:
+    """Learn (or load) model and controller for ``config`` and evaluate them and the PI on every reference.
+
+    Writes one recording per trial to :func:`results_dir` and returns the
+    wide per-reference table and the trials.
+    """
+    data = probing_data(config.setup)
+    model, _, _ = learn_model(config, data, force=force, progress=progress)
+    controller, _, _ = learn_controller(config, model, data, force=force, progress=progress)
+    rmse, trials = evaluate_references(config.setup, {"pid": baseline_pid(), "anodec": controller}, save_to=results_dir(config.setup))
+    return wide_rmse(rmse), trials
+
+
+__all__ += ["record_probing", "predict", "wide_rmse", "run_evaluation"]
+
+
+def recovery_errors(runs: dict, settle: float = 1.0, window: float = 0.5) -> pd.DataFrame:
+    """How far each disturbance pushed the arm, and how well the loop recovered.
+
+    Parameters
+    ----------
+    runs : dict
+        Output of :func:`disturbance_trials`.
+    settle : float
+        Seconds after the end of a disturbance before the recovery window.
+    window : float
+        Length of the recovery window (s).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``trial, disturbance, t_start, peak_deviation_deg`` (largest error while
+        disturbed) and ``error_after_deg`` (mean absolute error in the window).
+    """
+    rows = []
+    for name, (trial, dist) in runs.items():
+        error = np.degrees(np.abs(trial.phi - trial.reference))
+        for i, d in enumerate(dist):
+            during = (trial.t >= d.t_start) & (trial.t <= d.t_start + d.duration)
+            t0 = d.t_start + d.duration + settle
+            after = (trial.t >= t0) & (trial.t < t0 + window)
+            rows.append({
+                "trial": name, "disturbance": i, "t_start": d.t_start,
+                "peak_deviation_deg": float(error[during].max()) if during.any() else float("nan"),
+                "error_after_deg": float(error[after].mean()) if after.any() else float("nan"),
+            })
+    return pd.DataFrame(rows)
+
+
+__all__ += ["recovery_errors"]

@@ -1,0 +1,483 @@
+"""Emulator of the embedded side: a plant behind the wire protocol, in real time.
+
+Run it in its own process::
+
+    python -m anodec.rig.emulator --port 9870 --setup 1            # digital twin
+    python -m anodec.rig.emulator --port 0 --plant toy --loss 5     # toy plant, 5 % loss
+
+Timing model
+------------
+Like the real embedded computer, the emulator runs the plant **on its own
+clock at 100 Hz** (absolute deadlines ``t0 + k*dt``), independent of the host:
+at each tick it applies the latest accepted command (zero-order hold over the
+tick), advances the plant by one period and streams one ``MEASUREMENT`` to the
+host. The host is the source address of the latest ARM, COMMAND, HEARTBEAT,
+DISARM, SAFE_STOP or VENT datagram (``STATUS_REQUEST`` only gets a reply, so a
+monitor can query without stealing the stream). Before the first such datagram
+nothing is streamed.
+
+While DISARMED, SAFE_STOP, VENTED or FAULT the plant keeps running with u = 0
+(vent is emulated as u = 0, since the plant model exposes only u). While ARMED,
+no COMMAND for ``watchdog_ms`` (from ARM) latches SAFE_STOP with the
+WATCHDOG flag.
+
+Fault injection
+---------------
+``--loss`` (percent of outgoing MEASUREMENT datagrams dropped; ACK and STATUS
+replies are not dropped, so arming stays deterministic in tests),
+``--duplicate``, ``--reorder`` (percent of outgoing datagrams),
+``--delay`` and ``--jitter`` (ms, added to every outgoing datagram; jitter is
+uniform in ``[0, jitter]``), ``--freeze-after S`` (angle value frozen from S s
+after the first ARM, datagrams keep coming with new seq), ``--stale-after S``
+(from S s after the first ARM the same measurement datagram, same seq, is
+resent: a hung loop behind a live network stack), ``--nan-after S`` (angle
+NaN), ``--garbage`` (percent of ticks that also send a malformed datagram:
+random bytes, a flipped CRC bit, a wrong version or a truncated message),
+``--die-after S`` (process exits with status 3 S s after the first ARM,
+sending nothing more).
+
+Every received message and state change can be logged as JSON lines
+(``--log PATH``); on SIGTERM / SIGINT the emulator stops, and it always exits
+by itself after ``--max-runtime`` s or ``--idle-exit`` s without any datagram.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import math
+import random
+import select
+import signal
+import socket
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+from . import protocol as P
+
+__all__ = ["ToyPlant", "Emulator", "make_plant", "main"]
+
+
+class ToyPlant:
+    """Small first-order plant with dead time and a quantised, noisy sensor (a :class:`~anodec.rig.Rig`).
+
+    ``tau dphi/dt = K u - phi + g`` with K = 0.16 rad/bar (phi(6 bar) = 0.96 rad),
+    tau = 0.15 s, 10 ms input delay, end stops at +-1 rad, sensor noise 0.05 deg
+    and 12-bit quantisation. Setup 2 adds a constant offset g = -0.1 rad (load).
+
+    Parameters
+    ----------
+    setup : {1, 2}
+        Plant variant.
+    seed : int
+        Sensor noise seed.
+    """
+
+    dt = 0.01
+    u_min = -6.0
+    u_max = 6.0
+    phi_min = -1.0
+    phi_max = 1.0
+
+    def __init__(self, setup: int = 1, seed: int = 0) -> None:
+        if setup not in (1, 2):
+            raise ValueError(f"setup must be 1 or 2, got {setup!r}")
+        self.setup = setup
+        self.gain, self.tau, self.offset = 0.16, 0.15, (0.0 if setup == 1 else -0.1)
+        self._rng = np.random.default_rng(seed)
+        self._a = math.exp(-self.dt / self.tau)
+        self._quant = 2 * math.pi / 4096
+        self.last_pressures = (3.0, 3.0)
+        self._phi = 0.0
+        self._u_prev = 0.0
+
+    def _measure(self) -> float:
+        y = self._phi + math.radians(0.05) * float(self._rng.standard_normal())
+        return round(y / self._quant) * self._quant
+
+    def reset(self, precondition: bool = False) -> float:
+        """Start at rest at phi = 0 (``precondition=True``: hold u_max for 3 s first)."""
+        self._phi, self._u_prev = 0.0, 0.0
+        if precondition:
+            for _ in range(300):
+                self.step(self.u_max)
+        return self._measure()
+
+    def step(self, u: float) -> float:
+        """Apply ``u`` (clipped) for one period; return the measured angle."""
+        u = min(max(float(u), self.u_min), self.u_max)
+        target = self.gain * self._u_prev + self.offset
+        self._u_prev = u  # one-period (10 ms) dead time
+        self._phi = min(max(target + (self._phi - target) * self._a, -1.0), 1.0)
+        self.last_pressures = (3.0 + 0.5 * u, 3.0 - 0.5 * u)
+        return self._measure()
+
+
+def make_plant(kind: str, setup: int, seed: int):
+    """Build the emulated plant.
+
+    Parameters
+    ----------
+    kind : {"twin", "toy"}
+        ``twin``: :class:`anodec.twin.PneumaticArmTwin`; ``toy``: :class:`ToyPlant`.
+    setup : {1, 2}
+    seed : int
+
+    Returns
+    -------
+    Rig
+        Reset to rest (no preconditioning: the host does that through the protocol).
+    """
+    if kind == "twin":
+        from ..twin import PneumaticArmTwin
+
+        plant = PneumaticArmTwin(setup=setup, seed=seed)
+    elif kind == "toy":
+        plant = ToyPlant(setup=setup, seed=seed)
+    else:
+        raise ValueError(f"plant must be 'twin' or 'toy', got {kind!r}")
+    plant.reset(precondition=False)
+    plant.step(0.0)  # warm up (numba loads its compiled loop on the first call) before serving
+    plant.reset(precondition=False)
+    return plant
+
+
+class Emulator:
+    """The embedded side: state machine, watchdog, 100 Hz plant loop, fault injection.
+
+    Parameters
+    ----------
+    sock : socket.socket
+        Bound UDP socket.
+    plant : Rig
+        Plant stepped once per tick.
+    rate : float
+        Tick rate in Hz (100).
+    loss, duplicate, reorder : float
+        Percent of outgoing measurements dropped; of outgoing datagrams sent twice, held
+        back behind the next one.
+    garbage : float
+        Percent of ticks that also send one malformed datagram.
+    delay, jitter : float
+        Seconds added to every outgoing datagram (jitter uniform in ``[0, jitter]``).
+    freeze_after, stale_after, nan_after, die_after : float or None
+        Faults, in seconds after the first ARM (see the module docstring).
+    log : file or None
+        JSON-lines event log.
+    seed : int
+        Seed of the fault-injection random stream.
+    """
+
+    def __init__(self, sock: socket.socket, plant, *, rate: float = 100.0, loss: float = 0.0,
+                 duplicate: float = 0.0, reorder: float = 0.0, delay: float = 0.0, jitter: float = 0.0,
+                 freeze_after: float | None = None, stale_after: float | None = None,
+                 nan_after: float | None = None, die_after: float | None = None, garbage: float = 0.0,
+                 log=None, seed: int = 0) -> None:
+        self.sock, self.plant = sock, plant
+        self.period_ns = int(round(1e9 / rate))
+        self.loss, self.duplicate, self.reorder = loss / 100, duplicate / 100, reorder / 100
+        self.delay_ns, self.jitter_ns = int(delay * 1e9), int(jitter * 1e9)
+        self.freeze_after, self.stale_after, self.nan_after, self.die_after = freeze_after, stale_after, nan_after, die_after
+        self.garbage = garbage / 100
+        self.log = log
+        self.rng = random.Random(seed)
+        self.seq = 0
+        self.host: tuple | None = None
+        self.state = P.State.DISARMED
+        self.flags = P.StatusFlag.SIMULATED
+        self.error = P.ErrorCode.OK
+        self.stop_reason = P.StopReason.USER
+        self.u_min, self.u_max, self.p_mean, self.watchdog_ns = -6.0, 6.0, 3.0, 100_000_000
+        self.u_cmd = 0.0
+        self.last_cmd_seq = 0
+        self.last_cmd_ns = 0
+        self.first_arm_ns: int | None = None
+        self.counters = dict(rx_total=0, rx_bad=0, commands=0, safe_stops=0, vents=0)
+        self.queue: list = []
+        self._held: bytes | None = None
+        self._qn = 0
+        self.phi = float("nan")
+        self._frozen_phi: float | None = None
+        self._stale_dgram: bytes | None = None
+        self.running = True
+
+    # -- helpers ---------------------------------------------------------------
+    def _log(self, event: str, **kw) -> None:
+        if self.log is not None:
+            kw.update(event=event, t_ns=time.monotonic_ns())
+            self.log.write(json.dumps(kw, default=int) + "\n")
+            self.log.flush()
+
+    def _next_seq(self) -> int:
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        return self.seq
+
+    def _send(self, msg: P.Message, addr: tuple | None = None, *, faults: bool = True) -> None:
+        addr = addr or self.host
+        if addr is None:
+            return
+        self._enqueue(P.encode(msg), addr, faults)
+
+    def _enqueue(self, data: bytes, addr: tuple, faults: bool = True, loss: bool = False) -> None:
+        now = time.monotonic_ns()
+        if faults and loss and self.loss and self.rng.random() < self.loss:
+            return
+        copies = 2 if faults and self.duplicate and self.rng.random() < self.duplicate else 1
+        if faults and self.reorder and self._held is None and self.rng.random() < self.reorder:
+            self._held = (data, addr)
+            return
+        t = now
+        for _ in range(copies):
+            t = now + (self.delay_ns + (self.rng.randrange(self.jitter_ns + 1) if self.jitter_ns else 0) if faults else 0)
+            self._qn += 1
+            heapq.heappush(self.queue, (t, self._qn, data, addr))
+        if self._held is not None and faults:  # the held-back datagram goes out just after this one
+            held, self._held = self._held, None
+            self._qn += 1
+            heapq.heappush(self.queue, (t + 1, self._qn, held[0], held[1]))
+
+    def _flush(self) -> None:
+        now = time.monotonic_ns()
+        while self.queue and self.queue[0][0] <= now:
+            _, _, data, addr = heapq.heappop(self.queue)
+            try:
+                self.sock.sendto(data, addr)
+            except OSError:
+                pass
+
+    def _since_arm(self, now: int) -> float:
+        return -1.0 if self.first_arm_ns is None else (now - self.first_arm_ns) / 1e9
+
+    def _stop(self, state: P.State, reason: int, flag: P.StatusFlag = P.StatusFlag.NONE) -> None:
+        if state == P.State.VENTED:
+            self.counters["vents"] += 1
+            self.flags = (self.flags & ~P.StatusFlag.ARMED) | P.StatusFlag.VENTED | flag
+        else:
+            self.counters["safe_stops"] += 1
+            self.flags = (self.flags & ~P.StatusFlag.ARMED) | P.StatusFlag.SAFE_STOPPED | flag
+        self.state, self.stop_reason, self.u_cmd = state, reason, 0.0
+        self._log("stop", state=state.name, reason=P.StopReason(reason).name if reason in P.StopReason._value2member_map_ else reason)
+
+    # -- receive -----------------------------------------------------------------
+    def handle(self, data: bytes, addr: tuple) -> None:
+        """Process one received datagram."""
+        self.counters["rx_total"] += 1
+        try:
+            msg = P.decode(data)
+        except P.ProtocolError as exc:
+            self.counters["rx_bad"] += 1
+            self.error = exc.code
+            self._log("bad", code=exc.code.name, detail=str(exc))
+            mtype = data[5] if len(data) > 5 else 0
+            self._send(P.ErrorReport(self._next_seq(), time.monotonic_ns(), code=exc.code, offending_type=mtype), addr)
+            return
+        now = time.monotonic_ns()
+        if isinstance(msg, P.StatusRequest):
+            self._send(self._status(), addr, faults=False)
+            return
+        if isinstance(msg, (P.Command, P.ArmCommand, P.Heartbeat, P.DisarmCommand, P.SafeStopCommand, P.VentCommand)):
+            self.host = addr
+        if isinstance(msg, P.Command):
+            self.counters["commands"] += 1
+            self._log("command", seq=msg.seq, mode=msg.mode, u=msg.u, p_d1=msg.p_d1, p_d2=msg.p_d2)
+            if self.state != P.State.ARMED:
+                self.error = P.ErrorCode.NOT_ARMED
+                return
+            if msg.mode == P.CommandMode.DIFFERENCE:
+                u = msg.u
+            elif msg.mode == P.CommandMode.PRESSURES:
+                u = msg.p_d1 - msg.p_d2
+            else:
+                self.error = P.ErrorCode.BAD_MODE
+                self._send(P.ErrorReport(self._next_seq(), now, code=P.ErrorCode.BAD_MODE,
+                                         offending_type=P.MsgType.COMMAND, offending_seq=msg.seq), addr)
+                return
+            clipped = min(max(u, self.u_min), self.u_max)
+            self.flags = (self.flags | P.StatusFlag.CLIPPED) if clipped != u else (self.flags & ~P.StatusFlag.CLIPPED)
+            self.u_cmd, self.last_cmd_seq, self.last_cmd_ns = clipped, msg.seq, now
+            return
+        result = P.ErrorCode.OK
+        if isinstance(msg, P.ArmCommand):
+            self._log("arm", seq=msg.seq, u_min=msg.u_min, u_max=msg.u_max, p_mean=msg.p_mean,
+                      watchdog_ms=msg.watchdog_ms)
+            if not msg.u_min < msg.u_max or msg.watchdog_ms == 0:
+                result = P.ErrorCode.OUT_OF_RANGE
+            elif self.flags & P.StatusFlag.SENSOR_FAULT:
+                result = P.ErrorCode.SENSOR_FAULT
+            else:
+                self.u_min, self.u_max, self.p_mean = msg.u_min, msg.u_max, msg.p_mean
+                self.watchdog_ns = msg.watchdog_ms * 1_000_000
+                self.state, self.u_cmd, self.last_cmd_ns = P.State.ARMED, 0.0, now
+                self.flags = (self.flags | P.StatusFlag.ARMED) & ~(
+                    P.StatusFlag.SAFE_STOPPED | P.StatusFlag.VENTED | P.StatusFlag.WATCHDOG | P.StatusFlag.CLIPPED)
+                self.error = P.ErrorCode.OK
+                if self.first_arm_ns is None:
+                    self.first_arm_ns = now
+        elif isinstance(msg, P.DisarmCommand):
+            self._log("disarm", seq=msg.seq)
+            self.state, self.u_cmd = P.State.DISARMED, 0.0
+            self.flags &= ~P.StatusFlag.ARMED
+        elif isinstance(msg, P.SafeStopCommand):
+            self._log("safe_stop", seq=msg.seq, reason=msg.reason)
+            self._stop(P.State.SAFE_STOP, msg.reason)
+        elif isinstance(msg, P.VentCommand):
+            self._log("vent", seq=msg.seq, reason=msg.reason)
+            self._stop(P.State.VENTED, msg.reason)
+        elif isinstance(msg, P.Heartbeat):
+            return
+        else:  # a message only the embedded side sends
+            result = P.ErrorCode.UNKNOWN_TYPE
+        self._send(P.Ack(self._next_seq(), now, acked_type=msg.TYPE, result=result, acked_seq=msg.seq), addr)
+
+    def _status(self) -> P.Status:
+        c = self.counters
+        return P.Status(self._next_seq(), time.monotonic_ns(), state=self.state, last_error=self.error,
+                        last_stop_reason=self.stop_reason, status=int(self.flags), rx_total=c["rx_total"],
+                        rx_bad=c["rx_bad"], commands=c["commands"], safe_stops=c["safe_stops"], vents=c["vents"],
+                        last_cmd_seq=self.last_cmd_seq, last_u=self.u_cmd)
+
+    # -- tick ----------------------------------------------------------------------
+    def tick(self, now: int) -> None:
+        """Advance the plant by one period and stream a measurement."""
+        since = self._since_arm(now)
+        if self.die_after is not None and since >= self.die_after:
+            self._log("die", after_s=since)
+            self.running = False
+            return
+        if self.state == P.State.ARMED and now - self.last_cmd_ns > self.watchdog_ns:
+            self._stop(P.State.SAFE_STOP, P.StopReason.WATCHDOG, P.StatusFlag.WATCHDOG)
+        u = self.u_cmd if self.state == P.State.ARMED else 0.0
+        phi = float(self.plant.step(u))
+        p1, p2 = getattr(self.plant, "last_pressures", (self.p_mean + u / 2, self.p_mean - u / 2))
+        if self.freeze_after is not None and since >= self.freeze_after:
+            if self._frozen_phi is None:
+                self._frozen_phi = phi
+                self._log("freeze", phi=phi)
+            phi = self._frozen_phi
+        if self.nan_after is not None and since >= self.nan_after:
+            phi = float("nan")
+        self.phi = phi
+        if self.host is None:
+            return
+        if self.stale_after is not None and since >= self.stale_after and self._stale_dgram is not None:
+            self._enqueue(self._stale_dgram, self.host, loss=True)
+            return
+        msg = P.Measurement(self._next_seq(), now, phi=phi, p1=p1, p2=p2, status=int(self.flags), state=self.state,
+                            error=self.error, cmd_seq=self.last_cmd_seq, u_applied=u)
+        data = P.encode(msg)
+        self._stale_dgram = data
+        self._enqueue(data, self.host, loss=True)
+        if self.garbage and self.rng.random() < self.garbage:
+            kind = self.rng.randrange(4)
+            if kind == 0:
+                bad = bytes(self.rng.randrange(256) for _ in range(self.rng.randrange(1, 80)))
+            elif kind == 1:
+                bad = data[:-1] + bytes([data[-1] ^ 0x01])
+            elif kind == 2:
+                bad = data[:4] + bytes([P.VERSION + 1]) + data[5:]
+            else:
+                bad = data[: self.rng.randrange(len(data))]
+            self._enqueue(bad, self.host, faults=False)
+
+    def serve(self, max_runtime: float, idle_exit: float) -> int:
+        """Run until stopped, died, ``max_runtime`` s passed, or ``idle_exit`` s without a datagram.
+
+        Returns
+        -------
+        int
+            Exit status: 0 normally, 3 after ``--die-after``.
+        """
+        start = time.monotonic_ns()
+        last_rx = start
+        next_tick = start + self.period_ns
+        while self.running:
+            now = time.monotonic_ns()
+            if now - start > max_runtime * 1e9 or now - last_rx > idle_exit * 1e9:
+                self._log("exit", reason="max_runtime" if now - start > max_runtime * 1e9 else "idle")
+                return 0
+            wake = next_tick if not self.queue else min(next_tick, self.queue[0][0])
+            timeout = max(0.0, (wake - now) / 1e9)
+            readable, _, _ = select.select([self.sock], [], [], timeout)
+            if readable:
+                for _ in range(64):
+                    try:
+                        data, addr = self.sock.recvfrom(P.MAX_DATAGRAM)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:  # e.g. ICMP port unreachable reported on Linux
+                        continue
+                    last_rx = time.monotonic_ns()
+                    self.handle(data, addr)
+            now = time.monotonic_ns()
+            if now >= next_tick:
+                self.tick(now)
+                next_tick += self.period_ns
+                if now - next_tick > 10 * self.period_ns:  # fell far behind (suspended): resynchronise
+                    next_tick = now + self.period_ns
+            self._flush()
+        return 3
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point (``python -m anodec.rig.emulator --help``)."""
+    ap = argparse.ArgumentParser(prog="python -m anodec.rig.emulator", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    ap.add_argument("--port", type=int, required=True, help="UDP port to bind (0: any free port, printed)")
+    ap.add_argument("--setup", type=int, default=1, choices=(1, 2))
+    ap.add_argument("--plant", default="twin", choices=("twin", "toy"), help="plant model (default twin)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rate", type=float, default=100.0, help="plant and streaming rate in Hz (100)")
+    ap.add_argument("--loss", type=float, default=0.0, help="percent of outgoing measurements dropped")
+    ap.add_argument("--duplicate", type=float, default=0.0, help="percent of outgoing datagrams sent twice")
+    ap.add_argument("--reorder", type=float, default=0.0, help="percent of outgoing datagrams held behind the next")
+    ap.add_argument("--delay", type=float, default=0.0, help="ms added to every outgoing datagram")
+    ap.add_argument("--jitter", type=float, default=0.0, help="extra ms, uniform in [0, jitter]")
+    ap.add_argument("--freeze-after", type=float, default=None, help="s after first ARM: angle value frozen")
+    ap.add_argument("--stale-after", type=float, default=None, help="s after first ARM: same datagram resent")
+    ap.add_argument("--nan-after", type=float, default=None, help="s after first ARM: angle is NaN")
+    ap.add_argument("--garbage", type=float, default=0.0, help="percent of ticks that also send a malformed datagram")
+    ap.add_argument("--die-after", type=float, default=None, help="s after first ARM: exit (status 3)")
+    ap.add_argument("--log", default=None, help="JSON-lines event log path")
+    ap.add_argument("--max-runtime", type=float, default=3600.0, help="exit after this many s (3600)")
+    ap.add_argument("--idle-exit", type=float, default=600.0, help="exit after this many s without a datagram (600)")
+    args = ap.parse_args(argv)
+    for name in ("loss", "duplicate", "reorder", "garbage"):
+        if not 0 <= getattr(args, name) <= 100:
+            ap.error(f"--{name} must be a percentage in [0, 100], got {getattr(args, name)}")
+    if args.delay < 0 or args.jitter < 0:
+        ap.error("--delay and --jitter must be >= 0 ms")
+    plant = make_plant(args.plant, args.setup, args.seed)
+    stop = {"flag": False}
+
+    def _on_signal(signum, frame):  # noqa: ARG001
+        stop["flag"] = True
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    log = open(args.log, "a", encoding="utf-8") if args.log else None
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((args.host, args.port))
+        sock.setblocking(False)
+        emu = Emulator(sock, plant, rate=args.rate, loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
+                       delay=args.delay / 1000, jitter=args.jitter / 1000, freeze_after=args.freeze_after,
+                       stale_after=args.stale_after, nan_after=args.nan_after, die_after=args.die_after,
+                       garbage=args.garbage, log=log,
+                       seed=args.seed)
+        print(f"READY port={sock.getsockname()[1]} plant={args.plant} setup={args.setup}", flush=True)
+        try:
+            return emu.serve(args.max_runtime, args.idle_exit)
+        except KeyboardInterrupt:
+            return 0
+    finally:
+        sock.close()
+        if log is not None:
+            log.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

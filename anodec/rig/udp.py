@@ -1,0 +1,760 @@
+"""UDP driver for the real pneumatic-arm rig (or its emulator): :class:`UdpRig`.
+
+The lab PC closes the angle loop at 100 Hz; the embedded computer runs the two
+pressure controllers and streams measurements (``docs/protocol.md``). This
+module is the host side: it implements the :class:`~anodec.rig.Rig` protocol
+on absolute monotonic deadlines, with the safety layer of ``docs/rig.md``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import os
+import select
+import socket
+import sys
+import time
+import weakref
+from pathlib import Path
+from typing import Mapping
+
+from . import protocol as P
+from .realtime import JitterStats, TrialRecorder, jitter_stats, wait_until
+
+__all__ = ["SETUPS", "SafeStop", "RigNotArmed", "UdpRig", "query_status"]
+
+SETUPS: dict[int, dict[str, float]] = {
+    1: dict(dt=0.01, u_min=-6.0, u_max=6.0, phi_min=-1.0, phi_max=1.0),
+    2: dict(dt=0.01, u_min=-6.0, u_max=6.0, phi_min=-1.0, phi_max=1.0),
+}
+"""Rig parameters of the paper's two setups (100 Hz, u in [-6, 6] bar, phi in [-1, 1] rad)."""
+
+
+class SafeStop(RuntimeError):
+    """The driver stopped the plant (u = 0 or vent) and ended the trial.
+
+    Parameters
+    ----------
+    reason : StopReason
+        Why (stale measurement, NaN, angle limit, missed deadlines, ...).
+    detail : str
+        Human-readable detail naming the value and the limit.
+
+    Attributes
+    ----------
+    reason : StopReason
+    detail : str
+    recording : Path or None
+        The (partial, ``interrupted``) recording of the trial, if recorded.
+    """
+
+    def __init__(self, reason: P.StopReason, detail: str) -> None:
+        self.reason = P.StopReason(reason)
+        self.detail = detail
+        self.recording: Path | None = None
+        super().__init__(f"safe stop ({self.reason.name.lower()}): {detail}")
+
+
+class RigNotArmed(RuntimeError):
+    """``reset()`` or ``step()`` was called while the driver is not armed."""
+
+
+_OPEN_RIGS: "weakref.WeakSet[UdpRig]" = weakref.WeakSet()
+
+
+def _close_all_at_exit() -> None:
+    exc = getattr(sys, "last_value", None)
+    if isinstance(exc, KeyboardInterrupt):
+        reason = P.StopReason.KEYBOARD_INTERRUPT
+    elif exc is not None:
+        reason = P.StopReason.EXCEPTION
+    else:
+        reason = P.StopReason.EXIT
+    for rig in list(_OPEN_RIGS):
+        try:
+            rig._shutdown(reason, "process exit" if exc is None else f"process exit after {exc!r}",
+                          interrupted=exc is not None)
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
+
+
+atexit.register(_close_all_at_exit)
+
+
+class UdpRig:
+    """The real rig behind the UDP protocol, as a :class:`~anodec.rig.Rig`.
+
+    Parameters
+    ----------
+    host, port : str, int
+        Address of the embedded side (or the emulator).
+    setup : {1, 2}, optional
+        Take ``dt``, ``u_min``, ``u_max``, ``phi_min``, ``phi_max`` from :data:`SETUPS`
+        (default: Setup 1's values); explicit arguments override.
+    dt, u_min, u_max, phi_min, phi_max : float, optional
+        Rig attributes (s, bar, rad).
+    stale_timeout : float
+        A sample is stale if no new measurement arrived within this many seconds (0.030).
+    max_missed_deadlines : int
+        Safe stop when more samples than this in one trial are later than their
+        deadline by more than ``miss_tolerance`` (10).
+    miss_tolerance : float, optional
+        Lateness counted as a missed deadline (default ``dt / 2``).
+    rate_limit : float, optional
+        Maximum command slew in bar/s (None: no limit).
+    angle_limits : (float, float), optional
+        Allowed measured angle range (rad); outside it -> safe stop. Default
+        ``(phi_min - 0.15, phi_max + 0.15)`` (end-stop compliance plus sensor offset).
+    frozen_timeout : float or None
+        Safe stop if the angle value has not changed at all (bit for bit) for this
+        many seconds during a trial (0.5; a live sensor has noise). None disables.
+    saturation_time : float
+        Seconds of ``u = saturation_u`` in :meth:`reset` (3.0, as the paper).
+    saturation_u : float, optional
+        Saturation command (default ``u_max``).
+    stop_action : {"zero", "vent"}
+        Safe stop sends SAFE_STOP (u = 0, bellows at p_m) or VENT (both to 0 bar).
+    command_mode : {"difference", "pressures"}
+        Send ``u`` (embedded side splits it) or the desired pressures
+        ``p_m +- u/2`` computed here.
+    p_mean : float
+        Mean pressure p_m in bar (3.0), sent with ARM.
+    watchdog : float
+        Embedded-side command watchdog in s, sent with ARM (0.1): armed and no
+        command for this long -> the embedded side latches u = 0 by itself.
+    recorder : str, Path, TrialRecorder or None
+        Where trials are recorded (a directory becomes a :class:`TrialRecorder`).
+    spin : float
+        Busy-wait this long before each deadline (s, 0.001).
+    connect_timeout : float
+        Seconds to wait for the first measurement on construction (2.0).
+    ack_timeout : float
+        Seconds to wait for each ACK before resending (0.1; 5 tries).
+
+    Attributes
+    ----------
+    counters : dict
+        Datagrams received and dropped: ``measurements``, ``bad`` (malformed),
+        ``duplicates``, ``reordered``, ``unreachable``, ``errors``, ``acks``,
+        ``commands``, ``safe_stops``.
+    last_sample : dict or None
+        The newest sample: ``t``, ``phi``, ``t_host`` (timestamp relative to t_0),
+        ``overrun``, ``meas_age``, ``p1``, ``p2``, ``status``, ``state``, ...
+    last_stop : SafeStop or None
+        The last safe stop (cleared by :meth:`arm`).
+    last_trial_stats : JitterStats or None
+        Timing of the last finished trial.
+
+    Notes
+    -----
+    Lifecycle: construct (subscribes to the stream, waits for a measurement),
+    :meth:`arm`, then per trial :meth:`reset` and :meth:`step`; :meth:`close` or
+    the context manager ends it with a safe stop. A trial runs from ``reset()`` to
+    the next ``reset()``, :meth:`end_trial`, :meth:`close` or a safe stop.
+    Any :class:`SafeStop` disarms the driver: call :meth:`arm` again to go on.
+    On Ctrl-C inside ``reset()``/``step()`` the plant is stopped, the trial saved
+    as interrupted, and the ``KeyboardInterrupt`` propagates unchanged.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 9870,
+        *,
+        setup: int | None = None,
+        dt: float | None = None,
+        u_min: float | None = None,
+        u_max: float | None = None,
+        phi_min: float | None = None,
+        phi_max: float | None = None,
+        stale_timeout: float = 0.030,
+        max_missed_deadlines: int = 10,
+        miss_tolerance: float | None = None,
+        rate_limit: float | None = None,
+        angle_limits: tuple[float, float] | None = None,
+        frozen_timeout: float | None = 0.5,
+        saturation_time: float = 3.0,
+        saturation_u: float | None = None,
+        stop_action: str = "zero",
+        command_mode: str = "difference",
+        p_mean: float = 3.0,
+        watchdog: float = 0.1,
+        recorder: str | os.PathLike | TrialRecorder | None = None,
+        spin: float = 0.001,
+        connect_timeout: float = 2.0,
+        ack_timeout: float = 0.1,
+        meta: Mapping | None = None,
+    ) -> None:
+        if setup is not None and setup not in SETUPS:
+            raise ValueError(f"setup must be one of {sorted(SETUPS)}, got {setup!r}")
+        base = SETUPS[setup or 1]
+        given = dict(dt=dt, u_min=u_min, u_max=u_max, phi_min=phi_min, phi_max=phi_max)
+        for name, value in given.items():
+            value = base[name] if value is None else float(value)
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+            setattr(self, name, value)
+        self.dt: float
+        self.u_min: float
+        self.u_max: float
+        self.phi_min: float
+        self.phi_max: float
+        if not self.dt > 0:
+            raise ValueError(f"dt must be > 0 s, got {self.dt!r}")
+        if not self.u_min < self.u_max:
+            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}")
+        if not self.phi_min < self.phi_max:
+            raise ValueError(f"phi_min must be < phi_max, got phi_min={self.phi_min!r}, phi_max={self.phi_max!r}")
+        if not stale_timeout > 0:
+            raise ValueError(f"stale_timeout must be > 0 s, got {stale_timeout!r}")
+        if int(max_missed_deadlines) != max_missed_deadlines or max_missed_deadlines < 0:
+            raise ValueError(f"max_missed_deadlines must be an integer >= 0, got {max_missed_deadlines!r}")
+        if rate_limit is not None and not rate_limit > 0:
+            raise ValueError(f"rate_limit must be > 0 bar/s or None, got {rate_limit!r}")
+        if stop_action not in ("zero", "vent"):
+            raise ValueError(f"stop_action must be 'zero' or 'vent', got {stop_action!r}")
+        if command_mode not in ("difference", "pressures"):
+            raise ValueError(f"command_mode must be 'difference' or 'pressures', got {command_mode!r}")
+        if saturation_time < 0:
+            raise ValueError(f"saturation_time must be >= 0 s, got {saturation_time!r}")
+        if not watchdog > 0:
+            raise ValueError(f"watchdog must be > 0 s, got {watchdog!r}")
+        if frozen_timeout is not None and not frozen_timeout > 0:
+            raise ValueError(f"frozen_timeout must be > 0 s or None, got {frozen_timeout!r}")
+        if angle_limits is None:
+            angle_limits = (self.phi_min - 0.15, self.phi_max + 0.15)
+        lo, hi = (float(a) for a in angle_limits)
+        if not lo < hi:
+            raise ValueError(f"angle_limits must be (low, high) with low < high, got {angle_limits!r}")
+        self.host, self.port = host, int(port)
+        self.setup = setup
+        self.stale_timeout = float(stale_timeout)
+        self.max_missed_deadlines = int(max_missed_deadlines)
+        self.miss_tolerance = float(self.dt / 2 if miss_tolerance is None else miss_tolerance)
+        self.rate_limit = None if rate_limit is None else float(rate_limit)
+        self.angle_limits = (lo, hi)
+        self.frozen_timeout = frozen_timeout
+        self.saturation_time = float(saturation_time)
+        self.saturation_u = float(self.u_max if saturation_u is None else saturation_u)
+        if not self.u_min <= self.saturation_u <= self.u_max:
+            raise ValueError(f"saturation_u={self.saturation_u} must lie in [u_min, u_max]=[{self.u_min}, {self.u_max}]")
+        self.stop_action = stop_action
+        self.command_mode = command_mode
+        self.p_mean = float(p_mean)
+        self.watchdog = float(watchdog)
+        self.spin_ns = int(spin * 1e9)
+        self.ack_timeout = float(ack_timeout)
+        self.period_ns = int(round(self.dt * 1e9))
+        if isinstance(recorder, (str, os.PathLike)):
+            recorder = TrialRecorder(recorder)
+        self.recorder: TrialRecorder | None = recorder
+        self.meta = dict(meta or {})
+
+        self.counters = dict(measurements=0, bad=0, duplicates=0, reordered=0, unreachable=0, errors=0,
+                             acks=0, commands=0, safe_stops=0)
+        self.last_error: P.ErrorReport | None = None
+        self.last_stop: SafeStop | None = None
+        self.last_trial_stats: JitterStats | None = None
+        self.last_status: P.Status | None = None
+        self._seq = 0
+        self._armed = False
+        self._ever_armed = False
+        self._stop_acked = False
+        self._closed = False
+        self._stopping = False
+        self._meas: P.Measurement | None = None
+        self._meas_rx_ns = 0
+        self._phi_changed_ns = 0
+        self._armed_after_seq: int | None = None
+        self._acks: dict[int, P.Ack] = {}
+        self._trial = False
+        self._k = 0
+        self._t0 = 0
+        self._u_last = 0.0
+        self._pending: dict | None = None
+        self.last_sample: dict | None = None
+        self._t_hist: list[int] = []
+        self._d_hist: list[int] = []
+        self._missed = 0
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setblocking(False)
+            self.sock.connect((host, self.port))
+            self._send(P.Heartbeat(0, 0, state=P.State.DISARMED))
+            deadline = time.monotonic_ns() + int(connect_timeout * 1e9)
+            while self._meas is None and time.monotonic_ns() < deadline:
+                self._poll(min(0.05, max(0.0, (deadline - time.monotonic_ns()) / 1e9)))
+                if self._meas is None:
+                    self._send(P.Heartbeat(0, 0, state=P.State.DISARMED))
+            if self._meas is None:
+                raise ConnectionError(f"no measurement from {host}:{self.port} within connect_timeout="
+                                      f"{connect_timeout} s; is the embedded side (or emulator) running?")
+        except BaseException:
+            self.sock.close()
+            self._closed = True
+            raise
+        _OPEN_RIGS.add(self)
+
+    # -- context manager / lifecycle -----------------------------------------------------------
+    def __enter__(self) -> "UdpRig":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        elif issubclass(exc_type, KeyboardInterrupt):
+            self._shutdown(P.StopReason.KEYBOARD_INTERRUPT, "Ctrl-C (KeyboardInterrupt) in user code", interrupted=True)
+        elif isinstance(exc, SafeStop):
+            self._shutdown(exc.reason, exc.detail, interrupted=True)
+        else:
+            self._shutdown(P.StopReason.EXCEPTION, f"exception in user code: {exc!r}", interrupted=True)
+
+    def __del__(self) -> None:
+        # garbage-collected without close(): one best-effort SAFE_STOP (no waiting), then close the socket
+        if not getattr(self, "_closed", True):
+            try:
+                if self._ever_armed and not self._stop_acked:
+                    self.sock.send(P.encode(P.SafeStopCommand(self._next_seq(), time.monotonic_ns(),
+                                                              reason=int(P.StopReason.EXIT))))
+            except Exception:  # noqa: BLE001
+                pass
+            try:
+                self.sock.close()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def close(self) -> None:
+        """Finish the open trial, send a safe stop if ever armed, and close the socket (idempotent)."""
+        self._shutdown(P.StopReason.USER, "close()", interrupted=False)
+
+    def _shutdown(self, reason: P.StopReason, detail: str, *, interrupted: bool) -> None:
+        if self._closed:
+            return
+        try:
+            if self._trial:
+                self._finish_trial(interrupted, f"{P.StopReason(reason).name.lower()}: {detail}" if interrupted else None)
+            if self._ever_armed and not self._stop_acked:
+                self._send_stop(reason)
+            self._armed = False
+        finally:
+            self._closed = True
+            self.sock.close()
+            _OPEN_RIGS.discard(self)
+
+    # -- low level -------------------------------------------------------------------------------
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) & 0xFFFFFFFF
+        return self._seq
+
+    def _send(self, msg: P.Message) -> P.Message:
+        msg = type(msg)(self._next_seq(), time.monotonic_ns(), *msg.payload())
+        try:
+            self.sock.send(P.encode(msg))
+        except (BlockingIOError, ConnectionRefusedError, InterruptedError):
+            self.counters["unreachable"] += 1
+        return msg
+
+    def _poll(self, timeout: float) -> None:
+        """Wait up to ``timeout`` s for datagrams, then handle every queued one."""
+        if timeout > 0:
+            select.select([self.sock], [], [], timeout)
+        for _ in range(10_000):
+            try:
+                data = self.sock.recv(P.MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:  # ICMP port unreachable: the peer is gone
+                self.counters["unreachable"] += 1
+                continue
+            try:
+                msg = P.decode(data)
+            except P.ProtocolError:
+                self.counters["bad"] += 1
+                continue
+            self._handle(msg)
+
+    def _handle(self, msg: P.Message) -> None:
+        if isinstance(msg, P.Measurement):
+            last = self._meas
+            if last is not None and msg.seq == last.seq:
+                self.counters["duplicates"] += 1
+            elif last is not None and not P.seq_newer(msg.seq, last.seq):
+                self.counters["reordered"] += 1
+            else:
+                now = time.monotonic_ns()
+                if last is None or not (msg.phi == last.phi or (msg.phi != msg.phi and last.phi != last.phi)):
+                    self._phi_changed_ns = now
+                self._meas, self._meas_rx_ns = msg, now
+                self.counters["measurements"] += 1
+        elif isinstance(msg, P.Ack):
+            self.counters["acks"] += 1
+            self._acks[msg.acked_seq] = msg
+            if len(self._acks) > 64:
+                self._acks.pop(next(iter(self._acks)))
+        elif isinstance(msg, P.ErrorReport):
+            self.counters["errors"] += 1
+            self.last_error = msg
+        elif isinstance(msg, P.Status):
+            self.last_status = msg
+
+    def _request(self, msg: P.Message, tries: int = 5) -> P.Ack | None:
+        """Send ``msg`` until ACKed (``tries`` times, ``ack_timeout`` each)."""
+        for _ in range(tries):
+            sent = self._send(msg)
+            deadline = time.monotonic_ns() + int(self.ack_timeout * 1e9)
+            while time.monotonic_ns() < deadline:
+                self._poll(max(0.0, (deadline - time.monotonic_ns()) / 1e9))
+                ack = self._acks.pop(sent.seq, None)
+                if ack is not None:
+                    return ack
+        return None
+
+    def _send_stop(self, reason: P.StopReason) -> bool:
+        """Send SAFE_STOP or VENT; a few quick tries, never blocking for long."""
+        cls = P.VentCommand if self.stop_action == "vent" else P.SafeStopCommand
+        self.counters["safe_stops"] += 1
+        self._u_last = 0.0
+        saved, self.ack_timeout = self.ack_timeout, min(self.ack_timeout, 0.05)
+        try:
+            self._stop_acked = self._request(cls(0, 0, reason=int(reason)), tries=3) is not None
+            return self._stop_acked
+        finally:
+            self.ack_timeout = saved
+
+    def _stop(self, reason: P.StopReason, detail: str) -> SafeStop:
+        """Stop the plant, end the trial as interrupted, disarm; returns the exception to raise."""
+        err = SafeStop(reason, detail)
+        if self._stopping:
+            return err
+        self._stopping = True
+        try:
+            self._armed = False
+            try:
+                self._send_stop(reason)
+            finally:
+                if self._trial:
+                    err.recording = self._finish_trial(True, f"{err.reason.name.lower()}: {detail}")
+                elif self.recorder is not None and self.recorder.active:  # stopped during saturation
+                    self.recorder.finish(True, f"{err.reason.name.lower()}: {detail}")
+        finally:
+            self._stopping = False
+        self.last_stop = err
+        return err
+
+    # -- public control ---------------------------------------------------------------------------
+    @property
+    def armed(self) -> bool:
+        """Whether the driver is armed (reset/step allowed)."""
+        return self._armed
+
+    def arm(self) -> None:
+        """Arm the embedded side (limits, p_m and watchdog sent with ARM); required before reset/step.
+
+        Raises
+        ------
+        ConnectionError
+            No ACK after 5 tries.
+        RuntimeError
+            The embedded side refused (ACK result names the error code).
+        """
+        self._check_open()
+        self._arm_remote()
+        self._armed = True
+        self.last_stop = None
+
+    def _arm_remote(self) -> None:
+        msg = P.ArmCommand(0, 0, u_min=self.u_min, u_max=self.u_max, p_mean=self.p_mean,
+                           watchdog_ms=max(1, int(round(self.watchdog * 1000))))
+        ack = self._request(msg)
+        if ack is None:
+            raise ConnectionError(f"no ACK to ARM from {self.host}:{self.port} after 5 tries of {self.ack_timeout} s")
+        if ack.result != P.ErrorCode.OK:
+            raise RuntimeError(f"embedded side refused ARM: {P.ErrorCode(ack.result).name} (code {ack.result})")
+        self._ever_armed = True
+        self._stop_acked = False
+        self._armed_after_seq = ack.seq
+        self._u_last = 0.0
+
+    def disarm(self) -> None:
+        """End the open trial (complete), send DISARM (u = 0); :meth:`arm` is needed again."""
+        self._check_open()
+        if self._trial:
+            self._finish_trial(False, None)
+        self._armed = False
+        self._request(P.DisarmCommand(0, 0))
+
+    def end_trial(self) -> Path | None:
+        """Mark the running trial complete and save it; returns its recording path (or None)."""
+        return self._finish_trial(False, None) if self._trial else None
+
+    def query_status(self, timeout: float = 0.2) -> P.Status | None:
+        """Ask the embedded side for its :class:`~anodec.rig.protocol.Status` (None on timeout)."""
+        self._check_open()
+        self.last_status = None
+        self._send(P.StatusRequest(0, 0))
+        deadline = time.monotonic_ns() + int(timeout * 1e9)
+        while self.last_status is None and time.monotonic_ns() < deadline:
+            self._poll(max(0.0, (deadline - time.monotonic_ns()) / 1e9))
+        return self.last_status
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("UdpRig is closed")
+
+    def _require_armed(self, what: str) -> None:
+        self._check_open()
+        if not self._armed:
+            why = f" (last safe stop: {self.last_stop})" if self.last_stop is not None else ""
+            raise RigNotArmed(f"UdpRig.{what}() before arm(){why}; call rig.arm() once the rig is safe to move")
+
+    # -- checks -------------------------------------------------------------------------------------
+    def _check_sample(self, now: int, in_trial: bool) -> P.Measurement:
+        m = self._meas
+        age = (now - self._meas_rx_ns) / 1e9
+        if m is None or age > self.stale_timeout:
+            raise self._stop(P.StopReason.STALE, f"no new measurement for {age * 1e3:.1f} ms "
+                                                 f"(stale_timeout={self.stale_timeout * 1e3:.1f} ms)")
+        if self._armed_after_seq is not None and P.seq_newer(m.seq, self._armed_after_seq):
+            if m.status & P.StatusFlag.SENSOR_FAULT or m.state == P.State.FAULT:
+                raise self._stop(P.StopReason.SENSOR_FAULT, f"embedded side reports a fault (status 0x{m.status:04X}, "
+                                                            f"error {m.error})")
+            if m.state != P.State.ARMED:
+                why = "its command watchdog tripped" if m.status & P.StatusFlag.WATCHDOG else "it is not armed"
+                raise self._stop(P.StopReason.WATCHDOG if m.status & P.StatusFlag.WATCHDOG else P.StopReason.REMOTE,
+                                 f"embedded side in state {P.State(m.state).name if m.state in P.State._value2member_map_ else m.state}: {why}")
+        if not math.isfinite(m.phi):
+            raise self._stop(P.StopReason.NONFINITE, f"measured angle phi={m.phi!r}; expected a finite number")
+        lo, hi = self.angle_limits
+        if not lo <= m.phi <= hi:
+            raise self._stop(P.StopReason.ANGLE_LIMIT, f"measured angle phi={m.phi:.4f} rad outside "
+                                                       f"angle_limits=[{lo}, {hi}] rad")
+        if in_trial and self.frozen_timeout is not None:
+            frozen = (now - max(self._phi_changed_ns, self._t0)) / 1e9
+            if frozen > self.frozen_timeout:
+                raise self._stop(P.StopReason.FROZEN, f"angle unchanged (phi={m.phi!r}) for {frozen:.3f} s "
+                                                      f"(frozen_timeout={self.frozen_timeout} s)")
+        return m
+
+    def _command(self, u: float) -> P.Command:
+        if self.command_mode == "pressures":
+            msg = P.Command(0, 0, mode=P.CommandMode.PRESSURES, u=u, p_d1=self.p_mean + u / 2, p_d2=self.p_mean - u / 2)
+        else:
+            msg = P.Command(0, 0, mode=P.CommandMode.DIFFERENCE, u=u)
+        self.counters["commands"] += 1
+        return self._send(msg)
+
+    # -- Rig protocol --------------------------------------------------------------------------------
+    def reset(self) -> float:
+        """Drive the arm to saturation (``saturation_u`` for ``saturation_time`` s); return phi_0.
+
+        Ends the previous trial (complete), re-arms the embedded side (idempotent;
+        it may have latched u = 0 by its watchdog while the host was idle), holds
+        the saturation command on the 100 Hz grid, then starts a new trial at
+        ``t_0`` = the last saturation deadline.
+
+        Returns
+        -------
+        float
+            The first angle phi_0 (rad).
+
+        Raises
+        ------
+        RigNotArmed
+            Before :meth:`arm`.
+        SafeStop
+            On a stale, non-finite or out-of-range measurement during saturation.
+        """
+        self._require_armed("reset")
+        try:
+            if self._trial:
+                self._finish_trial(False, None)
+            self._arm_remote()
+            if self.recorder is not None:  # open the files now, not inside the first period
+                self.recorder.begin({**self._config_meta(), "started_unix": time.time()})
+            n = int(round(self.saturation_time / self.dt))
+            start = time.monotonic_ns()
+            deadline = start
+            self._poll(0.0)
+            for j in range(1, n + 1):
+                self._command(self.saturation_u)
+                deadline = start + j * self.period_ns
+                now = wait_until(deadline, self._poll, self.spin_ns)
+                if j * self.period_ns > self.stale_timeout * 1e9:  # allow the first fresh sample to arrive
+                    self._check_sample(now, in_trial=False)
+            if n == 0:
+                deadline = time.monotonic_ns()
+                self._poll(0.0)
+            self._u_last = self.saturation_u if n else self._u_last
+            self._t0 = deadline
+            now = time.monotonic_ns()
+            m = self._check_sample(now, in_trial=False)
+            self._begin_trial()
+            self._take_sample(m, now, deadline)
+            return float(m.phi)
+        except SafeStop:
+            raise
+        except KeyboardInterrupt:
+            self._stop(P.StopReason.KEYBOARD_INTERRUPT, "Ctrl-C during reset()")
+            raise
+        except BaseException as exc:
+            if self._armed:
+                self._stop(P.StopReason.EXCEPTION, f"exception during reset(): {exc!r}")
+            raise
+
+    def step(self, u: float) -> float:
+        """Send ``u`` for ``[t_k, t_{k+1})``, wait for the deadline ``t_0 + (k+1) dt``, return phi_{k+1}.
+
+        Parameters
+        ----------
+        u : float
+            Difference pressure (bar); clipped to ``[u_min, u_max]`` and, if
+            ``rate_limit`` is set, to ``u_prev +- rate_limit * dt``.
+
+        Returns
+        -------
+        float
+            The newest measured angle at the deadline (rad).
+
+        Raises
+        ------
+        RigNotArmed
+            Before :meth:`arm` / :meth:`reset`, or after a safe stop.
+        SafeStop
+            On a non-finite ``u``, a stale / non-finite / out-of-range / frozen
+            measurement, too many missed deadlines, or the embedded side leaving
+            ARMED (watchdog, fault); the plant is stopped first.
+        """
+        self._require_armed("step")
+        if not self._trial:
+            raise RigNotArmed("UdpRig.step() before reset(); every trial starts with reset()")
+        try:
+            k = self._k
+            try:
+                u_req = float(u)
+            except (TypeError, ValueError):
+                u_req = math.nan
+            if not math.isfinite(u_req):
+                self._flush_pending(0.0, True, -1)
+                raise self._stop(P.StopReason.NONFINITE, f"command u={u!r} at sample {k}; expected a finite number (bar)")
+            u_cmd = min(max(u_req, self.u_min), self.u_max)
+            if self.rate_limit is not None:
+                du = self.rate_limit * self.dt
+                u_cmd = min(max(u_cmd, self._u_last - du), self._u_last + du)
+            sent = self._command(u_cmd)
+            self._u_last = u_cmd
+            self._flush_pending(u_cmd, u_cmd != u_req, sent.seq)
+            deadline = self._t0 + (k + 1) * self.period_ns
+            now = wait_until(deadline, self._poll, self.spin_ns)
+            self._k = k + 1
+            self._take_sample(self._meas, now, deadline)  # recorded even if it fails the checks below
+            if now - deadline > self.miss_tolerance * 1e9:
+                self._missed += 1
+                if self._missed > self.max_missed_deadlines:
+                    raise self._stop(P.StopReason.DEADLINES,
+                                     f"{self._missed} missed deadlines in this trial (max_missed_deadlines="
+                                     f"{self.max_missed_deadlines}, miss_tolerance={self.miss_tolerance * 1e3:.1f} ms); "
+                                     f"last one {(now - deadline) / 1e6:.1f} ms late at sample {k + 1}")
+            m = self._check_sample(now, in_trial=True)
+            return float(m.phi)
+        except SafeStop:
+            raise
+        except KeyboardInterrupt:
+            self._stop(P.StopReason.KEYBOARD_INTERRUPT, "Ctrl-C during step()")
+            raise
+        except BaseException as exc:
+            self._stop(P.StopReason.EXCEPTION, f"exception during step(): {exc!r}")
+            raise
+
+    # -- trial bookkeeping -----------------------------------------------------------------------------
+    def _config_meta(self) -> dict:
+        m = self._meas
+        return {
+            "kind": "trial", "source": "rig", "setup": self.setup, "seed": None, "param_hash": None,
+            "sample_rate_hz": 1.0 / self.dt,
+            "phi_margin": max(0.1, self.phi_min - self.angle_limits[0], self.angle_limits[1] - self.phi_max),
+            "simulated": bool(m is not None and m.status & P.StatusFlag.SIMULATED),
+            "driver": "anodec.rig.udp.UdpRig", "host": self.host, "port": self.port, "setup": self.setup, "dt": self.dt,
+            "u_min": self.u_min, "u_max": self.u_max, "phi_min": self.phi_min, "phi_max": self.phi_max,
+            "stale_timeout": self.stale_timeout, "max_missed_deadlines": self.max_missed_deadlines,
+            "miss_tolerance": self.miss_tolerance, "rate_limit": self.rate_limit,
+            "angle_limits": list(self.angle_limits), "frozen_timeout": self.frozen_timeout,
+            "saturation_time": self.saturation_time, "saturation_u": self.saturation_u,
+            "stop_action": self.stop_action, "command_mode": self.command_mode, "p_mean": self.p_mean,
+            "watchdog": self.watchdog, "protocol_version": P.VERSION, **self.meta,
+        }
+
+    def _begin_trial(self) -> None:
+        self._trial, self._k, self._missed = True, 0, 0
+        self._t_hist, self._d_hist = [], []
+        self._pending = None
+        self._counters_at_start = dict(self.counters)
+        self._seq0_meas = self._meas.seq if self._meas is not None else 0
+        self._seq0_cmd = (self._seq + 1) & 0xFFFFFFFF
+
+    def _take_sample(self, m: P.Measurement, now: int, deadline: int) -> None:
+        self._t_hist.append(now)
+        self._d_hist.append(deadline)
+        lag = (self._seq - m.cmd_seq) & 0xFFFFFFFF
+        self.last_sample = self._pending = dict(t=self._k * self.dt, phi=float(m.phi), t_host=(now - self._t0) / 1e9,
+                             overrun=max(0, now - deadline) / 1e9, meas_age=(now - self._meas_rx_ns) / 1e9,
+                             p1=float(m.p1), p2=float(m.p2), status=int(m.status), state=int(m.state),
+                             meas_seq=(m.seq - self._seq0_meas) & 0xFFFFFFFF,
+                             echo_lag=lag - (1 << 32) if lag >= 1 << 31 else lag)
+
+    def _flush_pending(self, u: float, limited: bool, cmd_seq: int) -> None:
+        row, self._pending = self._pending, None
+        if row is not None and self.recorder is not None:
+            row.update(u=u, limited=int(bool(limited)),
+                       cmd_seq=-1 if cmd_seq < 0 else (cmd_seq - self._seq0_cmd) & 0xFFFFFFFF)
+            self.recorder.append(row)
+
+    def trial_stats(self) -> JitterStats:
+        """Timing of the current (or last) trial: period error, overrun, missed deadlines."""
+        return jitter_stats(self._t_hist, self._d_hist, self.dt, self.miss_tolerance)
+
+    def _finish_trial(self, interrupted: bool, reason: str | None) -> Path | None:
+        self._trial = False
+        self._flush_pending(0.0 if interrupted else self._u_last, False, -1)
+        stats = self.trial_stats()
+        self.last_trial_stats = stats
+        if self.recorder is None:
+            return None
+        start = getattr(self, "_counters_at_start", {})
+        meta = {"n_samples": len(self._t_hist), "jitter": stats.as_dict(),
+                "counters": {k: v - start.get(k, 0) for k, v in self.counters.items()}}
+        return self.recorder.finish(interrupted=interrupted, reason=reason, meta=meta)
+
+
+def query_status(host: str, port: int, timeout: float = 0.5) -> P.Status | None:
+    """Ask an embedded side (or emulator) for its status without subscribing to its stream.
+
+    Parameters
+    ----------
+    host, port : str, int
+        Its address.
+    timeout : float
+        Seconds to wait for the reply.
+
+    Returns
+    -------
+    Status or None
+        None if no valid STATUS arrived in time.
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(timeout)
+        s.connect((host, int(port)))
+        s.send(P.encode(P.StatusRequest(1, time.monotonic_ns())))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                s.settimeout(max(1e-3, deadline - time.monotonic()))
+                msg = P.decode(s.recv(P.MAX_DATAGRAM))
+            except (socket.timeout, ConnectionRefusedError):
+                return None
+            except P.ProtocolError:
+                continue
+            if isinstance(msg, P.Status):
+                return msg
+    return None

@@ -1,0 +1,302 @@
+"""Model learning (eq. model_learning) and controller learning (eq. controller_learning).
+
+Both loops use Adam (lr 1e-3) with global gradient-norm clipping 1.0, show a
+tqdm bar, keep a snapshot of the best parameters, stop cleanly when the loss
+becomes NaN or inf, and return the best result so far on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .controllers import NeuralODEController
+from .integration import simulate_closed_loop, simulate_model
+from .models import NeuralODEModel
+
+__all__ = ["FitResult", "fit_model", "fit_controller", "model_loss", "controller_loss"]
+
+
+@dataclass
+class FitResult:
+    """What a training run did.
+
+    Attributes
+    ----------
+    history : dict of list
+        ``step``, ``train_loss`` (every step) and ``val_step``, ``val_loss``
+        (before training, then every ``val_every`` steps; ``val_step`` counts
+        the steps done).
+    best_step : int
+        Steps done when the returned snapshot was taken (0: the initial parameters).
+    best_val_loss : float
+        Validation loss of the returned snapshot.
+    stopped : str
+        ``"completed"``, ``"nan"`` (a non-finite loss stopped training) or
+        ``"interrupted"`` (Ctrl-C).
+    elapsed_s : float
+        Wall time of the loop.
+    steps_done : int
+        Optimizer steps taken.
+    """
+
+    history: dict = field(default_factory=lambda: {"step": [], "train_loss": [], "val_step": [], "val_loss": []})
+    best_step: int = 0
+    best_val_loss: float = math.inf
+    stopped: str = "completed"
+    elapsed_s: float = 0.0
+    steps_done: int = 0
+
+
+def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str) -> torch.Tensor:
+    """Mean squared prediction error over all trials and time points."""
+    return torch.mean((simulate_model(model, u, dt=dt, backend=backend) - phi) ** 2)
+
+
+def controller_loss(
+    model: NeuralODEModel, controller: NeuralODEController, reference: torch.Tensor, dt: float, backend: str, lam: float
+) -> torch.Tensor:
+    """Mean squared tracking error plus ``lam * ||theta_c||_2``."""
+    phi_hat, _ = simulate_closed_loop(model, controller, reference, dt=dt, backend=backend)
+    norm = torch.sqrt(sum(torch.sum(p**2) for p in controller.parameters()))
+    return torch.mean((reference - phi_hat) ** 2) + lam * norm
+
+
+def _as_tensor(name: str, x, dtype: torch.dtype) -> torch.Tensor:
+    t = torch.as_tensor(np.asarray(x, dtype=np.float64)).to(dtype)
+    if t.ndim != 2:
+        raise ValueError(f"{name} must have shape (n_trials, N), got {tuple(t.shape)}")
+    if not torch.isfinite(t).all():
+        trial, sample = torch.nonzero(~torch.isfinite(t))[0].tolist()
+        raise ValueError(f"{name} contains NaN or inf (trial {trial}, sample {sample})")
+    return t
+
+
+def _run(steps, step_fn, val_fn, val_every, params_of, progress, desc) -> tuple[FitResult, dict]:
+    """Shared optimisation loop: snapshot, NaN stop, Ctrl-C."""
+    result = FitResult()
+    best = copy.deepcopy(params_of())
+    result.best_val_loss = float(val_fn())
+    result.history["val_step"].append(0)
+    result.history["val_loss"].append(result.best_val_loss)
+    start = time.perf_counter()
+    bar = tqdm(total=steps, desc=desc, disable=not progress, mininterval=0.5, leave=False)
+    try:
+        for step in range(steps):
+            loss = step_fn()
+            result.steps_done = step + 1
+            if not math.isfinite(loss):
+                result.stopped = "nan"
+                break
+            result.history["step"].append(step)
+            result.history["train_loss"].append(loss)
+            if (step + 1) % val_every == 0 or step + 1 == steps:
+                val = float(val_fn())
+                result.history["val_step"].append(step + 1)
+                result.history["val_loss"].append(val)
+                if math.isfinite(val) and val < result.best_val_loss:
+                    result.best_val_loss, result.best_step = val, step + 1
+                    best = copy.deepcopy(params_of())
+                bar.set_postfix(loss=f"{loss:.3g}", val=f"{val:.3g}", best=f"{result.best_val_loss:.3g}", refresh=False)
+            bar.update(1)
+    except KeyboardInterrupt:
+        result.stopped = "interrupted"
+    finally:
+        bar.close()
+        result.elapsed_s = time.perf_counter() - start
+    return result, best
+
+
+def fit_model(
+    u_train,
+    phi_train,
+    u_val,
+    phi_val,
+    *,
+    dt: float = 0.01,
+    steps: int = 50_000,
+    lr: float = 1e-3,
+    clip: float = 1.0,
+    latent_size: int = 9,
+    seed: int = 0,
+    val_every: int = 10,
+    backend: str = "fast",
+    dtype: torch.dtype = torch.float64,
+    progress: bool = True,
+) -> tuple[NeuralODEModel, FitResult]:
+    """Learn the neural-ODE model from input-output trials (paper Sec. III-B).
+
+    All training trials form one batch. The model with the lowest validation
+    loss (checked every ``val_every`` steps) is returned: early stopping.
+
+    Parameters
+    ----------
+    u_train, phi_train : array_like
+        ``(n_train, N)`` inputs (bar) and measured angles (rad).
+    u_val, phi_val : array_like
+        ``(n_val, N)`` validation trials (the paper's 6th trial).
+    dt : float
+        Sample period (s).
+    steps : int
+        Adam steps (50,000 in the paper).
+    lr : float
+        Adam learning rate.
+    clip : float
+        Global gradient L2-norm clip.
+    latent_size : int
+        Model latent size (9 in the paper).
+    seed : int
+        Seed of the initialisation.
+    val_every : int
+        Validation period in steps.
+    backend : str
+        Integrator backend (see :mod:`anodec.integration`).
+    dtype : torch.dtype
+        Floating-point type of the parameters and data.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    model : NeuralODEModel
+        The best model (parameters frozen: ``requires_grad=False``).
+    result : FitResult
+        Loss history and stop reason.
+    """
+    u_tr, y_tr = _as_tensor("u_train", u_train, dtype), _as_tensor("phi_train", phi_train, dtype)
+    u_va, y_va = _as_tensor("u_val", u_val, dtype), _as_tensor("phi_val", phi_val, dtype)
+    if u_tr.shape != y_tr.shape:
+        raise ValueError(f"u_train {tuple(u_tr.shape)} and phi_train {tuple(y_tr.shape)} must have the same shape")
+    if u_va.shape != y_va.shape:
+        raise ValueError(f"u_val {tuple(u_va.shape)} and phi_val {tuple(y_va.shape)} must have the same shape")
+    if int(steps) != steps or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    model = NeuralODEModel(latent_size, seed=seed, dtype=dtype)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    params = list(model.parameters())
+
+    def step_fn() -> float:
+        opt.zero_grad(set_to_none=True)
+        loss = model_loss(model, u_tr, y_tr, dt, backend)
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            return value
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, clip)
+        opt.step()
+        return value
+
+    def val_fn() -> float:
+        with torch.no_grad():
+            return float(model_loss(model, u_va, y_va, dt, backend))
+
+    result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), model.state_dict, progress, "model")
+    model.load_state_dict(best)
+    model.requires_grad_(False)
+    return model, result
+
+
+def fit_controller(
+    model: NeuralODEModel,
+    *,
+    phi_min: float,
+    phi_max: float,
+    u_min: float,
+    u_max: float,
+    duration: float = 5.0,
+    dt: float = 0.01,
+    steps: int = 12_000,
+    batch_size: int = 50,
+    lam: float = 4e-4,
+    lr: float = 1e-3,
+    clip: float = 1.0,
+    latent_size: int = 5,
+    seed: int = 0,
+    val_every: int = 100,
+    n_val: int = 25,
+    backend: str = "fast",
+    progress: bool = True,
+) -> tuple[NeuralODEController, FitResult]:
+    """Learn the neural-ODE controller in closed loop with a frozen model (Sec. III-C).
+
+    Each step draws ``batch_size`` constant references from
+    ``U(phi_min, phi_max)`` (seeded). The returned controller is the one with
+    the lowest loss on a fixed grid of ``n_val`` constant references, checked
+    every ``val_every`` steps; this guards against a late divergence.
+
+    Parameters
+    ----------
+    model : NeuralODEModel
+        The learned plant model (not modified).
+    phi_min, phi_max : float
+        Range of the training references (rad).
+    u_min, u_max : float
+        Controller output range (bar).
+    duration : float
+        Closed-loop horizon ``T`` (s).
+    dt : float
+        Sample period and RK4 step (s).
+    steps : int
+        Adam steps (12,000 in the paper).
+    batch_size : int
+        References per step (50 in the paper).
+    lam : float
+        Weight of ``||theta_c||_2`` (4e-4 in the paper).
+    lr, clip : float
+        Adam learning rate and global gradient-norm clip.
+    latent_size : int
+        Controller latent size (5 in the paper).
+    seed : int
+        Seed of the initialisation and the reference draws.
+    val_every, n_val : int
+        Validation period and number of validation references.
+    backend : str
+        Integrator backend.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    controller : NeuralODEController
+    result : FitResult
+    """
+    if not phi_min < phi_max:
+        raise ValueError(f"phi_min must be < phi_max, got phi_min={phi_min!r}, phi_max={phi_max!r}")
+    if int(steps) != steps or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    dtype = model.A1.dtype
+    n = int(round(duration / dt))
+    frozen = copy.deepcopy(model).requires_grad_(False)
+    controller = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype)
+    opt = torch.optim.Adam(controller.parameters(), lr=lr)
+    params = list(controller.parameters())
+    gen = torch.Generator().manual_seed(int(seed) + 1)
+    val_ref = torch.linspace(phi_min, phi_max, n_val, dtype=dtype)[:, None].expand(n_val, n).contiguous()
+
+    def step_fn() -> float:
+        levels = phi_min + (phi_max - phi_min) * torch.rand(batch_size, 1, generator=gen, dtype=torch.float64)
+        reference = levels.to(dtype).expand(batch_size, n).contiguous()
+        opt.zero_grad(set_to_none=True)
+        loss = controller_loss(frozen, controller, reference, dt, backend, lam)
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            return value
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, clip)
+        opt.step()
+        return value
+
+    def val_fn() -> float:
+        with torch.no_grad():
+            return float(controller_loss(frozen, controller, val_ref, dt, backend, lam))
+
+    result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), controller.state_dict, progress, "controller")
+    controller.load_state_dict(best)
+    controller.requires_grad_(False)
+    return controller, result

@@ -1,0 +1,264 @@
+"""Recording format: round trip, atomic writes, every loader check, the streaming writer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from anodec.data import (
+    REQUIRED_META,
+    Recording,
+    RecordingError,
+    RecordingWriter,
+    load_recording,
+    recording_paths,
+    save_recording,
+)
+
+
+def _rec(n: int = 50, **extra) -> Recording:
+    t = np.arange(n) * 0.01
+    return Recording.new(
+        {"t": t, "u": 3 * np.sin(t), "phi": 0.5 * np.cos(t), "p1": np.full(n, 3.0)},
+        setup=1, source="twin", seed=0, param_hash="abc", start_time="2025-01-01T00:00:00Z", **extra,
+    )
+
+
+def _saved(tmp_path, rec=None):
+    stem = tmp_path / "trial"
+    save_recording(stem, rec or _rec())
+    return stem, *recording_paths(stem)
+
+
+def _rewrite(csv, js, text: str) -> None:
+    """Replace the CSV and fix the sidecar checksum and row count (so only the targeted check fires)."""
+    import hashlib
+
+    csv.write_text(text)
+    meta = json.loads(js.read_text())
+    meta["csv_sha256"] = hashlib.sha256(text.encode()).hexdigest()
+    meta["n_rows"] = len(text.strip().split("\n")) - 1
+    js.write_text(json.dumps(meta))
+
+
+def test_round_trip(tmp_path):
+    rec = _rec()
+    stem, csv, js = _saved(tmp_path, rec)
+    back = load_recording(stem)
+    assert list(back.columns) == ["t", "u", "phi", "p1"]
+    np.testing.assert_allclose(back.u, rec.u, rtol=1e-6)
+    np.testing.assert_allclose(back.phi, rec.phi, rtol=1e-6)
+    for key in REQUIRED_META:
+        assert key in back.meta
+    assert back.meta["units"]["p1"] == "bar"
+    assert load_recording(csv).n_samples == 50 and load_recording(js).n_samples == 50
+    assert not list(tmp_path.glob("*.tmp")), "temporary files left behind"
+
+
+def test_missing_sidecar(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    js.unlink()
+    with pytest.raises(RecordingError, match="sidecar not found"):
+        load_recording(stem)
+
+
+def test_checksum_mismatch(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    csv.write_text(csv.read_text().replace("\n0.01,", "\n0.01,1", 1))
+    with pytest.raises(RecordingError, match="checksum mismatch"):
+        load_recording(stem)
+
+
+def test_missing_column(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    lines = csv.read_text().strip().split("\n")
+    _rewrite(csv, js, "\n".join(",".join(line.split(",")[:3]) for line in lines) + "\n")
+    with pytest.raises(RecordingError, match=r"missing \['p1'\]"):
+        load_recording(stem)
+
+
+def test_extra_column(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    lines = csv.read_text().strip().split("\n")
+    text = "\n".join([lines[0] + ",x"] + [line + ",1" for line in lines[1:]]) + "\n"
+    _rewrite(csv, js, text)
+    with pytest.raises(RecordingError, match=r"extra \['x'\]"):
+        load_recording(stem)
+
+
+def test_required_column_missing_on_save(tmp_path):
+    rec = _rec()
+    del rec.columns["phi"]
+    with pytest.raises(RecordingError, match="missing column"):
+        save_recording(tmp_path / "x", rec)
+
+
+def test_non_uniform_sampling(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    lines = csv.read_text().split("\n")
+    lines[11] = "0.1005," + lines[11].split(",", 1)[1]  # data row 10 at 0.1005 s instead of 0.10 s
+    _rewrite(csv, js, "\n".join(lines))
+    with pytest.raises(RecordingError, match=r"line 12 \(data row 11\), field 't'"):
+        load_recording(stem)
+
+
+def test_wrong_sample_rate(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    meta = json.loads(js.read_text())
+    meta["sample_rate_hz"] = 200.0
+    js.write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match="sample_rate_hz=200"):
+        load_recording(stem)
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
+def test_nan_inf(tmp_path, bad):
+    stem, csv, js = _saved(tmp_path)
+    lines = csv.read_text().split("\n")
+    f = lines[5].split(",")
+    f[2] = bad
+    lines[5] = ",".join(f)
+    _rewrite(csv, js, "\n".join(lines))
+    with pytest.raises(RecordingError, match=r"line 6 \(data row 5\), field 'phi'.*not finite"):
+        load_recording(stem)
+
+
+def test_unparsable_value(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    lines = csv.read_text().split("\n")
+    lines[3] = lines[3].replace(",", ",abc", 1)
+    _rewrite(csv, js, "\n".join(lines))
+    with pytest.raises(RecordingError, match=r"line 4 .*field 'u'.*not a number"):
+        load_recording(stem)
+
+
+def test_row_length_mismatch(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    lines = csv.read_text().split("\n")
+    lines[7] = lines[7].rsplit(",", 1)[0]
+    _rewrite(csv, js, "\n".join(lines))
+    with pytest.raises(RecordingError, match=r"line 8 \(data row 7\): 3 fields, expected 4"):
+        load_recording(stem)
+
+
+def test_row_count_mismatch(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    meta = json.loads(js.read_text())
+    meta["n_rows"] = 51
+    js.write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match="length mismatch"):
+        load_recording(stem)
+
+
+def test_column_length_mismatch_on_save(tmp_path):
+    rec = _rec()
+    rec.columns["p1"] = rec.columns["p1"][:-1]
+    with pytest.raises(RecordingError, match="length mismatch: column 'p1' has 49 rows"):
+        save_recording(tmp_path / "x", rec)
+
+
+def test_u_out_of_range(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    meta = json.loads(js.read_text())
+    meta["u_max"] = 1.0
+    js.write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match=r"field 'u': value .* outside the declared range \[-6.0, 1.0\]"):
+        load_recording(stem)
+
+
+def test_phi_out_of_range(tmp_path):
+    rec = _rec()
+    rec.columns["phi"][20] = 1.2
+    with pytest.raises(RecordingError, match=r"row 20, field 'phi': value 1.2 outside"):
+        save_recording(tmp_path / "x", rec)
+    rec.meta["phi_margin"] = 0.25  # an explicit wider margin is honoured
+    save_recording(tmp_path / "x", rec)
+    assert load_recording(tmp_path / "x").phi[20] == pytest.approx(1.2)
+
+
+def test_missing_meta(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    meta = json.loads(js.read_text())
+    del meta["start_time"]
+    js.write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match="missing.*start_time"):
+        load_recording(stem)
+
+
+def test_error_is_value_error_and_names_file(tmp_path):
+    stem, csv, js = _saved(tmp_path)
+    js.unlink()
+    with pytest.raises(ValueError, match=str(js.name)):
+        load_recording(stem)
+
+
+def test_atomic_overwrite_keeps_old_on_failure(tmp_path, monkeypatch):
+    stem, csv, js = _saved(tmp_path)
+    before = csv.read_bytes()
+    import anodec.data as d
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(d.os, "replace", boom)
+    with pytest.raises(OSError):
+        save_recording(stem, _rec(60))
+    monkeypatch.undo()
+    assert csv.read_bytes() == before and load_recording(stem).n_samples == 50
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_reference_kind(tmp_path):
+    t = np.arange(20) * 0.01
+    rec = Recording.new({"t": t, "reference": np.full(20, 0.3)}, setup=2, source="reference", kind="reference")
+    save_recording(tmp_path / "r", rec)
+    assert load_recording(tmp_path / "r").reference[0] == pytest.approx(0.3)
+
+
+def test_writer_complete(tmp_path):
+    meta = {"setup": 1, "source": "rig", "units": {}}
+    with RecordingWriter(tmp_path / "w", ["t", "u", "phi"], meta, expected_rows=10, flush_every=3) as w:
+        for k in range(10):
+            w.append(k * 0.01, 1.0, 0.1)
+    rec = load_recording(tmp_path / "w")
+    assert rec.n_samples == 10 and rec.meta["interrupted"] is False
+    assert not (tmp_path / "w.partial.csv").exists()
+
+
+def test_writer_exception_saves_interrupted(tmp_path):
+    meta = {"setup": 1, "source": "rig"}
+    with pytest.raises(KeyboardInterrupt):
+        with RecordingWriter(tmp_path / "w", ["t", "u", "phi"], meta, expected_rows=100) as w:
+            for k in range(7):
+                w.append(t=k * 0.01, u=0.5, phi=0.2)
+            raise KeyboardInterrupt("operator stop")
+    rec = load_recording(tmp_path / "w")
+    assert rec.n_samples == 7
+    assert rec.meta["interrupted"] is True and "KeyboardInterrupt" in rec.meta["interrupt_reason"]
+
+
+def test_writer_short_close_and_bad_rows(tmp_path):
+    w = RecordingWriter(tmp_path / "w", ["t", "u", "phi"], {"setup": 1, "source": "rig"}, expected_rows=5)
+    w.append(0.0, 0.0, 0.0)
+    with pytest.raises(RecordingError, match="field 'phi': nan is not finite"):
+        w.append(0.01, 0.0, float("nan"))
+    with pytest.raises(RecordingError, match="field 'u': 7.0 outside"):
+        w.append(0.01, 7.0, 0.0)
+    w.append(0.01, 0.0, 0.0)
+    w.close()
+    rec = load_recording(tmp_path / "w")
+    assert rec.n_samples == 2 and rec.meta["interrupt_reason"] == "closed after 2 of 5 expected rows"
+
+
+def test_writer_recover_after_crash(tmp_path):
+    w = RecordingWriter(tmp_path / "w", ["t", "u", "phi"], {"setup": 1, "source": "rig"}, flush_every=1)
+    for k in range(4):
+        w.append(k * 0.01, 0.0, 0.0)
+    w._fh.write("0.04,0.0")  # a torn last line, then the process dies
+    w._fh.flush()
+    w._fh.close()
+    RecordingWriter.recover(tmp_path / "w")
+    rec = load_recording(tmp_path / "w")
+    assert rec.n_samples == 4 and rec.meta["interrupted"] is True
