@@ -4,6 +4,7 @@ Design a feedback controller for an unknown SISO plant from input-output data
 (Bachhuber, Pawluchin, Pal, Boblan, Seel).
 """
 
+from . import checkpoint
 from .controllers import PID, NeuralODEController
 from .design import DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
 from .metrics import mean_std, rmse_deg
@@ -15,6 +16,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "__version__",
+    "checkpoint",
     "Rig",
     "check_rig",
     "NeuralODEModel",

@@ -48,6 +48,15 @@ def run_notebook(name: str, parameters: dict, output_dir: Path) -> float:
     return time.perf_counter() - start
 
 
+def _all_cached(output: Path) -> bool:
+    """Whether every training in the executed notebooks came from the cache."""
+    flags = []
+    for path in output.glob("setup*/0[23]_*.ipynb"):
+        text = path.read_text()
+        flags += ["cached=True" in text, "cached=False" in text]
+    return bool(flags) and not any(flags[1::2])
+
+
 def _log(message: str) -> None:
     print(message, flush=True)
 
@@ -105,7 +114,13 @@ def _reproduce(args: argparse.Namespace) -> int:
         timings[TABLE_NOTEBOOK] = round(run_notebook(TABLE_NOTEBOOK, table_params, output), 1)
     total = time.perf_counter() - start
     timings["total_s"] = round(total, 1)
+    timings["cached"] = not args.force and _all_cached(output)
     (output / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
+    if len(setups) == 2 and not args.quick:
+        from .report import update_readme
+
+        (REPO_ROOT / "figures" / "reproduce_timings.json").write_text(json.dumps(timings, indent=2) + "\n")
+        _log("README blocks updated: " + (", ".join(update_readme()) or "none"))
     _log(f"reproduce: done in {total / 60:.1f} min; executed notebooks in {output}, figures in figures/")
     return 0
 

@@ -248,7 +248,7 @@ def design(
     controller_lr: float = 1e-3,
     dataset: ProbingData | None = None,
     backend: str = "fast",
-    dtype: torch.dtype = torch.float64,
+    dtype: torch.dtype = torch.float32,
     progress: bool = True,
 ) -> DesignResult:
     """Design a feedback controller for ``rig`` from input-output data alone (ANODEC).

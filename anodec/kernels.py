@@ -16,11 +16,16 @@ Conventions (binding, ``docs/architecture.md``):
 
 Implementation notes
 --------------------
-* Trajectories are processed in chunks of ``_W = 8`` lanes, layout
-  ``[chunk, ..., variable, lane]``. The lane count is a compile-time constant,
-  so every inner loop is a fixed-length unit-stride loop that LLVM turns into
-  straight SIMD code. The batch is zero-padded to a multiple of ``_W``; padded
-  lanes get zero output cotangents, so they add exactly nothing to gradients.
+* Layout is ``[chunk, ..., variable, lane]``: trajectories are the innermost,
+  unit-stride dimension, so every inner loop is a SIMD loop over trajectories.
+  One chunk per thread; lanes are zero-padded to a multiple of 8 (<= 8
+  trajectories) or 32 (more), which keeps LLVM's vector loops free of scalar
+  remainders. Padded lanes get zero output cotangents, so they add exactly
+  nothing to the gradients.
+* The kernels are compiled with ``noalias`` array arguments and without
+  numba's reference counting (they allocate nothing): with either missing,
+  LLVM leaves the loops scalar or atomic incref/decref pairs dominate
+  (measured 3-4x slower). Scratch rows are allocated by thin wrappers.
 * ``tanh`` is a branch-free ``expm1`` by argument halving and squaring
   (:func:`_tanh`, specialised per dtype). numba's ``math.tanh`` is a scalar
   libm call that blocks vectorisation unless Intel SVML is installed; this one
@@ -41,7 +46,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
-from numba import njit, types
+from numba import literally, njit, types
 from numba.core.compiler import Compiler
 from numba.extending import overload
 
@@ -83,9 +88,8 @@ _JIT = dict(cache=True, fastmath=True, nogil=True, error_model="numpy", boundsch
 # time went to NRT_incref/decref).
 _JIT_NONRT = dict(_JIT, _nrt=False)
 
-#: Trajectories per SIMD chunk (compile-time constant of the kernels).
+#: Lane padding quantum (one AVX register of float32).
 LANES = 8
-_W = LANES
 
 # Layout of the per-call constant vector ``cs`` (cast to the input dtype so
 # float32 kernels never promote to float64 through Python float literals).
@@ -156,67 +160,67 @@ def tanh_kernel(x, out):
 
 
 # --------------------------------------------------------------------------
-# shared stage helpers (one chunk of _W lanes)
+# shared stage helpers (one chunk; nl lanes)
 # --------------------------------------------------------------------------
 @njit(**_JIT_NONRT)
-def _stage_input(Xc, Kc, k, s, y, nx, cs):
+def _stage_input(Xc, Kc, k, s, y, nx, cs, nl):
     """Stage-s input of the 3/8 rule from x_k = Xc[k] and the slopes Kc[k] (4, nx, W)."""
     h = cs[_H]
     h3 = cs[_H3]
     if s == 0:
         for i in range(nx):
-            for b in range(_W):
+            for b in range(nl):
                 y[i, b] = Xc[k, i, b]
     elif s == 1:
         for i in range(nx):
-            for b in range(_W):
+            for b in range(nl):
                 y[i, b] = Xc[k, i, b] + h3 * Kc[k, 0, i, b]
     elif s == 2:
         for i in range(nx):
-            for b in range(_W):
+            for b in range(nl):
                 y[i, b] = Xc[k, i, b] + (h * Kc[k, 1, i, b] - h3 * Kc[k, 0, i, b])
     else:
         for i in range(nx):
-            for b in range(_W):
+            for b in range(nl):
                 y[i, b] = Xc[k, i, b] + h * (Kc[k, 0, i, b] - Kc[k, 1, i, b] + Kc[k, 2, i, b])
 
 
 @njit(**_JIT_NONRT)
-def _interp(sT, k, s, out, cs):
+def _interp(sT, k, s, out, cs, nl):
     """Signal at t_k + f_s dt, linear between samples k and k+1; sT (N, W)."""
     f = cs[_F0 + s]
     g = cs[_ONE] - f
-    for b in range(_W):
+    for b in range(nl):
         out[b] = g * sT[k, b] + f * sT[k + 1, b]
 
 
 @njit(**_JIT_NONRT)
-def _interp_adj(gT, k, s, g, cs):
+def _interp_adj(gT, k, s, g, cs, nl):
     """Adjoint of :func:`_interp`: scatter g into gT rows k, k+1."""
     f = cs[_F0 + s]
     q = cs[_ONE] - f
-    for b in range(_W):
+    for b in range(nl):
         gT[k, b] += q * g[b]
         gT[k + 1, b] += f * g[b]
 
 
 @njit(**_JIT_NONRT)
-def _rk4_combine(Xc, Kc, k, nx, cs):
+def _rk4_combine(Xc, Kc, k, nx, cs, nl):
     """x_{k+1} = x_k + dt/8 (k1 + 3 k2 + 3 k3 + k4)."""
     h8 = cs[_H8]
     h38 = cs[_H38]
     for i in range(nx):
-        for b in range(_W):
+        for b in range(nl):
             Xc[k + 1, i, b] = Xc[k, i, b] + (h8 * (Kc[k, 0, i, b] + Kc[k, 3, i, b]) + h38 * (Kc[k, 1, i, b] + Kc[k, 2, i, b]))
 
 
 @njit(**_JIT_NONRT)
-def _seed_slopes(lam, gx, gk, nx, cs):
+def _seed_slopes(lam, gx, gk, nx, cs, nl):
     """Cotangents of x_k and of the four slopes from that of x_{k+1}."""
     h8 = cs[_H8]
     h38 = cs[_H38]
     for i in range(nx):
-        for b in range(_W):
+        for b in range(nl):
             g = lam[i, b]
             gx[i, b] = g
             gk[0, i, b] = h8 * g
@@ -226,51 +230,51 @@ def _seed_slopes(lam, gx, gk, nx, cs):
 
 
 @njit(**_JIT_NONRT)
-def _push(gx, gk, j, s, v, cs):
+def _push(gx, gk, j, s, v, cs, nl):
     """Add a stage-input cotangent v (row j) to x and to the slopes it was built from."""
     h = cs[_H]
     h3 = cs[_H3]
     if s == 3:
-        for b in range(_W):
+        for b in range(nl):
             gx[j, b] += v[b]
             gk[0, j, b] += h * v[b]
             gk[1, j, b] -= h * v[b]
             gk[2, j, b] += h * v[b]
     elif s == 2:
-        for b in range(_W):
+        for b in range(nl):
             gx[j, b] += v[b]
             gk[1, j, b] += h * v[b]
             gk[0, j, b] -= h3 * v[b]
     elif s == 1:
-        for b in range(_W):
+        for b in range(nl):
             gx[j, b] += v[b]
             gk[0, j, b] += h3 * v[b]
     else:
-        for b in range(_W):
+        for b in range(nl):
             gx[j, b] += v[b]
 
 
 @njit(**_JIT_NONRT)
-def _tanh_layer(W, bias, y, us, Kc, k, s, L, z):
+def _tanh_layer(W, bias, y, us, Kc, k, s, L, z, nl):
     """Kc[k, s, i] = tanh(bias[i] + W[i, :L] y + W[i, L] us) for one chunk; z (L*W) scratch."""
     for i in range(L):
         wu = W[i, L]
         bi = bias[i]
-        o = i * _W
-        for b in range(_W):
+        o = i * nl
+        for b in range(nl):
             z[o + b] = bi + wu * us[b]
     for j in range(L):
         for i in range(L):
             wij = W[i, j]
-            o = i * _W
-            for b in range(_W):
+            o = i * nl
+            for b in range(nl):
                 z[o + b] += wij * y[j, b]
     # one long runtime-length loop: the loop vectoriser handles the tanh chain
-    for q in range(z.shape[0]):
+    for q in range(L * nl):
         z[q] = _tanh(z[q])
     for i in range(L):
-        o = i * _W
-        for b in range(_W):
+        o = i * nl
+        for b in range(nl):
             Kc[k, s, i, b] = z[o + b]
 
 
@@ -279,11 +283,13 @@ def _tanh_layer(W, bias, y, us, Kc, k, s, L, z):
 # --------------------------------------------------------------------------
 @njit(**_JIT_NONRT)
 def _model_fwd_core(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
-        y, us, z):
+        y, us, z, nl):
     """Forward model rollout of chunks [c_lo, c_hi).
 
     uT (C, N, W) inputs; fills X (C, N, L, W) grid states,
-    K (C, N-1, 4, L, W) stage slopes and phiT (C, N, W) outputs.
+    K (C, N-1, 4, L, W) stage slopes and phiT (C, N, W) outputs. ``nl``
+    is the lane count W (a compile-time constant for the widths in
+    :func:`_lanes_arg`).
     """
     N = uT.shape[1]
     L = W.shape[0]
@@ -293,40 +299,46 @@ def _model_fwd_core(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
         Kc = K[c]
         uc = uT[c]
         for i in range(L):
-            for b in range(_W):
+            for b in range(nl):
                 Xc[0, i, b] = cs[_ZERO]
         for k in range(N - 1):
             for s in range(4):
-                _stage_input(Xc, Kc, k, s, y, L, cs)
-                _interp(uc, k, s, us, cs)
-                _tanh_layer(W, b1, y, us, Kc, k, s, L, z)
-            _rk4_combine(Xc, Kc, k, L, cs)
+                _stage_input(Xc, Kc, k, s, y, L, cs, nl)
+                _interp(uc, k, s, us, cs, nl)
+                _tanh_layer(W, b1, y, us, Kc, k, s, L, z, nl)
+            _rk4_combine(Xc, Kc, k, L, cs, nl)
         ph = phiT[c]
         for k in range(N):
-            for b in range(_W):
+            for b in range(nl):
                 ph[k, b] = b2[0]
             for i in range(L):
                 ai = a2[i]
-                for b in range(_W):
+                for b in range(nl):
                     ph[k, b] += ai * Xc[k, i, b]
 
 
 @njit(**_JIT)
-def _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi):
+def _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi, fixed):
     """Allocate the scratch rows and run :func:`_model_fwd_core`.
 
     Scratch arrays are separate (noalias) arguments of the core, so LLVM
-    may keep them apart from the big buffers when vectorising.
+    may keep them apart from the big buffers when vectorising. ``fixed``
+    (see :func:`_lanes_arg`) makes the lane count a compile-time constant.
     """
+    literally(fixed)
+    if fixed == 0:
+        nl = X.shape[3]
+    else:
+        nl = fixed
     L = W.shape[0]
     dt = X.dtype
     _model_fwd_core(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
-        np.empty((L, _W), dtype=dt), np.empty(_W, dtype=dt), np.empty(L * _W, dtype=dt))
+        np.empty((L, nl), dtype=dt), np.empty(nl, dtype=dt), np.empty(L * nl, dtype=dt), nl)
 
 
 @njit(**_JIT_NONRT)
 def _model_bwd_core(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi,
-        lam, gx, gk, y, dz, v, us, gu):
+        lam, gx, gk, y, dz, v, us, gu, nl):
     """Discrete adjoint of :func:`_model_fwd` for chunks [c_lo, c_hi).
 
     Per-lane gradients (zeroed here): gW (C, L, L+1, W), gb1 (C, L, W),
@@ -356,97 +368,129 @@ def _model_bwd_core(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, 
         else:
             guc = guT[0]
         for i in range(L):
-            for b in range(_W):
+            for b in range(nl):
                 lam[i, b] = zero
         for k in range(N - 1, -1, -1):
             if k < N - 1:
-                _seed_slopes(lam, gx, gk, L, cs)
+                _seed_slopes(lam, gx, gk, L, cs, nl)
                 for s in range(3, -1, -1):
-                    _stage_input(Xc, Kc, k, s, y, L, cs)
-                    _interp(uc, k, s, us, cs)
+                    _stage_input(Xc, Kc, k, s, y, L, cs, nl)
+                    _interp(uc, k, s, us, cs, nl)
                     for i in range(L):
-                        for b in range(_W):
+                        for b in range(nl):
                             kk = Kc[k, s, i, b]
                             dz[i, b] = gk[s, i, b] * (one - kk * kk)
                     for i in range(L):
                         for j in range(L):
-                            for b in range(_W):
+                            for b in range(nl):
                                 gWc[i, j, b] += dz[i, b] * y[j, b]
-                        for b in range(_W):
+                        for b in range(nl):
                             gWc[i, L, b] += dz[i, b] * us[b]
                             gb1c[i, b] += dz[i, b]
                     if want_u:
-                        for b in range(_W):
+                        for b in range(nl):
                             gu[b] = zero
                         for i in range(L):
                             wu = W[i, L]
-                            for b in range(_W):
+                            for b in range(nl):
                                 gu[b] += wu * dz[i, b]
-                        _interp_adj(guc, k, s, gu, cs)
+                        _interp_adj(guc, k, s, gu, cs, nl)
                     for j in range(L):
-                        for b in range(_W):
+                        for b in range(nl):
                             v[b] = zero
                         for i in range(L):
                             wij = W[i, j]
-                            for b in range(_W):
+                            for b in range(nl):
                                 v[b] += wij * dz[i, b]
-                        _push(gx, gk, j, s, v, cs)
+                        _push(gx, gk, j, s, v, cs, nl)
             else:
                 for i in range(L):
-                    for b in range(_W):
+                    for b in range(nl):
                         gx[i, b] = zero
             # output phi_k = a2 . x_k + b2
-            for b in range(_W):
+            for b in range(nl):
                 gb2c[b] += gp[k, b]
             for i in range(L):
                 ai = a2[i]
-                for b in range(_W):
+                for b in range(nl):
                     g = gp[k, b]
                     lam[i, b] = gx[i, b] + ai * g
                     ga2c[i, b] += g * Xc[k, i, b]
 
 
 @njit(**_JIT)
-def _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi):
+def _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi, fixed):
     """Allocate the scratch rows and run :func:`_model_bwd_core`.
 
     Scratch arrays are separate (noalias) arguments of the core, so LLVM
     may keep them apart from the big buffers when vectorising.
     """
+    literally(fixed)
+    if fixed == 0:
+        nl = X.shape[3]
+    else:
+        nl = fixed
     L = W.shape[0]
     dt = X.dtype
     _model_bwd_core(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi,
-        np.empty((L, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty((4, L, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt))
+        np.empty((L, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty((4, L, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), nl)
+
+
+# Entry points called from Python: ``fixed`` must reach :func:`literally` as
+# a literal at compile time (from Python it would be an int64 and trigger
+# numba's literal re-dispatch, costing milliseconds, on every call).
+@njit(**_JIT)
+def _model_fwd_w0(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi):
+    _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi, 0)
+
+
+@njit(**_JIT)
+def _model_fwd_w8(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi):
+    _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi, 8)
+
+
+@njit(**_JIT)
+def _model_bwd_w0(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi):
+    _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi, 0)
+
+
+@njit(**_JIT)
+def _model_bwd_w8(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi):
+    _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi, 8)
+
+
+_MODEL_FWD = {0: _model_fwd_w0, 8: _model_fwd_w8}
+_MODEL_BWD = {0: _model_bwd_w0, 8: _model_bwd_w8}
 
 
 # --------------------------------------------------------------------------
 # closed loop: joint state [xi_m (L); xi_c (Lc)]
 # --------------------------------------------------------------------------
 @njit(**_JIT_NONRT)
-def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs):
+def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl):
     """phi, tanh(controller pre-activation) and u at a stage input y (one chunk)."""
     c0 = cs[_C0]
     c1 = cs[_C1]
-    for b in range(_W):
+    for b in range(nl):
         ph[b] = mb2[0]
         tn[b] = cb2[0]
     for i in range(L):
         ai = ma2[i]
-        for b in range(_W):
+        for b in range(nl):
             ph[b] += ai * y[i, b]
     for i in range(Lc):
         ci = ca2[i]
-        for b in range(_W):
+        for b in range(nl):
             tn[b] += ci * y[L + i, b]
-    for b in range(tn.shape[0]):  # runtime length, see _tanh_layer
+    for b in range(nl):
         tn[b] = _tanh(tn[b])
-    for b in range(_W):
+    for b in range(nl):
         us[b] = c0 + c1 * tn[b]
 
 
 @njit(**_JIT_NONRT)
 def _cl_fwd_core(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
-        y, z, rs, ph, tn, us):
+        y, z, rs, ph, tn, us, nl):
     """Forward closed-loop rollout of chunks [c_lo, c_hi).
 
     rT (C, N, W) references; fills X (C, N, L+Lc, W) grid states,
@@ -468,69 +512,74 @@ def _cl_fwd_core(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phi
         TNc = TN[c]
         PHc = PH[c]
         for i in range(nx):
-            for b in range(_W):
+            for b in range(nl):
                 Xc[0, i, b] = cs[_ZERO]
         for k in range(N - 1):
             for s in range(4):
-                _stage_input(Xc, Kc, k, s, y, nx, cs)
-                _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs)
-                _interp(rc, k, s, rs, cs)
-                for b in range(_W):
+                _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
+                _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
+                _interp(rc, k, s, rs, cs, nl)
+                for b in range(nl):
                     TNc[k, s, b] = tn[b]
                     PHc[k, s, b] = ph[b]
-                _tanh_layer(mW, mb1, y, us, Kc, k, s, L, z)
+                _tanh_layer(mW, mb1, y, us, Kc, k, s, L, z, nl)
                 # controller slopes (linear in [xi_c; phi; ref])
                 for i in range(Lc):
                     wp = cW[i, Lc]
                     wr = cW[i, Lc + 1]
                     bi = cb1[i]
-                    for b in range(_W):
+                    for b in range(nl):
                         z[b] = bi + wp * ph[b] + wr * rs[b]
                     for j in range(Lc):
                         wij = cW[i, j]
-                        for b in range(_W):
+                        for b in range(nl):
                             z[b] += wij * y[L + j, b]
-                    for b in range(_W):
+                    for b in range(nl):
                         Kc[k, s, L + i, b] = z[b]
-            _rk4_combine(Xc, Kc, k, nx, cs)
+            _rk4_combine(Xc, Kc, k, nx, cs, nl)
         # outputs at the grid points: stage 0 of step k sits at x_k
         pc = phiT[c]
         uc = uoT[c]
         tg = TG[c]
         for k in range(N - 1):
-            for b in range(_W):
+            for b in range(nl):
                 pc[k, b] = PHc[k, 0, b]
                 tg[k, b] = TNc[k, 0, b]
                 uc[k, b] = c0 + c1 * TNc[k, 0, b]
         Xl = Xc[N - 1]
         for i in range(nx):
-            for b in range(_W):
+            for b in range(nl):
                 y[i, b] = Xl[i, b]
-        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs)
-        for b in range(_W):
+        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
+        for b in range(nl):
             pc[N - 1, b] = ph[b]
             tg[N - 1, b] = tn[b]
             uc[N - 1, b] = us[b]
 
 
 @njit(**_JIT)
-def _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi):
+def _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi, fixed):
     """Allocate the scratch rows and run :func:`_cl_fwd_core`.
 
     Scratch arrays are separate (noalias) arguments of the core, so LLVM
     may keep them apart from the big buffers when vectorising.
     """
+    literally(fixed)
+    if fixed == 0:
+        nl = X.shape[3]
+    else:
+        nl = fixed
     L = mW.shape[0]
     nx = L + cW.shape[0]
     dt = X.dtype
     _cl_fwd_core(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
-        np.empty((nx, _W), dtype=dt), np.empty(L * _W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt))
+        np.empty((nx, nl), dtype=dt), np.empty(L * nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), nl)
 
 
 @njit(**_JIT_NONRT)
 def _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
             gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
-        lam, gx, gk, y, dz, v, gu, gp, gr, gs, rs):
+        lam, gx, gk, y, dz, v, gu, gp, gr, gs, rs, nl):
     """Discrete adjoint of :func:`_cl_fwd` for chunks [c_lo, c_hi).
 
     Per-lane gradients (zeroed here): controller gcW (C, Lc, Lc+2, W),
@@ -584,20 +633,20 @@ def _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m
         else:
             grc = grT[0]
         for i in range(nx):
-            for b in range(_W):
+            for b in range(nl):
                 lam[i, b] = zero
         for k in range(N - 1, -1, -1):
             if k < N - 1:
-                _seed_slopes(lam, gx, gk, nx, cs)
+                _seed_slopes(lam, gx, gk, nx, cs, nl)
                 for s in range(3, -1, -1):
-                    _stage_input(Xc, Kc, k, s, y, nx, cs)
-                    _interp(rc, k, s, rs, cs)
+                    _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
+                    _interp(rc, k, s, rs, cs, nl)
                     # model part: dz = gk_m (1 - k^2); gu = wu . dz
-                    for b in range(_W):
+                    for b in range(nl):
                         gu[b] = zero
                     for i in range(L):
                         wu = mW[i, L]
-                        for b in range(_W):
+                        for b in range(nl):
                             kk = Kc[k, s, i, b]
                             d = gk[s, i, b] * (one - kk * kk)
                             dz[i, b] = d
@@ -605,19 +654,19 @@ def _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m
                     if want_m:
                         for i in range(L):
                             for j in range(L):
-                                for b in range(_W):
+                                for b in range(nl):
                                     gmWc[i, j, b] += dz[i, b] * y[j, b]
-                            for b in range(_W):
+                            for b in range(nl):
                                 gmWc[i, L, b] += dz[i, b] * (c0 + c1 * TNc[k, s, b])
                                 gmb1c[i, b] += dz[i, b]
                     # controller part: slopes are linear in [xi_c; phi; r]
-                    for b in range(_W):
+                    for b in range(nl):
                         gp[b] = zero
                         gr[b] = zero
                     for i in range(Lc):
                         wp = cW[i, Lc]
                         wr = cW[i, Lc + 1]
-                        for b in range(_W):
+                        for b in range(nl):
                             g = gk[s, L + i, b]
                             gp[b] += wp * g
                             gr[b] += wr * g
@@ -625,82 +674,115 @@ def _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m
                             gcWc[i, Lc + 1, b] += g * rs[b]
                             gcb1c[i, b] += g
                         for j in range(Lc):
-                            for b in range(_W):
+                            for b in range(nl):
                                 gcWc[i, j, b] += gk[s, L + i, b] * y[L + j, b]
                     if want_r:
-                        _interp_adj(grc, k, s, gr, cs)
+                        _interp_adj(grc, k, s, gr, cs, nl)
                     if want_m:
-                        for b in range(_W):
+                        for b in range(nl):
                             gmb2c[b] += gp[b]
                         for i in range(L):
-                            for b in range(_W):
+                            for b in range(nl):
                                 gma2c[i, b] += gp[b] * y[i, b]
                     # u = c0 + c1 tanh(a2 . xi_c + b2)
-                    for b in range(_W):
+                    for b in range(nl):
                         t = TNc[k, s, b]
                         gs[b] = gu[b] * c1 * (one - t * t)
                         gcb2c[b] += gs[b]
                     for i in range(Lc):
-                        for b in range(_W):
+                        for b in range(nl):
                             gca2c[i, b] += gs[b] * y[L + i, b]
                     # stage-input cotangent, model rows then controller rows
                     for j in range(L):
                         aj = ma2[j]
-                        for b in range(_W):
+                        for b in range(nl):
                             v[b] = aj * gp[b]
                         for i in range(L):
                             wij = mW[i, j]
-                            for b in range(_W):
+                            for b in range(nl):
                                 v[b] += wij * dz[i, b]
-                        _push(gx, gk, j, s, v, cs)
+                        _push(gx, gk, j, s, v, cs, nl)
                     for j in range(Lc):
                         aj = ca2[j]
-                        for b in range(_W):
+                        for b in range(nl):
                             v[b] = aj * gs[b]
                         for i in range(Lc):
                             wij = cW[i, j]
-                            for b in range(_W):
+                            for b in range(nl):
                                 v[b] += wij * gk[s, L + i, b]
-                        _push(gx, gk, L + j, s, v, cs)
+                        _push(gx, gk, L + j, s, v, cs, nl)
             else:
                 for i in range(nx):
-                    for b in range(_W):
+                    for b in range(nl):
                         gx[i, b] = zero
             # outputs at grid point k
-            for b in range(_W):
+            for b in range(nl):
                 t = tg[k, b]
                 gs[b] = guo[k, b] * c1 * (one - t * t)
                 gcb2c[b] += gs[b]
             for i in range(L):
                 ai = ma2[i]
-                for b in range(_W):
+                for b in range(nl):
                     lam[i, b] = gx[i, b] + ai * gpo[k, b]
             if want_m:
-                for b in range(_W):
+                for b in range(nl):
                     gmb2c[b] += gpo[k, b]
                 for i in range(L):
-                    for b in range(_W):
+                    for b in range(nl):
                         gma2c[i, b] += gpo[k, b] * Xc[k, i, b]
             for i in range(Lc):
                 ai = ca2[i]
-                for b in range(_W):
+                for b in range(nl):
                     lam[L + i, b] = gx[L + i, b] + ai * gs[b]
                     gca2c[i, b] += gs[b] * Xc[k, L + i, b]
 
 
 @njit(**_JIT)
 def _cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi):
+            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi, fixed):
     """Allocate the scratch rows and run :func:`_cl_bwd_core`.
 
     Scratch arrays are separate (noalias) arguments of the core, so LLVM
     may keep them apart from the big buffers when vectorising.
     """
+    literally(fixed)
+    if fixed == 0:
+        nl = X.shape[3]
+    else:
+        nl = fixed
     L = mW.shape[0]
     nx = L + cW.shape[0]
     dt = X.dtype
     _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r, gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
-        np.empty((nx, _W), dtype=dt), np.empty((nx, _W), dtype=dt), np.empty((4, nx, _W), dtype=dt), np.empty((nx, _W), dtype=dt), np.empty((L, _W), dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt), np.empty(_W, dtype=dt))
+        np.empty((nx, nl), dtype=dt), np.empty((nx, nl), dtype=dt), np.empty((4, nx, nl), dtype=dt), np.empty((nx, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), nl)
+
+
+@njit(**_JIT)
+def _cl_fwd_w0(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi):
+    _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi, 0)
+
+
+@njit(**_JIT)
+def _cl_fwd_w64(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi):
+    _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi, 64)
+
+
+@njit(**_JIT)
+def _cl_bwd_w0(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
+               gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi):
+    _cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
+            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi, 0)
+
+
+@njit(**_JIT)
+def _cl_bwd_w64(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
+                gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi):
+    _cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
+            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi, 64)
+
+
+_CL_FWD = {0: _cl_fwd_w0, 64: _cl_fwd_w64}
+_CL_BWD = {0: _cl_bwd_w0, 64: _cl_bwd_w64}
 
 
 # --------------------------------------------------------------------------
@@ -874,28 +956,58 @@ class _Lease:
             self.bufs = make()
 
     def __del__(self):
-        with _POOL_LOCK:
-            free = _POOL.setdefault(self.key, [])
-            if len(free) < _POOL_DEPTH:
-                free.append(self.bufs)
+        try:
+            with _POOL_LOCK:
+                free = _POOL.setdefault(self.key, [])
+                if len(free) < _POOL_DEPTH:
+                    free.append(self.bufs)
+        except Exception:  # interpreter shutdown: module globals already gone
+            pass
+
+
+def _lanes_arg(w: int, entries: dict) -> int:
+    """Key of the kernel entry point for lane width ``w``: ``w`` if specialised, else 0.
+
+    The model kernels have an entry with the lane width fixed at 8 (the
+    training batch of 5), the closed-loop kernels one at 64 (batch 50); the
+    lane loops of those are fully unrolled and SLP-vectorised. With a
+    runtime width of 8, LLVM's loop vectoriser (VF 8 x interleave 4) skips
+    the vector body and runs the scalar remainder (measured 2x slower).
+    Other widths use the runtime-width entry (key 0).
+    """
+    return w if w in entries else 0
 
 
 def _np(t: torch.Tensor) -> np.ndarray:
     return t.detach().contiguous().numpy()
 
 
-def _to_lanes(x: np.ndarray, nch: int) -> np.ndarray:
-    """(B, N) -> (C, N, W) contiguous, zero-padded to C*W trajectories."""
+def _layout(batch: int) -> tuple[int, int]:
+    """Chunks and lanes per chunk for a batch: one chunk per thread.
+
+    Lanes are padded to a multiple of 8 (one AVX register of float32) up to
+    8 lanes and of 32 above, which keeps LLVM's vector loops free of scalar
+    remainders (measured: 64 lanes run 1.4x faster per lane than 56).
+    """
+    n = max(1, min(_THREADS, batch))
+    per = -(-batch // n)
+    q = LANES if per <= LANES else 4 * LANES
+    w = -(-per // q) * q
+    return -(-batch // w), w
+
+
+def _to_lanes(x: np.ndarray, nch: int, w: int) -> np.ndarray:
+    """(B, N) -> (C, N, w) contiguous, zero-padded to C*w trajectories."""
     B, N = x.shape
-    out = np.zeros((nch * _W, N), dtype=x.dtype)
+    out = np.zeros((nch * w, N), dtype=x.dtype)
     out[:B] = x
-    return np.ascontiguousarray(out.reshape(nch, _W, N).transpose(0, 2, 1))
+    return np.ascontiguousarray(out.reshape(nch, w, N).transpose(0, 2, 1))
 
 
 def _from_lanes(a: np.ndarray, B: int) -> torch.Tensor:
     """(C, N, W) -> (B, N) tensor."""
-    nch, N, _ = a.shape
-    return torch.from_numpy(a.transpose(0, 2, 1).reshape(nch * _W, N)[:B])
+    nch, N, w = a.shape
+    return torch.from_numpy(a.transpose(0, 2, 1).reshape(nch * w, N)[:B])
 
 
 def _lane_sum(a: np.ndarray) -> np.ndarray:
@@ -925,14 +1037,14 @@ class _ModelRollout(torch.autograd.Function):
         L = A1.shape[0]
         W, bb1, a2, bb2 = _np(A1), _np(b1), _np(A2).reshape(-1), _np(b2).reshape(-1)
         npd = W.dtype
-        nch = -(-B // _W)
+        nch, w = _layout(B)
         cs = _consts(dt, npd)
-        uL = _to_lanes(u.detach().numpy(), nch)
-        lease = _Lease(("m", L, N, nch, npd.str), lambda: (
-            np.empty((nch, N, L, _W), npd), np.empty((nch, max(N - 1, 0), 4, L, _W), npd)))
+        uL = _to_lanes(u.detach().numpy(), nch, w)
+        lease = _Lease(("m", L, N, nch, w, npd.str), lambda: (
+            np.empty((nch, N, L, w), npd), np.empty((nch, max(N - 1, 0), 4, L, w), npd)))
         X, K = lease.bufs
-        phiL = np.empty((nch, N, _W), npd)
-        _run_chunks(lambda lo, hi: _model_fwd(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi), nch)
+        phiL = np.empty((nch, N, w), npd)
+        _run_chunks(lambda lo, hi: _MODEL_FWD[_lanes_arg(w, _MODEL_FWD)](W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi), nch)
         ctx.save_for_backward(A1, b1, A2, b2)
         ctx.state = (lease, uL, cs, B, N, L, nch)
         return _from_lanes(phiL, B)
@@ -942,18 +1054,19 @@ class _ModelRollout(torch.autograd.Function):
         A1, b1, A2, b2 = ctx.saved_tensors
         lease, uL, cs, B, N, L, nch = ctx.state
         X, K = lease.bufs
+        w = X.shape[3]
         W, a2 = _np(A1), _np(A2).reshape(-1)
         npd = W.dtype
         dtp = A1.dtype
         ni = ctx.needs_input_grad
         want_u = bool(ni[4])
-        gL = _to_lanes(gphi.detach().to(dtp).numpy(), nch)
-        gW = np.empty((nch, L, L + 1, _W), npd)
-        gb1 = np.empty((nch, L, _W), npd)
-        ga2 = np.empty((nch, L, _W), npd)
-        gb2 = np.empty((nch, _W), npd)
-        gu = np.empty((nch, N, _W), npd) if want_u else np.empty((1, 1, _W), npd)
-        _run_chunks(lambda lo, hi: _model_bwd(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi), nch)
+        gL = _to_lanes(gphi.detach().to(dtp).numpy(), nch, w)
+        gW = np.empty((nch, L, L + 1, w), npd)
+        gb1 = np.empty((nch, L, w), npd)
+        ga2 = np.empty((nch, L, w), npd)
+        gb2 = np.empty((nch, w), npd)
+        gu = np.empty((nch, N, w), npd) if want_u else np.empty((1, 1, w), npd)
+        _run_chunks(lambda lo, hi: _MODEL_BWD[_lanes_arg(w, _MODEL_BWD)](W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi), nch)
 
         def out(i, g, shape):
             return torch.from_numpy(_lane_sum(g)).to(dtp).reshape(shape) if ni[i] else None
@@ -971,17 +1084,17 @@ class _ClosedLoopRollout(torch.autograd.Function):
         mW, mbb1, ma2, mbb2 = _np(mA1), _np(mb1), _np(mA2).reshape(-1), _np(mb2).reshape(-1)
         cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
         npd = mW.dtype
-        nch = -(-B // _W)
+        nch, w = _layout(B)
         cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min))
-        rL = _to_lanes(ref.detach().numpy(), nch)
+        rL = _to_lanes(ref.detach().numpy(), nch, w)
         n1 = max(N - 1, 0)
-        lease = _Lease(("c", L, Lc, N, nch, npd.str), lambda: (
-            np.empty((nch, N, nx, _W), npd), np.empty((nch, n1, 4, nx, _W), npd),
-            np.empty((nch, n1, 4, _W), npd), np.empty((nch, n1, 4, _W), npd), np.empty((nch, N, _W), npd)))
+        lease = _Lease(("c", L, Lc, N, nch, w, npd.str), lambda: (
+            np.empty((nch, N, nx, w), npd), np.empty((nch, n1, 4, nx, w), npd),
+            np.empty((nch, n1, 4, w), npd), np.empty((nch, n1, 4, w), npd), np.empty((nch, N, w), npd)))
         X, K, TN, PH, TG = lease.bufs
-        phiL = np.empty((nch, N, _W), npd)
-        uL = np.empty((nch, N, _W), npd)
-        _run_chunks(lambda lo, hi: _cl_fwd(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, rL, cs,
+        phiL = np.empty((nch, N, w), npd)
+        uL = np.empty((nch, N, w), npd)
+        _run_chunks(lambda lo, hi: _CL_FWD[_lanes_arg(w, _CL_FWD)](mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, rL, cs,
                                            X, K, TN, PH, phiL, uL, TG, lo, hi), nch)
         ctx.save_for_backward(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2)
         ctx.state = (lease, rL, cs, B, N, L, Lc, nch)
@@ -992,6 +1105,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2 = ctx.saved_tensors
         lease, rL, cs, B, N, L, Lc, nch = ctx.state
         X, K, TN, PH, TG = lease.bufs
+        w = X.shape[3]
         mW, ma2 = _np(mA1), _np(mA2).reshape(-1)
         cW, ca2 = _np(cA1), _np(cA2).reshape(-1)
         npd = mW.dtype
@@ -999,19 +1113,19 @@ class _ClosedLoopRollout(torch.autograd.Function):
         ni = ctx.needs_input_grad
         want_m = any(ni[:4])
         want_r = bool(ni[8])
-        gpL = np.zeros((nch, N, _W), npd) if gphi is None else _to_lanes(gphi.detach().to(dtp).numpy(), nch)
-        guL = np.zeros((nch, N, _W), npd) if gu is None else _to_lanes(gu.detach().to(dtp).numpy(), nch)
-        gcW = np.empty((nch, Lc, Lc + 2, _W), npd)
-        gcb1 = np.empty((nch, Lc, _W), npd)
-        gca2 = np.empty((nch, Lc, _W), npd)
-        gcb2 = np.empty((nch, _W), npd)
+        gpL = np.zeros((nch, N, w), npd) if gphi is None else _to_lanes(gphi.detach().to(dtp).numpy(), nch, w)
+        guL = np.zeros((nch, N, w), npd) if gu is None else _to_lanes(gu.detach().to(dtp).numpy(), nch, w)
+        gcW = np.empty((nch, Lc, Lc + 2, w), npd)
+        gcb1 = np.empty((nch, Lc, w), npd)
+        gca2 = np.empty((nch, Lc, w), npd)
+        gcb2 = np.empty((nch, w), npd)
         mc = nch if want_m else 1
-        gmW = np.empty((mc, L, L + 1, _W), npd)
-        gmb1 = np.empty((mc, L, _W), npd)
-        gma2 = np.empty((mc, L, _W), npd)
-        gmb2 = np.empty((mc, _W), npd)
-        gr = np.empty((nch if want_r else 1, N, _W), npd)
-        _run_chunks(lambda lo, hi: _cl_bwd(mW, ma2, cW, ca2, rL, cs, X, K, TN, PH, TG, gpL, guL, want_m, want_r,
+        gmW = np.empty((mc, L, L + 1, w), npd)
+        gmb1 = np.empty((mc, L, w), npd)
+        gma2 = np.empty((mc, L, w), npd)
+        gmb2 = np.empty((mc, w), npd)
+        gr = np.empty((nch if want_r else 1, N, w), npd)
+        _run_chunks(lambda lo, hi: _CL_BWD[_lanes_arg(w, _CL_BWD)](mW, ma2, cW, ca2, rL, cs, X, K, TN, PH, TG, gpL, guL, want_m, want_r,
                                            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gr, lo, hi), nch)
         accs = (gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2)
         shapes = (mA1.shape, mb1.shape, mA2.shape, mb2.shape, cA1.shape, cb1.shape, cA2.shape, cb2.shape)

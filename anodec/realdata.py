@@ -59,8 +59,6 @@ SOURCE_MAT = pathlib.Path("../shared/data/pneu-sim-pam/data.mat")
 
 _DECIMATE = 10
 _FS_RAW = 1000.0
-#: period of the input sinusoid (s), from its zero crossings at 100 Hz (4.50, 9.46, 14.43, 19.39, 24.36 s)
-_PERIOD_S = 9.93
 
 
 def convert_pam_mat(mat_path: str | os.PathLike = SOURCE_MAT, out: str | os.PathLike = REAL_DATA_DIR) -> pathlib.Path:
@@ -130,26 +128,28 @@ def load_real_pam_recording(root: str | os.PathLike = REAL_DATA_DIR) -> Recordin
 def load_real_pam(
     root: str | os.PathLike = REAL_DATA_DIR,
     *,
-    window: float = 8.0,
-    stride: float = _PERIOD_S,
+    window: float = 5.0,
+    stride: float = 5.0,
     n_val: int = 1,
     u_scale: float = 6.0,
 ) -> ProbingData:
     """Train/validation windows of the real PAM recording, as ANODEC probing data.
 
-    The record is one 28 s run of a slow (about 0.1 Hz) clipped sinusoid, so
-    it is cut by input cycles: window ``i`` starts at ``i * stride`` and lasts
-    ``window`` s. With the default stride of one input period (9.93 s) every
-    window starts at the same phase of the cycle, i.e. in (nearly) the same
-    plant state. That matters: the paper's model always starts from
-    ``xi(0) = 0``, which suits trials that all start in one state (the paper
-    presaturates the arm before each trial). The default 8 s windows give
-    three of them (0-8, 9.93-17.93, 19.86-27.86 s): the first two cycles for
-    training and the last, later one for validation, the split the source's
-    README suggests. Shorter windows give the same structure; five 5 s
-    half-cycle windows (``window=5, stride=5``, the paper's 4+1 shape) start
-    alternately on the rising and the falling branch of the hysteresis and
-    fit worse (see ``docs/plant_b.md``).
+    The record is one 28 s run of a slow clipped sinusoid (period 9.93 s,
+    zero crossings at 4.50, 9.46, 14.43, 19.39, 24.36 s), so it is cut by
+    cycles: window ``i`` covers ``[i * stride, i * stride + window)``. The
+    default 5 s windows at a 5 s stride are half-cycles (half period 4.965 s),
+    so every window starts at the same phase of the input (0.7 s after an
+    input zero crossing, alternately on the rising and the falling side) and
+    in nearly the same state (angle 0.2-1.5 deg). That matters: the paper's
+    model always starts from ``xi(0) = 0``, which suits trials that all start
+    in one state (the paper presaturates the arm before each trial). The
+    record holds five such windows: four for training (0-20 s) and the fifth,
+    later one for validation (20-25 s), the paper's 5+1 structure less one
+    training trial; the last 3 s are unused. Windows whose start drifts
+    through the cycle fit badly: six 4.6 s windows (a literal 5+1) reach
+    1.7 deg validation RMSE, worse than a static linear map, against 0.3 deg
+    here (1500 steps, lr 1e-2).
 
     Parameters
     ----------

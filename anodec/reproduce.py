@@ -140,7 +140,7 @@ class TrainConfig:
     controller_steps: int = 12_000
     lr: float = 1e-3
     backend: str = "fast"
-    dtype: str = "float64"
+    dtype: str = "float32"
 
 
 def _cache_paths(kind: str, key: dict) -> tuple[Path, str]:
@@ -177,6 +177,19 @@ def _cached(path: Path) -> dict | None:
     return None
 
 
+def _train_cached(key: dict, seed: int, data: ProbingData, train, force: bool):
+    """Load the cache entry of ``key`` or run ``train()`` and store its result (only if it completed)."""
+    path, _ = _cache_paths(key["kind"], key)
+    meta = None if force else _cached(path)
+    if meta is not None and meta.get("extra", {}).get("key") == key:
+        return checkpoint.load(path), _load_history(path, meta), True
+    module, result = train()
+    if result.stopped == "completed":
+        _save_history(path, result)
+        checkpoint.save(module, path, seed=seed, data_hash=data.fingerprint(), extra={"key": key, "fit": _fit_meta(result)})
+    return module, result, False
+
+
 def learn_model(config: TrainConfig, data: ProbingData | None = None, *, force: bool = False, progress: bool = True) -> tuple[NeuralODEModel, FitResult, bool]:
     """Fit the neural-ODE model of ``config.setup``, or load it from the cache.
 
@@ -201,19 +214,15 @@ def learn_model(config: TrainConfig, data: ProbingData | None = None, *, force: 
     data = data if data is not None else probing_data(config.setup)
     key = {"kind": "model", **asdict(config), "data": data.fingerprint(), "anodec": __version__}
     key.pop("controller_steps")
-    path, _ = _cache_paths("model", key)
-    meta = None if force else _cached(path)
-    if meta is not None and meta.get("extra", {}).get("key") == key:
-        return checkpoint.load(path), _load_history(path, meta), True
     (u_tr, y_tr), (u_va, y_va) = data.train, data.val
-    model, result = fit_model(
-        u_tr, y_tr, u_va, y_va, dt=data.dt, steps=config.model_steps, lr=config.lr, seed=config.seed,
-        backend=config.backend, dtype=getattr(torch, config.dtype), progress=progress,
-    )
-    if result.stopped == "completed":
-        _save_history(path, result)
-        checkpoint.save(model, path, seed=config.seed, data_hash=data.fingerprint(), extra={"key": key, "fit": _fit_meta(result)})
-    return model, result, False
+
+    def train():
+        return fit_model(
+            u_tr, y_tr, u_va, y_va, dt=data.dt, steps=config.model_steps, lr=config.lr, seed=config.seed,
+            backend=config.backend, dtype=getattr(torch, config.dtype), progress=progress,
+        )
+
+    return _train_cached(key, config.seed, data, train, force)
 
 
 def learn_controller(
@@ -242,19 +251,14 @@ def learn_controller(
     data = data if data is not None else probing_data(config.setup)
     model_hash = checkpoint.config_hash({k: v.tolist() for k, v in model.state_dict().items()})
     key = {"kind": "controller", **asdict(config), "data": data.fingerprint(), "model": model_hash, "anodec": __version__}
-    path, _ = _cache_paths("controller", key)
-    meta = None if force else _cached(path)
-    if meta is not None and meta.get("extra", {}).get("key") == key:
-        return checkpoint.load(path), _load_history(path, meta), True
-    controller, result = fit_controller(
-        model, phi_min=data.phi_min, phi_max=data.phi_max, u_min=data.u_min, u_max=data.u_max,
-        duration=data.duration, dt=data.dt, steps=config.controller_steps, lr=config.lr, seed=config.seed,
-        backend=config.backend, progress=progress,
-    )
-    if result.stopped == "completed":
-        _save_history(path, result)
-        checkpoint.save(controller, path, seed=config.seed, data_hash=data.fingerprint(), extra={"key": key, "fit": _fit_meta(result)})
-    return controller, result, False
+    def train():
+        return fit_controller(
+            model, phi_min=data.phi_min, phi_max=data.phi_max, u_min=data.u_min, u_max=data.u_max,
+            duration=data.duration, dt=data.dt, steps=config.controller_steps, lr=config.lr, seed=config.seed,
+            backend=config.backend, progress=progress,
+        )
+
+    return _train_cached(key, config.seed, data, train, force)
 
 
 def trial_recording(trial: Trial, rig: PneumaticArmTwin, **meta) -> Recording:
@@ -306,22 +310,37 @@ def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None =
     return pd.DataFrame(rows), trials
 
 
-def disturbance_trials(setup: int, controller, reference_level: float = 0.0, *, duration: float = 10.0) -> dict[str, tuple[Trial, list[Disturbance]]]:
+def disturbance_trials(setup: int, controller, reference_level: float = 0.0, *, duration: float | None = None) -> dict[str, tuple[Trial, list[Disturbance]]]:
     """The two disturbed trials of the paper's Fig. 6 on the twin.
 
-    ``"pokes"``: two short pushes; ``"grabs"``: four grab-and-hold disturbances.
-    The reference is constant at ``reference_level``.
+    ``"pokes"``: two short pushes (+-1.5 N m for 0.1 s) at 30 % and 65 % of the
+    trial. ``"grabs"``: four grab-and-hold disturbances of 0.3 s, each pulling
+    the arm 0.2 rad away from the reference (alternating sides) with a stiff
+    hand spring (40 N m/rad). The reference is constant at ``reference_level``.
+
+    Parameters
+    ----------
+    setup : int
+    controller : controller
+    reference_level : float
+        Constant reference angle (rad).
+    duration : float, optional
+        Trial length (s); default the setup's trial duration, the horizon the
+        controller was trained for.
 
     Returns
     -------
     dict
         Name to ``(trial, disturbances)``.
     """
-    n = int(round(duration / 0.01))
-    spacing = duration / 5
+    T = float(duration if duration is not None else TRIAL_DURATION[_check_setup(setup)])
+    n = int(round(T / 0.01))
     scenarios = {
-        "pokes": [Disturbance.poke(duration * 0.3, torque=1.5), Disturbance.poke(duration * 0.65, torque=-1.5)],
-        "grabs": [Disturbance.grab(spacing * (i + 0.8)) for i in range(4)],
+        "pokes": [Disturbance.poke(T * 0.3, torque=1.5), Disturbance.poke(T * 0.65, torque=-1.5)],
+        "grabs": [
+            Disturbance.grab(T * (0.1 + 0.22 * i), duration=0.3, position=reference_level + (0.2 if i % 2 == 0 else -0.2))
+            for i in range(4)
+        ],
     }
     out = {}
     for number, (name, dist) in enumerate(scenarios.items()):
@@ -448,17 +467,16 @@ def run_evaluation(config: TrainConfig, *, force: bool = False, progress: bool =
 __all__ += ["record_probing", "predict", "wide_rmse", "run_evaluation"]
 
 
-def recovery_errors(runs: dict, settle: float = 1.0, window: float = 0.5) -> pd.DataFrame:
-    """How far each disturbance pushed the arm, and how well the loop recovered.
+def recovery_errors(runs: dict, window: float = 0.2) -> pd.DataFrame:
+    """How far each disturbance pushed the arm, and how well the loop recovered before the next one.
 
     Parameters
     ----------
     runs : dict
         Output of :func:`disturbance_trials`.
-    settle : float
-        Seconds after the end of a disturbance before the recovery window.
     window : float
-        Length of the recovery window (s).
+        Length (s) of the recovery window, which ends where the next
+        disturbance starts (or the trial ends).
 
     Returns
     -------
@@ -469,14 +487,14 @@ def recovery_errors(runs: dict, settle: float = 1.0, window: float = 0.5) -> pd.
     rows = []
     for name, (trial, dist) in runs.items():
         error = np.degrees(np.abs(trial.phi - trial.reference))
+        starts = [d.t_start for d in dist] + [trial.t[-1] + trial.t[1]]
         for i, d in enumerate(dist):
             during = (trial.t >= d.t_start) & (trial.t <= d.t_start + d.duration)
-            t0 = d.t_start + d.duration + settle
-            after = (trial.t >= t0) & (trial.t < t0 + window)
+            after = (trial.t >= starts[i + 1] - window) & (trial.t < starts[i + 1])
             rows.append({
                 "trial": name, "disturbance": i, "t_start": d.t_start,
-                "peak_deviation_deg": float(error[during].max()) if during.any() else float("nan"),
-                "error_after_deg": float(error[after].mean()) if after.any() else float("nan"),
+                "peak_deviation_deg": float(error[during].max()),
+                "error_after_deg": float(error[after].mean()),
             })
     return pd.DataFrame(rows)
 

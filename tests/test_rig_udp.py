@@ -474,8 +474,7 @@ def test_jitter_stats():
 
 
 # -- design() against the emulator ------------------------------------------------------------------------------
-@pytest.mark.rig
-@pytest.mark.slow
+@pytest.mark.rig  # ~12 s (7 real-time trials of 0.8 s plus tiny trainings): not marked slow, so `make test` runs it
 def test_design_and_evaluate_against_emulator(emu, tmp_path):
     design_mod = pytest.importorskip("anodec.design", reason="anodec.design (lead's pipeline) is not importable yet")
     if not hasattr(design_mod, "design"):

@@ -1,0 +1,171 @@
+"""Generated blocks of the README: every number there comes from a file a command wrote.
+
+The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
+:func:`update_readme` rewrites them from the committed results
+(``python -m anodec.report``; ``make reproduce`` calls it at the end), and
+:func:`stale_blocks` tells which differ (a test checks that none does).
+
+| block | source | written by |
+|---|---|---|
+| ``table1`` | ``figures/table1.md`` | ``notebooks/06_table1.ipynb`` |
+| ``headline`` | ``figures/headline.json`` | ``notebooks/06_table1.ipynb`` |
+| ``model-fit`` | ``figures/model_fit_setup{1,2}.csv`` | ``notebooks/02_model_learning.ipynb`` |
+| ``disturbances`` | ``figures/disturbances_setup{1,2}.csv`` | ``notebooks/05_disturbances.ipynb`` |
+| ``timings`` | ``figures/reproduce_timings.json`` | ``python -m anodec reproduce`` |
+| ``calibration`` | ``docs/twin.md`` | ``python -m anodec.twin --calibration-table`` |
+| ``benchmark`` | ``benchmarks/results.md`` | ``python benchmarks/train_speed.py --markdown benchmarks/results.md`` |
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+from typing import Callable, Sequence
+
+from .paths import REPO_ROOT
+
+__all__ = ["README", "BLOCKS", "render_blocks", "replace_block", "update_readme", "stale_blocks", "main"]
+
+README = REPO_ROOT / "README.md"
+FIGURES = REPO_ROOT / "figures"
+
+
+def _read(path: Path) -> str:
+    if not path.exists():
+        return f"*(missing: `{path.relative_to(REPO_ROOT)}`; run the command that writes it)*\n"
+    return path.read_text()
+
+
+def _table1() -> str:
+    return _read(FIGURES / "table1.md")
+
+
+def _headline() -> str:
+    path = FIGURES / "headline.json"
+    if not path.exists():
+        return _read(path)
+    data = json.loads(path.read_text())
+    lines = ["| references | ANODEC beats PI | mean RMSE PI | mean RMSE ANODEC | mean RMSE reduction |", "|---|---|---|---|---|"]
+    names = {"all": "both setups", "setup1": "Setup 1", "setup2": "Setup 2"}
+    for key in ("setup1", "setup2", "all"):
+        if key in data:
+            h = data[key]
+            lines.append(f"| {names[key]} ({h['n']}) | {h['anodec_wins']} of {h['n']} | {h['mean_rmse_pid']:.2f}° | {h['mean_rmse_anodec']:.2f}° | {h['mean_reduction_pct']:.1f} % |")
+    return "\n".join(lines) + "\n"
+
+
+def _csv_rows(path: Path) -> list[dict]:
+    import csv
+
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _model_fit() -> str:
+    lines = ["| setup | training trials RMSE (mean) | validation trial RMSE |", "|---|---|---|"]
+    for setup in (1, 2):
+        path = FIGURES / f"model_fit_setup{setup}.csv"
+        if not path.exists():
+            return _read(path)
+        rows = _csv_rows(path)
+        train = [float(r["rmse_deg"]) for r in rows if r["role"] == "training"]
+        val = [float(r["rmse_deg"]) for r in rows if r["role"] == "validation"]
+        lines.append(f"| {setup} | {sum(train) / len(train):.2f}° | {val[0]:.2f}° |")
+    return "\n".join(lines) + "\n"
+
+
+def _disturbances() -> str:
+    lines = ["| setup | trial | disturbance | start [s] | peak deviation | error before the next one |", "|---|---|---|---|---|---|"]
+    for setup in (1, 2):
+        path = FIGURES / f"disturbances_setup{setup}.csv"
+        if not path.exists():
+            return _read(path)
+        for r in _csv_rows(path):
+            lines.append(f"| {setup} | {r['trial']} | {int(r['disturbance']) + 1} | {float(r['t_start']):.2f} | {float(r['peak_deviation_deg']):.1f}° | {float(r['error_after_deg']):.1f}° |")
+    return "\n".join(lines) + "\n"
+
+
+def _timings() -> str:
+    path = FIGURES / "reproduce_timings.json"
+    if not path.exists():
+        return _read(path)
+    t = json.loads(path.read_text())
+    lines = ["| step | Setup 1 [s] | Setup 2 [s] |", "|---|---|---|"]
+    for name in t.get("setup1", {}):
+        lines.append(f"| `{name}` | {t['setup1'].get(name, '–')} | {t.get('setup2', {}).get(name, '–')} |")
+    lines.append(f"\nTotal wall time of `make reproduce` (both setups in parallel, then Table I): **{t['total_s'] / 60:.1f} min**"
+                 + (f" on {t['machine']}" if "machine" in t else "") + (" (cached weights reused)" if t.get("cached") else " (training included)") + ".")
+    return "\n".join(lines) + "\n"
+
+
+def _calibration() -> str:
+    text = (REPO_ROOT / "docs" / "twin.md").read_text()
+    match = re.search(r"<!-- BEGIN calibration -->\n(.*?)<!-- END calibration -->", text, re.S)
+    return match.group(1) if match else "*(no calibration block in docs/twin.md)*\n"
+
+
+def _benchmark() -> str:
+    return _read(REPO_ROOT / "benchmarks" / "results.md")
+
+
+BLOCKS: dict[str, Callable[[], str]] = {
+    "table1": _table1,
+    "headline": _headline,
+    "model-fit": _model_fit,
+    "disturbances": _disturbances,
+    "timings": _timings,
+    "calibration": _calibration,
+    "benchmark": _benchmark,
+}
+
+
+def render_blocks() -> dict[str, str]:
+    """The current text of every generated block."""
+    return {name: fn() for name, fn in BLOCKS.items()}
+
+
+def replace_block(text: str, name: str, body: str) -> str:
+    """Replace the body of block ``name`` in ``text``; raise if the markers are missing."""
+    pattern = re.compile(rf"(<!-- BEGIN {re.escape(name)} -->\n)(.*?)(<!-- END {re.escape(name)} -->)", re.S)
+    if not pattern.search(text):
+        raise ValueError(f"README has no block {name!r} (<!-- BEGIN {name} --> ... <!-- END {name} -->)")
+    return pattern.sub(lambda m: m.group(1) + body + m.group(3), text)
+
+
+def update_readme(path: Path = README) -> list[str]:
+    """Rewrite every generated block of the README; return the names that changed."""
+    text = path.read_text()
+    changed = []
+    for name, body in render_blocks().items():
+        new = replace_block(text, name, body)
+        if new != text:
+            changed.append(name)
+        text = new
+    path.write_text(text)
+    return changed
+
+
+def stale_blocks(path: Path = README) -> list[str]:
+    """Names of README blocks that differ from what :func:`render_blocks` gives."""
+    text = path.read_text()
+    return [name for name, body in render_blocks().items() if replace_block(text, name, body) != text]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m anodec.report [--check]``."""
+    parser = argparse.ArgumentParser(prog="python -m anodec.report", description="Rewrite the generated blocks of README.md.")
+    parser.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
+    args = parser.parse_args(argv)
+    if args.check:
+        stale = stale_blocks()
+        print("stale blocks: " + (", ".join(stale) if stale else "none"))
+        return 1 if stale else 0
+    changed = update_readme()
+    print("updated blocks: " + (", ".join(changed) if changed else "none"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,121 @@
+"""One deployed controller step (100 Hz loop): u_k from xi_c(t_k), then one RK4 step.
+
+The controller ODE is linear with phi and ref held over the period, so one
+3/8-rule RK4 step folds into one matrix ``G`` (``kernels.controller_step_matrix``):
+``xi_c <- G @ [xi_c; phi; ref; 1]``. Timed (median and p99, microseconds,
+1 thread): NumPy with the folded matrix, numba (``kernels.controller_deploy_step``)
+and torch eager running the four RK4 stages.
+
+Usage::
+
+    python benchmarks/controller_deploy.py [--n 20000] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from anodec import kernels  # noqa: E402
+
+torch.set_num_threads(1)
+DT, LC, U_MIN, U_MAX = 0.01, 5, -6.0, 6.0
+
+
+def _time_us(fn, n: int) -> tuple[float, float]:
+    for _ in range(min(1000, n)):
+        fn()
+    ts = np.empty(n)
+    pc = time.perf_counter_ns
+    for i in range(n):
+        t0 = pc()
+        fn()
+        ts[i] = pc() - t0
+    ts /= 1e3
+    return float(np.median(ts)), float(np.percentile(ts, 99))
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=20000)
+    ap.add_argument("--json", metavar="PATH")
+    a = ap.parse_args(argv)
+    rng = np.random.default_rng(0)
+    cA1 = rng.normal(0, 0.3, (LC, LC + 2))
+    cb1 = rng.normal(0, 0.1, LC)
+    a2 = rng.normal(0, 0.3, LC)
+    b2 = 0.05
+    c0, c1 = 0.5 * (U_MAX + U_MIN), 0.5 * (U_MAX - U_MIN)
+    G = kernels.controller_step_matrix(cA1, cb1, DT)
+    phi, ref = 0.1, 0.3
+
+    # NumPy, folded matrix
+    xn = np.zeros(LC)
+    z = np.empty(LC + 3)
+    z[LC + 2] = 1.0
+
+    def numpy_step():
+        nonlocal xn
+        u = c0 + c1 * math.tanh(float(a2 @ xn) + b2)
+        z[:LC] = xn
+        z[LC] = phi
+        z[LC + 1] = ref
+        xn = G @ z
+        return u
+
+    # numba
+    xb = np.zeros(LC)
+
+    def numba_step():
+        return kernels.controller_deploy_step(G, a2, b2, c0, c1, xb, phi, ref)
+
+    # torch eager, RK4 stages
+    tA = torch.tensor(cA1)
+    tb = torch.tensor(cb1)
+    ta2 = torch.tensor(a2)
+    xt = torch.zeros(LC, dtype=torch.float64)
+    w = torch.tensor([phi, ref], dtype=torch.float64)
+
+    def torch_step():
+        nonlocal xt
+        with torch.no_grad():
+            u = (U_MAX - U_MIN) * (0.5 * torch.tanh(ta2 @ xt + b2) + 0.5) + U_MIN
+
+            def f(x):
+                return tA[:, :LC] @ x + tA[:, LC:] @ w + tb
+
+            k1 = f(xt)
+            k2 = f(xt + DT * k1 / 3)
+            k3 = f(xt + DT * (k2 - k1 / 3))
+            k4 = f(xt + DT * (k1 - k2 + k3))
+            xt = xt + (k1 + 3 * (k2 + k3) + k4) * DT * 0.125
+            return float(u)
+
+    # all three agree
+    us = [[s() for _ in range(50)] for s in (numpy_step, numba_step, torch_step)]
+    assert np.allclose(us[0], us[1], rtol=1e-12) and np.allclose(us[0], us[2], rtol=1e-12)
+    res = {}
+    for name, fn in (("numpy (folded 5x8 matrix)", numpy_step), ("numba", numba_step), ("torch eager (4 stages)", torch_step)):
+        res[name] = _time_us(fn, a.n)
+    print(f"one controller step (u_k, then one RK4 step), n={a.n}, 1 thread")
+    print("| implementation | median us | p99 us |\n|---|---|---|")
+    for k, (m, p) in res.items():
+        print(f"| {k} | {m:.2f} | {p:.2f} |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({k: dict(median_us=m, p99_us=p) for k, (m, p) in res.items()}, f, indent=2)
+    return res
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,302 @@
+"""Training-step speed: torchdiffeq reference vs fused kernels vs JAX, one thread.
+
+One *step* = forward rollout + loss + backward + global-norm clip (1.0) + Adam.
+
+* **M (model step):** batch 5 x 500 RK4 steps, L = 9, MSE over all points.
+* **C (controller step):** 50 constant references x 500 steps, closed loop with
+  the frozen model, Lc = 5, ``u = 6 tanh(.)`` (u in [-6, 6]), MSE tracking
+  loss + 4e-4 ||theta_c||_2.
+
+All implementations use the same data, the 3/8-rule RK4 and linear
+interpolation of u / ref at the stage times. Threads are pinned to 1
+everywhere (``torch.set_num_threads(1)``, XLA single-threaded Eigen, numba
+kernels with one thread, and ``os.sched_setaffinity`` to one core).
+
+Usage::
+
+    python benchmarks/train_speed.py [--quick] [--json out.json] [--dtype f32|f64|both]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+# Single-thread everything before the numerical libraries load.
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+try:
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
+except (AttributeError, OSError):  # not Linux
+    pass
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from anodec import kernels  # noqa: E402
+
+torch.set_num_threads(1)
+
+DT = 0.01
+L, LC = 9, 5
+U_MIN, U_MAX = -6.0, 6.0
+LAMBDA = 4e-4
+PAPER_M_STEPS, PAPER_C_STEPS = 50_000, 12_000
+
+
+# --------------------------------------------------------------------------
+# problem data (shared by all implementations)
+# --------------------------------------------------------------------------
+def make_problem(seed: int = 0) -> dict:
+    """Random but well-scaled parameters and data (float64 numpy)."""
+    rng = np.random.default_rng(seed)
+    n = 500
+    t = np.arange(n) * DT
+    # smooth probing-like inputs: sums of a few sines in [-6, 6]
+    u = np.zeros((5, n))
+    for b in range(5):
+        for _ in range(3):
+            u[b] += 2.0 * np.sin(2 * np.pi * rng.uniform(0.2, 2.0) * t + rng.uniform(0, 2 * np.pi))
+    y = 0.3 * np.tanh(np.cumsum(u, axis=1) * DT)
+    ref = np.repeat(rng.uniform(-0.6, 0.6, size=(50, 1)), n, axis=1)
+    return dict(
+        mA1=rng.normal(0, 0.3, (L, L + 1)), mb1=rng.normal(0, 0.1, L), mA2=rng.normal(0, 0.3, (1, L)),
+        mb2=np.zeros(1), cA1=rng.normal(0, 0.3, (LC, LC + 2)), cb1=rng.normal(0, 0.1, LC),
+        cA2=rng.normal(0, 0.3, (1, LC)), cb2=np.zeros(1), u=u, y=y, ref=ref,
+    )
+
+
+def _median_ms(step, n: int, warm: int) -> tuple[float, float]:
+    """Median and p90 of per-step process CPU time in ms (warm-up excluded)."""
+    for _ in range(warm):
+        step()
+    ts = []
+    for _ in range(n):
+        t0 = time.process_time()
+        step()
+        ts.append(time.process_time() - t0)
+    ts = np.array(ts) * 1e3
+    return float(np.median(ts)), float(np.percentile(ts, 90))
+
+
+# --------------------------------------------------------------------------
+# torch paths (fast kernels or torchdiffeq reference)
+# --------------------------------------------------------------------------
+def torch_steps(P: dict, dtype: torch.dtype, fast: bool):
+    """Build (model_step, controller_step) closures for a torch implementation."""
+    T = {k: torch.tensor(v, dtype=dtype) for k, v in P.items()}
+    mp = [T[k].clone().requires_grad_() for k in ("mA1", "mb1", "mA2", "mb2")]
+    cp = [T[k].clone().requires_grad_() for k in ("cA1", "cb1", "cA2", "cb2")]
+    frozen = [T[k] for k in ("mA1", "mb1", "mA2", "mb2")]
+    optm = torch.optim.Adam(mp, lr=1e-3)
+    optc = torch.optim.Adam(cp, lr=1e-3)
+    mroll = kernels.model_rollout if fast else kernels.model_rollout_reference
+    croll = kernels.closed_loop_rollout if fast else kernels.closed_loop_rollout_reference
+    u, y, ref = T["u"], T["y"], T["ref"]
+
+    def model_step():
+        optm.zero_grad(set_to_none=True)
+        loss = torch.mean((mroll(*mp, u, DT) - y) ** 2)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(mp, 1.0)
+        optm.step()
+        return loss
+
+    def controller_step():
+        optc.zero_grad(set_to_none=True)
+        phi, _ = croll(*frozen, *cp, ref, DT, U_MIN, U_MAX)
+        theta = torch.cat([p.reshape(-1) for p in cp])
+        loss = torch.mean((phi - ref) ** 2) + LAMBDA * torch.linalg.vector_norm(theta)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(cp, 1.0)
+        optc.step()
+        return loss
+
+    return model_step, controller_step
+
+
+# --------------------------------------------------------------------------
+# JAX: jit + lax.scan + optax (same tableau, same interpolation)
+# --------------------------------------------------------------------------
+def jax_steps(P: dict, f64: bool):
+    """Build (model_step, controller_step, compile_s) for JAX, or None without jax."""
+    try:
+        import jax
+        import optax
+    except ImportError:
+        return None
+    jax.config.update("jax_enable_x64", f64)
+    import jax.numpy as jnp
+
+    dt_ = jnp.float64 if f64 else jnp.float32
+    J = {k: jnp.asarray(v, dtype=dt_) for k, v in P.items()}
+    fr = jnp.asarray([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0], dtype=dt_)
+
+    def rk4_scan(f, x0, sig):
+        """3/8 rule over the grid; sig (N, B) linearly interpolated at stage times."""
+        s0, s1 = sig[:-1], sig[1:]
+
+        def body(x, ss):
+            a, b = ss
+            w = [(1 - c) * a + c * b for c in fr]
+            k1 = f(x, w[0])
+            k2 = f(x + DT * k1 / 3.0, w[1])
+            k3 = f(x + DT * (k2 - k1 / 3.0), w[2])
+            k4 = f(x + DT * (k1 - k2 + k3), w[3])
+            xn = x + (k1 + 3.0 * (k2 + k3) + k4) * DT * 0.125
+            return xn, xn
+
+        _, xs = jax.lax.scan(body, x0, (s0, s1))
+        return jnp.concatenate([x0[None], xs], axis=0)  # (N, B, n)
+
+    def model_loss(p, u, y):
+        A1, b1, A2, b2 = p
+
+        def f(x, uu):
+            return jnp.tanh(x @ A1[:, :L].T + uu[:, None] * A1[:, L] + b1)
+
+        xs = rk4_scan(f, jnp.zeros((u.shape[0], L), dt_), u.T)
+        phi = (xs @ A2.T)[..., 0] + b2[0]
+        return jnp.mean((phi - y.T) ** 2)
+
+    def cl_loss(c, m, ref):
+        A1, b1, A2, b2 = m
+        cA1, cb1, cA2, cb2 = c
+
+        def outs(x):
+            phi = x[:, :L] @ A2[0] + b2[0]
+            u = (U_MAX - U_MIN) * (0.5 * jnp.tanh(x[:, L:] @ cA2[0] + cb2[0]) + 0.5) + U_MIN
+            return phi, u
+
+        def f(x, r):
+            phi, u = outs(x)
+            dm = jnp.tanh(x[:, :L] @ A1[:, :L].T + u[:, None] * A1[:, L] + b1)
+            dc = x[:, L:] @ cA1[:, :LC].T + phi[:, None] * cA1[:, LC] + r[:, None] * cA1[:, LC + 1] + cb1
+            return jnp.concatenate([dm, dc], axis=1)
+
+        xs = rk4_scan(f, jnp.zeros((ref.shape[0], L + LC), dt_), ref.T)
+        phi = xs[..., :L] @ A2[0] + b2[0]
+        theta = jnp.concatenate([t.reshape(-1) for t in c])
+        return jnp.mean((phi - ref.T) ** 2) + LAMBDA * jnp.linalg.norm(theta)
+
+    tx = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(1e-3))
+    mp = tuple(J[k] for k in ("mA1", "mb1", "mA2", "mb2"))
+    cp = tuple(J[k] for k in ("cA1", "cb1", "cA2", "cb2"))
+
+    @jax.jit
+    def mstep(p, s, u, y):
+        loss, g = jax.value_and_grad(model_loss)(p, u, y)
+        upd, s = tx.update(g, s, p)
+        return optax.apply_updates(p, upd), s, loss
+
+    @jax.jit
+    def cstep(c, s, m, ref):
+        loss, g = jax.value_and_grad(cl_loss)(c, m, ref)
+        upd, s = tx.update(g, s, c)
+        return optax.apply_updates(c, upd), s, loss
+
+    state = {"m": (mp, tx.init(mp)), "c": (cp, tx.init(cp))}
+    t0 = time.perf_counter()
+    jax.block_until_ready(mstep(*state["m"], J["u"], J["y"]))
+    jax.block_until_ready(cstep(*state["c"], mp, J["ref"]))
+    compile_s = time.perf_counter() - t0
+
+    def model_step():
+        p, s, loss = mstep(*state["m"], J["u"], J["y"])
+        state["m"] = (p, s)
+        loss.block_until_ready()
+
+    def controller_step():
+        c, s, loss = cstep(*state["c"], mp, J["ref"])
+        state["c"] = (c, s)
+        loss.block_until_ready()
+
+    return model_step, controller_step, compile_s
+
+
+# --------------------------------------------------------------------------
+def run(quick: bool, dtypes: list[str]) -> dict:
+    P = make_problem()
+    n, warm = (20, 3) if quick else (40, 5)
+    n_ref, warm_ref = (3, 1) if quick else (20, 2)
+    out = {"machine": machine_info(), "threads": 1, "n": n, "results": []}
+    for dname in dtypes:
+        td = torch.float32 if dname == "f32" else torch.float64
+        t0 = time.perf_counter()
+        kernels.warmup([np.float32 if dname == "f32" else np.float64])
+        first_call = time.perf_counter() - t0
+        rows = []
+        fm, fc = torch_steps(P, td, fast=True)
+        rows.append(("fast (numba kernels)", _median_ms(fm, n, warm), _median_ms(fc, n, warm), first_call))
+        rm, rc = torch_steps(P, td, fast=False)
+        rows.append(("torchdiffeq reference", _median_ms(rm, n_ref, warm_ref), _median_ms(rc, n_ref, warm_ref), 0.0))
+        js = jax_steps(P, f64=(dname == "f64"))
+        if js is not None:
+            jm, jc, jcomp = js
+            rows.append(("JAX jit+scan+optax", _median_ms(jm, n, warm), _median_ms(jc, n, warm), jcomp))
+        fast_m, fast_c = rows[0][1][0], rows[0][2][0]
+        for name, (m, m90), (c, c90), comp in rows:
+            proj = (PAPER_M_STEPS * m + PAPER_C_STEPS * c) / 1e3 / 60.0
+            out["results"].append(dict(
+                dtype=dname, impl=name, model_ms=m, model_p90_ms=m90, controller_ms=c, controller_p90_ms=c90,
+                model_x=m / fast_m, controller_x=c / fast_c, paper_min_per_setup=proj, first_call_s=comp))
+    return out
+
+
+def machine_info() -> dict:
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        cpu = platform.processor()
+    import numba
+
+    info = dict(cpu=cpu, cores=os.cpu_count(), python=platform.python_version(), torch=torch.__version__,
+                numpy=np.__version__, numba=numba.__version__)
+    try:
+        import jax
+        import optax
+
+        info.update(jax=jax.__version__, optax=optax.__version__)
+    except ImportError:
+        pass
+    return info
+
+
+def table(res: dict) -> str:
+    lines = ["| dtype | implementation | M ms/step | C ms/step | M vs fast | C vs fast | paper scale min/setup | first call s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in res["results"]:
+        lines.append(f"| {r['dtype']} | {r['impl']} | {r['model_ms']:.2f} | {r['controller_ms']:.2f} | "
+                     f"{r['model_x']:.1f}x | {r['controller_x']:.1f}x | {r['paper_min_per_setup']:.1f} | "
+                     f"{r['first_call_s']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions (< 60 s)")
+    ap.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+    ap.add_argument("--dtype", choices=["f32", "f64", "both"], default="both")
+    a = ap.parse_args(argv)
+    dtypes = ["f32", "f64"] if a.dtype == "both" else [a.dtype]
+    res = run(a.quick, dtypes)
+    print("machine:", json.dumps(res["machine"]))
+    print(f"1 thread everywhere; median of n={res['n']} steps (process CPU time); "
+          f"paper scale = {PAPER_M_STEPS} M + {PAPER_C_STEPS} C steps\n")
+    print(table(res))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,212 @@
+"""Parity of the fused RK4 kernels with the torchdiffeq reference (forward and gradients)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from anodec import kernels as K
+
+DT = 0.01
+# relative tolerance on each gradient tensor (norm-wise) and on the outputs
+TOL = {torch.float32: 1e-5, torch.float64: 1e-10}
+
+
+def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a - b).norm() / b.norm().clamp_min(1e-300))
+
+
+def _model_params(L: int, dtype, g):
+    return [
+        (torch.randn(L, L + 1, generator=g, dtype=dtype) * 0.4).requires_grad_(),
+        (torch.randn(L, generator=g, dtype=dtype) * 0.2).requires_grad_(),
+        (torch.randn(1, L, generator=g, dtype=dtype) * 0.4).requires_grad_(),
+        (torch.randn(1, generator=g, dtype=dtype) * 0.2).requires_grad_(),
+    ]
+
+
+def _ctrl_params(Lc: int, dtype, g):
+    return [
+        (torch.randn(Lc, Lc + 2, generator=g, dtype=dtype) * 0.4).requires_grad_(),
+        (torch.randn(Lc, generator=g, dtype=dtype) * 0.2).requires_grad_(),
+        (torch.randn(1, Lc, generator=g, dtype=dtype) * 0.4).requires_grad_(),
+        (torch.randn(1, generator=g, dtype=dtype) * 0.2).requires_grad_(),
+    ]
+
+
+def _smooth(B: int, N: int, dtype, g, scale=2.0):
+    """Random smooth signals (sums of sines), like the probing inputs."""
+    t = torch.arange(N, dtype=torch.float64) * DT
+    f = torch.rand(B, 3, 1, generator=g, dtype=torch.float64) * 2 + 0.2
+    ph = torch.rand(B, 3, 1, generator=g, dtype=torch.float64) * 6.3
+    return (scale * torch.sin(2 * np.pi * f * t + ph).sum(1)).to(dtype)
+
+
+def _model_case(dtype, L=9, B=5, N=60, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    ps = _model_params(L, dtype, g)
+    u = _smooth(B, N, dtype, g).requires_grad_()
+    y = _smooth(B, N, dtype, g, 0.3)
+    out = []
+    for f in (K.model_rollout, K.model_rollout_reference):
+        phi = f(*ps, u, DT)
+        loss = ((phi - y) ** 2).mean()
+        out.append((phi.detach(), torch.autograd.grad(loss, [*ps, u])))
+    return out
+
+
+def _cl_case(dtype, L=9, Lc=5, B=11, N=60, seed=1, model_grad=True, ramp=True):
+    g = torch.Generator().manual_seed(seed)
+    mp = _model_params(L, dtype, g)
+    if not model_grad:
+        mp = [p.detach() for p in mp]
+    cp = _ctrl_params(Lc, dtype, g)
+    ref = (torch.rand(B, 1, generator=g, dtype=dtype) - 0.5).expand(B, N).contiguous()
+    if ramp:  # exercise the interpolation of a time-varying reference
+        ref = ref + 0.2 * _smooth(B, N, dtype, g, 0.5)
+    ref.requires_grad_()
+    wrt = ([*mp] if model_grad else []) + [*cp, ref]
+    out = []
+    for f in (K.closed_loop_rollout, K.closed_loop_rollout_reference):
+        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0)
+        loss = ((phi - ref) ** 2).mean() + 1e-3 * (u ** 2).mean()
+        out.append((phi.detach(), u.detach(), torch.autograd.grad(loss, wrt)))
+    return out
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_model_parity(dtype):
+    (pf, gf), (pr, gr) = _model_case(dtype)
+    assert pf.dtype == dtype and pf.shape == pr.shape
+    assert _rel(pf, pr) <= TOL[dtype]
+    for a, b in zip(gf, gr):
+        assert a.shape == b.shape and a.dtype == dtype
+        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("model_grad", [True, False])
+def test_closed_loop_parity(dtype, model_grad):
+    (pf, uf, gf), (pr, ur, gr) = _cl_case(dtype, model_grad=model_grad)
+    assert _rel(pf, pr) <= TOL[dtype]
+    assert _rel(uf, ur) <= TOL[dtype]
+    for a, b in zip(gf, gr):
+        assert a.shape == b.shape and a.dtype == dtype
+        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+
+
+def test_paper_shapes_f64():
+    """Paper sizes: model 5 x 500, closed loop 50 x 500 with constant references."""
+    (pf, gf), (pr, gr) = _model_case(torch.float64, B=5, N=500, seed=3)
+    assert _rel(pf, pr) <= 1e-10
+    assert max(_rel(a, b) for a, b in zip(gf, gr)) <= 1e-10
+    (pf, uf, gf), (pr, ur, gr) = _cl_case(torch.float64, B=50, N=500, seed=4, model_grad=False, ramp=False)
+    assert _rel(pf, pr) <= 1e-10 and _rel(uf, ur) <= 1e-10
+    assert max(_rel(a, b) for a, b in zip(gf, gr)) <= 1e-10
+
+
+def test_model_output_at_t0_and_shapes():
+    g = torch.Generator().manual_seed(5)
+    ps = _model_params(4, torch.float64, g)
+    u = _smooth(3, 7, torch.float64, g)
+    phi = K.model_rollout(*ps, u, DT)
+    assert phi.shape == (3, 7)
+    assert torch.allclose(phi[:, 0], ps[3].detach().expand(3))
+
+
+def test_gradients_none_without_requires_grad():
+    g = torch.Generator().manual_seed(6)
+    mp = [p.detach() for p in _model_params(3, torch.float64, g)]
+    cp = _ctrl_params(2, torch.float64, g)
+    ref = torch.full((2, 9), 0.3, dtype=torch.float64)
+    phi, u = K.closed_loop_rollout(*mp, *cp, ref, DT, -1.0, 2.0)
+    phi.sum().backward()
+    assert all(p.grad is not None for p in cp)
+    assert u.min() >= -1.0 and u.max() <= 2.0
+
+
+def test_threads_match_single_thread():
+    (pf, gf), _ = _model_case(torch.float64, B=13, N=40)
+    K.set_num_threads(2)
+    try:
+        (pt, gt), _ = _model_case(torch.float64, B=13, N=40)
+        (cf, _, cg), _ = _cl_case(torch.float64, B=37, N=40)
+    finally:
+        K.set_num_threads(1)
+    (c1, _, c1g), _ = _cl_case(torch.float64, B=37, N=40)
+    assert _rel(pt, pf) < 1e-14 and max(_rel(a, b) for a, b in zip(gt, gf)) < 1e-13
+    assert _rel(cf, c1) < 1e-14 and max(_rel(a, b) for a, b in zip(cg, c1g)) < 1e-13
+
+
+def test_repeated_forward_before_backward():
+    """Two live graphs must not share pooled buffers."""
+    g = torch.Generator().manual_seed(7)
+    ps = _model_params(4, torch.float64, g)
+    u1 = _smooth(3, 20, torch.float64, g)
+    u2 = _smooth(3, 20, torch.float64, g)
+    l1 = K.model_rollout(*ps, u1, DT).square().mean()
+    l2 = K.model_rollout(*ps, u2, DT).square().mean()
+    g2 = torch.autograd.grad(l2, ps)
+    g1 = torch.autograd.grad(l1, ps)
+    r1 = torch.autograd.grad(K.model_rollout_reference(*ps, u1, DT).square().mean(), ps)
+    r2 = torch.autograd.grad(K.model_rollout_reference(*ps, u2, DT).square().mean(), ps)
+    assert max(_rel(a, b) for a, b in zip(g1, r1)) < 1e-12
+    assert max(_rel(a, b) for a, b in zip(g2, r2)) < 1e-12
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_tanh_accuracy(dtype):
+    x = np.linspace(-30, 30, 200_001).astype(dtype)
+    out = np.empty_like(x)
+    K.tanh_kernel(x, out)
+    ref = np.tanh(x.astype(np.float64))
+    ulp = np.abs(out - ref) / np.spacing(np.abs(ref).astype(dtype)).astype(np.float64)
+    assert ulp.max() <= 8
+    assert out[0] == -1 and out[-1] == 1
+    z = np.array([0.0, -0.0, 1e-30], dtype=dtype)
+    K.tanh_kernel(z.copy(), z)
+    assert z[0] == 0 and z[1] == 0 and z[2] == dtype(1e-30)
+
+
+def test_fold_linear_rk4_matches_step():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(5, 5))
+    Bm = rng.normal(size=(5, 3))
+    x = rng.normal(size=5)
+    w = rng.normal(size=3)
+    h = 0.01
+    M, N = K.fold_linear_rk4(A, Bm, h)
+
+    def f(v):
+        return A @ v + Bm @ w
+
+    k1 = f(x)
+    k2 = f(x + h * k1 / 3)
+    k3 = f(x + h * (k2 - k1 / 3))
+    k4 = f(x + h * (k1 - k2 + k3))
+    x1 = x + (k1 + 3 * (k2 + k3) + k4) * h * 0.125
+    np.testing.assert_allclose(M @ x + N @ w, x1, rtol=1e-13, atol=1e-15)
+
+
+def test_controller_deploy_step_matches_closed_form():
+    rng = np.random.default_rng(1)
+    cA1 = rng.normal(size=(5, 7)) * 0.5
+    cb1 = rng.normal(size=5) * 0.1
+    a2 = rng.normal(size=5)
+    G = K.controller_step_matrix(cA1, cb1, DT)
+    x = rng.normal(size=5)
+    x0 = x.copy()
+    u = K.controller_deploy_step(G, a2, 0.1, 0.0, 6.0, x, 0.2, -0.3)
+    assert u == pytest.approx(6.0 * np.tanh(a2 @ x0 + 0.1), rel=1e-12)
+    M, N = K.fold_linear_rk4(cA1[:, :5], np.hstack([cA1[:, 5:], cb1[:, None]]), DT)
+    np.testing.assert_allclose(x, M @ x0 + N @ np.array([0.2, -0.3, 1.0]), rtol=1e-13)
+
+
+def test_rejects_bad_input():
+    g = torch.Generator().manual_seed(8)
+    ps = _model_params(3, torch.float64, g)
+    with pytest.raises(TypeError):
+        K.model_rollout(*ps, torch.zeros(2, 5, dtype=torch.float32), DT)
+    with pytest.raises(ValueError):
+        K.model_rollout(*ps, torch.zeros(5, dtype=torch.float64), DT)

@@ -1,0 +1,30 @@
+"""The README's promises: its example runs, and its generated blocks match the committed results."""
+
+import re
+
+import numpy as np
+
+from anodec.report import README, stale_blocks
+
+
+def _example() -> str:
+    text = README.read_text()
+    section = text.split("## Your own plant", 1)[1]
+    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+
+
+def test_readme_example_runs_as_written_with_fewer_steps(tmp_path, monkeypatch, capsys):
+    code = _example()
+    assert "model_steps=5_000" in code and "controller_steps=2_000" in code
+    code = code.replace("model_steps=5_000", "model_steps=300").replace("controller_steps=2_000", "controller_steps=30")
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    printed = capsys.readouterr().out.split("\n")
+    rmse = [float(line.split()[-1]) for line in printed if line.startswith(("ANODEC", "PI"))]
+    assert len(rmse) == 2 and np.isfinite(rmse).all()
+    assert (tmp_path / "tank_controller.pt").exists() and (tmp_path / "tank_controller.json").exists()
+
+
+def test_readme_blocks_match_committed_results():
+    assert stale_blocks() == [], "run `python -m anodec.report` after regenerating results"

@@ -1,0 +1,63 @@
+"""Table I aggregation, headline figures and the training cache of the pipeline."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from anodec import reproduce as rp
+
+
+def _per_reference() -> pd.DataFrame:
+    rows = []
+    for setup, counts in ((1, (2, 2, 12)), (2, (2, 2, 4))):
+        for family, n in zip(("step", "double_step", "spline"), counts):
+            for i in range(n):
+                rows.append({"setup": setup, "references": family, "index": i, "pid_rmse": 10.0 + i, "anodec_rmse": 5.0 + 2 * i})
+    return pd.DataFrame(rows)
+
+
+def test_table1_has_the_papers_columns_and_counts():
+    table = rp.table1(_per_reference())
+    assert list(table.columns) == ["setup", "references", "n", "pid_mean", "pid_std", "anodec_mean", "anodec_std"]
+    assert table.n.tolist() == [2, 2, 12, 2, 2, 4]
+    step = table.iloc[0]
+    assert step.pid_mean == pytest.approx(10.5) and step.pid_std == pytest.approx(0.5)  # ddof = 0
+
+
+def test_headline_counts_wins_and_mean_reduction():
+    df = pd.DataFrame({"setup": [1, 1], "references": ["step", "step"], "index": [0, 1], "pid_rmse": [10.0, 10.0], "anodec_rmse": [5.0, 12.0]})
+    h = rp.headline(df)["all"]
+    assert h["anodec_wins"] == 1 and h["n"] == 2
+    assert h["mean_reduction_pct"] == pytest.approx(100 * (0.5 - 0.2) / 2)
+
+
+def test_markdown_puts_the_paper_beside_ours():
+    md = rp.table1_markdown(rp.table1(_per_reference()))
+    assert "12.89 ± 6.14" in md and "| 1 | Cubic Splines | 12 |" in md
+
+
+def test_quick_mode_cuts_steps_and_redirects_outputs(monkeypatch):
+    monkeypatch.setenv("ANODEC_QUICK", "1")
+    assert rp.quick_steps(50_000, 12_000) == (rp.QUICK_MODEL_STEPS, rp.QUICK_CONTROLLER_STEPS)
+    assert "quick" in str(rp.figures_dir())
+    monkeypatch.setenv("ANODEC_QUICK", "0")
+    assert rp.quick_steps(50_000, 12_000) == (50_000, 12_000)
+
+
+def test_training_cache_hits_on_the_same_config_and_misses_on_another(tmp_path, monkeypatch):
+    monkeypatch.setattr(rp, "CACHE_DIR", tmp_path)
+    data = rp.probing_data(1)
+    config = rp.TrainConfig(setup=1, model_steps=20, controller_steps=5)
+    model, fit, cached = rp.learn_model(config, data, progress=False)
+    assert not cached and any(tmp_path.rglob("model-*.pt"))
+    again, fit2, cached2 = rp.learn_model(config, data, progress=False)
+    assert cached2 and fit2.history["train_loss"] == pytest.approx(fit.history["train_loss"])
+    for a, b in zip(model.parameters(), again.parameters()):
+        assert np.array_equal(a.numpy(), b.numpy())
+    _, _, cached3 = rp.learn_model(rp.TrainConfig(setup=1, model_steps=21), data, progress=False)
+    assert not cached3
+    _, _, forced = rp.learn_model(config, data, force=True, progress=False)
+    assert not forced
+    ctl, _, c1 = rp.learn_controller(config, model, data, progress=False)
+    _, _, c2 = rp.learn_controller(config, again, data, progress=False)
+    assert not c1 and c2
