@@ -38,10 +38,12 @@ reproduce: $(STAMP)
 data: $(STAMP)
 	$(BIN)/python -m anodec.datasets --out data
 
-## Training-speed and deployment benchmarks (JAX comparison needs `pip install -e '.[bench]'`).
+## Training-speed and deployment benchmarks (installs the optional JAX comparison), then the README block.
 bench: $(STAMP)
-	$(BIN)/python benchmarks/train_speed.py
-	$(BIN)/python benchmarks/controller_deploy.py
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[bench]'
+	$(BIN)/python benchmarks/train_speed.py --dtype f32 --markdown benchmarks/results.md
+	$(BIN)/python benchmarks/controller_deploy.py --markdown benchmarks/results.md
+	$(BIN)/python -m anodec.report
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks

@@ -6,7 +6,7 @@ Design a feedback controller for an unknown SISO plant from input-output data
 
 from . import checkpoint
 from .controllers import PID, NeuralODEController
-from .design import DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
+from .design import DesignResult, ModelRig, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
 from .metrics import mean_std, rmse_deg
 from .models import NeuralODEModel
 from .rig.base import Rig, check_rig
@@ -25,6 +25,7 @@ __all__ = [
     "ProbingData",
     "Trial",
     "DesignResult",
+    "ModelRig",
     "RigError",
     "FitResult",
     "design",

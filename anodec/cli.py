@@ -75,7 +75,15 @@ def _run_setup(setup: int, params: dict, output: Path) -> dict:
 def _reproduce(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     setups = (1, 2) if args.setup == "all" else (int(args.setup),)
-    params = {"seed": args.seed, "model_steps": args.model_steps, "controller_steps": args.controller_steps, "force": args.force}
+    # --force empties the setups' training caches once, so each notebook trains at most what is missing.
+    if args.force and not args.only_setup_notebooks:
+        import shutil
+
+        from .paths import CACHE_DIR
+
+        for setup in setups:
+            shutil.rmtree(CACHE_DIR / f"setup{setup}", ignore_errors=True)
+    params = {"seed": args.seed, "model_steps": args.model_steps, "controller_steps": args.controller_steps}
     output = Path(args.output)
     env = dict(os.environ)
     if args.quick:
@@ -93,7 +101,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         for setup in setups:
             cmd = [sys.executable, "-m", "anodec", "reproduce", "--setup", str(setup), "--seed", str(args.seed),
                    "--model-steps", str(args.model_steps), "--controller-steps", str(args.controller_steps),
-                   "--output", str(output), "--only-setup-notebooks"] + (["--force"] if args.force else [])
+                   "--output", str(output), "--only-setup-notebooks"]
             procs[setup] = subprocess.Popen(cmd, env=env, cwd=REPO_ROOT)
         failed = [s for s, p in procs.items() if p.wait() != 0]
         if failed:
@@ -110,8 +118,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         _log(f"[both] {TABLE_NOTEBOOK} ...")
         if args.quick:
             os.environ["ANODEC_QUICK"] = "1"
-        table_params = {k: v for k, v in params.items() if k != "force"}
-        timings[TABLE_NOTEBOOK] = round(run_notebook(TABLE_NOTEBOOK, table_params, output), 1)
+        timings[TABLE_NOTEBOOK] = round(run_notebook(TABLE_NOTEBOOK, params, output), 1)
     total = time.perf_counter() - start
     timings["total_s"] = round(total, 1)
     timings["cached"] = not args.force and _all_cached(output)
@@ -148,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--model-steps", type=int, default=50_000, help="Adam steps of model learning (paper: 50,000)")
     rep.add_argument("--controller-steps", type=int, default=12_000, help="Adam steps of controller learning (paper: 12,000)")
     rep.add_argument("--jobs", type=int, default=2, help="setups run in parallel, one core each (default 2)")
-    rep.add_argument("--force", action="store_true", help="retrain even where cached weights match config and data")
+    rep.add_argument("--force", action="store_true", help="empty the training cache of the chosen setups first, so everything is retrained")
     rep.add_argument("--quick", action="store_true", help="few steps, outputs under build/quick (what CI checks)")
     rep.add_argument("--output", default=str(BUILD_DIR / "notebooks"), help="folder for executed notebooks (default build/notebooks)")
     rep.add_argument("--only-setup-notebooks", action="store_true", help=argparse.SUPPRESS)

@@ -32,6 +32,12 @@ Implementation notes
   vectorises and is accurate to <= 7 ulp in float64 and float32.
 * Work buffers are pooled per shape and dtype, so a training loop allocates
   nothing large after its first step.
+* The lane count is a compile-time constant for the training widths (model
+  8 lanes, closed loop 64; see :func:`_lanes_arg`), so the lane loops are
+  fully unrolled and SLP-vectorised. Passed as a runtime value, LLVM's loop
+  vectoriser (VF 8 x interleave 4) skips the vector body for 8 lanes and
+  runs the scalar remainder: the model step was 2x slower. Other widths use
+  the runtime-width entry points (same code, ``fixed = 0``).
 * Weight gradients are accumulated per lane and reduced once at the end (in
   float64).
 * Chunks can be split over threads (:func:`set_num_threads`, default 1); the
@@ -49,6 +55,8 @@ import torch
 from numba import literally, njit, types
 from numba.core.compiler import Compiler
 from numba.extending import overload
+
+from .controllers import fold_linear_rk4  # re-exported: the deployed controller step lives there
 
 __all__ = [
     "model_rollout",
@@ -788,44 +796,6 @@ _CL_BWD = {0: _cl_bwd_w0, 64: _cl_bwd_w64}
 # --------------------------------------------------------------------------
 # deployment: the controller ODE is linear, so one RK4 step is one matrix
 # --------------------------------------------------------------------------
-def fold_linear_rk4(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Fold one 3/8-rule RK4 step of a linear ODE into two matrices.
-
-    For ``dx/dt = A x + B w`` with ``w`` held over the step,
-    ``x_{k+1} = M x_k + N w`` exactly (up to rounding) as the RK4 step.
-
-    Parameters
-    ----------
-    A : numpy.ndarray
-        ``(n, n)`` state matrix.
-    B : numpy.ndarray
-        ``(n, m)`` input matrix.
-    dt : float
-        Step.
-
-    Returns
-    -------
-    M, N : numpy.ndarray
-        ``(n, n)`` and ``(n, m)`` float64 matrices.
-    """
-    A = np.asarray(A, dtype=np.float64)
-    B = np.asarray(B, dtype=np.float64)
-    n, m = A.shape[0], B.shape[1]
-    # Run the step on the columns of [I | 0] (x part) and [0 | I] (w part).
-    E = np.hstack([np.eye(n), np.zeros((n, m))])
-    Bw = np.hstack([np.zeros((n, n)), B])
-
-    def f(Y: np.ndarray) -> np.ndarray:
-        return A @ Y + Bw
-
-    k1 = f(E)
-    k2 = f(E + dt * k1 / 3.0)
-    k3 = f(E + dt * (k2 - k1 / 3.0))
-    k4 = f(E + dt * (k1 - k2 + k3))
-    G = E + (k1 + 3.0 * (k2 + k3) + k4) * dt * 0.125
-    return G[:, :n].copy(), G[:, n:].copy()
-
-
 def controller_step_matrix(cA1, cb1, dt: float) -> np.ndarray:
     """One deployed RK4 step of the controller ODE as one matrix.
 
@@ -1290,5 +1260,12 @@ def warmup(dtypes=(np.float32, np.float64)) -> None:
         model_rollout(A1, b1, A2, b2, u, 0.01).sum().backward()
         p, uu = closed_loop_rollout(A1, b1, A2, b2, cA1, b1, A2, b2, u, 0.01, -1.0, 1.0)
         (p.sum() + uu.sum()).backward()
+        # the runtime-width entries (batch 9 -> 32 lanes) and the 64-lane closed loop
+        u9 = torch.randn(9, 4, dtype=td, generator=g, requires_grad=True)
+        model_rollout(A1, b1, A2, b2, u9, 0.01).sum().backward()
+        for nb in (9, 50):
+            r = torch.randn(nb, 4, dtype=td, generator=g, requires_grad=True)
+            p, uu = closed_loop_rollout(A1, b1, A2, b2, cA1, b1, A2, b2, r, 0.01, -1.0, 1.0)
+            (p.sum() + uu.sum()).backward()
     x = np.zeros(2)
     controller_deploy_step(np.zeros((2, 5)), np.zeros(2), 0.0, 0.0, 1.0, x, 0.0, 0.0)

@@ -10,6 +10,7 @@ The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->`
 | ``table1`` | ``figures/table1.md`` | ``notebooks/06_table1.ipynb`` |
 | ``headline`` | ``figures/headline.json`` | ``notebooks/06_table1.ipynb`` |
 | ``model-fit`` | ``figures/model_fit_setup{1,2}.csv`` | ``notebooks/02_model_learning.ipynb`` |
+| ``model-check`` | ``figures/model_closed_loop_setup{1,2}.csv`` | ``notebooks/03_controller_learning.ipynb`` |
 | ``disturbances`` | ``figures/disturbances_setup{1,2}.csv`` | ``notebooks/05_disturbances.ipynb`` |
 | ``timings`` | ``figures/reproduce_timings.json`` | ``python -m anodec reproduce`` |
 | ``calibration`` | ``docs/twin.md`` | ``python -m anodec.twin --calibration-table`` |
@@ -76,6 +77,17 @@ def _model_fit() -> str:
     return "\n".join(lines) + "\n"
 
 
+def _model_check() -> str:
+    lines = ["| setup | reference [rad] | PI on the model | PI on the twin | final angle, model | final angle, twin |", "|---|---|---|---|---|---|"]
+    for setup in (1, 2):
+        path = FIGURES / f"model_closed_loop_setup{setup}.csv"
+        if not path.exists():
+            return _read(path)
+        for r in _csv_rows(path):
+            lines.append(f"| {setup} | {float(r['reference']):+.2f} | {float(r['pid_rmse_model']):.1f}° | {float(r['pid_rmse_twin']):.1f}° | {float(r['final_model']):+.2f} | {float(r['final_twin']):+.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _disturbances() -> str:
     lines = ["| setup | trial | disturbance | start [s] | peak deviation | error before the next one |", "|---|---|---|---|---|---|"]
     for setup in (1, 2):
@@ -114,6 +126,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "table1": _table1,
     "headline": _headline,
     "model-fit": _model_fit,
+    "model-check": _model_check,
     "disturbances": _disturbances,
     "timings": _timings,
     "calibration": _calibration,

@@ -500,3 +500,32 @@ def recovery_errors(runs: dict, window: float = 0.2) -> pd.DataFrame:
 
 
 __all__ += ["recovery_errors"]
+
+
+def model_closed_loop_check(setup: int, model: NeuralODEModel, data: ProbingData, n_levels: int = 9) -> pd.DataFrame:
+    """The PI baseline on the learned model and on the twin, for constant references.
+
+    If the model is fit for control design, the PI behaves alike on both. A
+    large gap means the model gets the closed loop wrong (for instance its
+    steady state), and a controller trained on it inherits that.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``setup, reference, pid_rmse_model, pid_rmse_twin, final_model, final_twin`` (RMSE in degrees, angles in rad).
+    """
+    from .design import ModelRig
+
+    levels = np.linspace(data.phi_min, data.phi_max, n_levels)
+    n = data.u.shape[1]
+    rows = []
+    for level in levels:
+        reference = np.full(n, level)
+        on_model = evaluate(ModelRig.from_dataset(model, data), baseline_pid(), reference)
+        on_twin = evaluate(twin(setup, first_trial=_EVAL_TRIAL_BASE + 900), baseline_pid(), reference)
+        rows.append({"setup": setup, "reference": level, "pid_rmse_model": on_model.rmse_deg, "pid_rmse_twin": on_twin.rmse_deg,
+                     "final_model": on_model.phi[-1], "final_twin": on_twin.phi[-1]})
+    return pd.DataFrame(rows)
+
+
+__all__ += ["model_closed_loop_check"]

@@ -49,6 +49,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000)
     ap.add_argument("--json", metavar="PATH")
+    ap.add_argument("--markdown", metavar="PATH", help="append the table as Markdown to PATH (the README block)")
     a = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     cA1 = rng.normal(0, 0.3, (LC, LC + 2))
@@ -101,11 +102,27 @@ def main(argv=None) -> dict:
             xt = xt + (k1 + 3 * (k2 + k3) + k4) * DT * 0.125
             return float(u)
 
-    # all three agree
-    us = [[s() for _ in range(50)] for s in (numpy_step, numba_step, torch_step)]
-    assert np.allclose(us[0], us[1], rtol=1e-12) and np.allclose(us[0], us[2], rtol=1e-12)
+    # anodec's own deployed form: what anodec.evaluate and the rig loop call every period
+    from anodec.controllers import NeuralODEController
+
+    ctl = NeuralODEController(LC, U_MIN, U_MAX, dtype=torch.float64)
+    with torch.no_grad():
+        ctl.A1.copy_(torch.tensor(cA1))
+        ctl.b1.copy_(torch.tensor(cb1))
+        ctl.A2.copy_(torch.tensor(a2)[None])
+        ctl.b2.fill_(b2)
+    runtime = ctl.runtime(DT)
+    runtime.reset()
+
+    def runtime_step():
+        return runtime.step(phi, ref)
+
+    # all four agree
+    us = [[s() for _ in range(50)] for s in (numpy_step, numba_step, torch_step, runtime_step)]
+    assert all(np.allclose(us[0], other, rtol=1e-12) for other in us[1:])
     res = {}
-    for name, fn in (("numpy (folded 5x8 matrix)", numpy_step), ("numba", numba_step), ("torch eager (4 stages)", torch_step)):
+    for name, fn in (("numpy (folded 5x8 matrix)", numpy_step), ("numba", numba_step), ("torch eager (4 stages)", torch_step),
+                     ("anodec NeuralControllerRuntime.step", runtime_step)):
         res[name] = _time_us(fn, a.n)
     print(f"one controller step (u_k, then one RK4 step), n={a.n}, 1 thread")
     print("| implementation | median us | p99 us |\n|---|---|---|")
@@ -114,6 +131,13 @@ def main(argv=None) -> dict:
     if a.json:
         with open(a.json, "w") as f:
             json.dump({k: dict(median_us=m, p99_us=p) for k, (m, p) in res.items()}, f, indent=2)
+    if a.markdown:
+        lines = [f"\nThe deployed controller, one period (u_k, then one RK4 step of the 5-dim controller ODE), "
+                 f"wall time per call, n = {a.n} (`python benchmarks/controller_deploy.py --markdown {a.markdown}`):\n",
+                 "| implementation | median µs | p99 µs |", "|---|---|---|"]
+        lines += [f"| {k} | {m:.2f} | {p:.2f} |" for k, (m, p) in res.items()]
+        with open(a.markdown, "a") as f:
+            f.write("\n".join(lines) + "\n")
     return res
 
 

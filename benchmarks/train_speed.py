@@ -102,9 +102,26 @@ def torch_steps(P: dict, dtype: torch.dtype, fast: bool):
     croll = kernels.closed_loop_rollout if fast else kernels.closed_loop_rollout_reference
     u, y, ref = T["u"], T["y"], T["ref"]
 
+    if fast:  # exactly as anodec.training.fit_model: model_loss -> simulate_model -> kernels.model_rollout
+        from anodec.models import NeuralODEModel
+        from anodec.training import model_loss
+
+        model = NeuralODEModel(L, dtype=dtype)
+        with torch.no_grad():
+            for name, k in (("A1", "mA1"), ("b1", "mb1"), ("A2", "mA2"), ("b2", "mb2")):
+                getattr(model, name).copy_(T[k].reshape(getattr(model, name).shape))
+        mp = list(model.parameters())
+        optm = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+        def mloss():
+            return model_loss(model, u, y, DT, "fast")
+    else:
+        def mloss():
+            return torch.mean((mroll(*mp, u, DT) - y) ** 2)
+
     def model_step():
         optm.zero_grad(set_to_none=True)
-        loss = torch.mean((mroll(*mp, u, DT) - y) ** 2)
+        loss = mloss()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(mp, 1.0)
         optm.step()
@@ -286,7 +303,9 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (< 60 s)")
     ap.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     ap.add_argument("--dtype", choices=["f32", "f64", "both"], default="both")
+    ap.add_argument("--markdown", metavar="PATH", help="also write machine, load and table as Markdown (the README block)")
     a = ap.parse_args(argv)
+    load_before = os.getloadavg()[0]
     dtypes = ["f32", "f64"] if a.dtype == "both" else [a.dtype]
     res = run(a.quick, dtypes)
     print("machine:", json.dumps(res["machine"]))
@@ -296,6 +315,17 @@ def main(argv=None) -> None:
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=2)
+    if a.markdown:
+        m = res["machine"]
+        versions = ", ".join(f"{k} {v}" for k, v in m.items() if k not in ("cpu", "cores"))
+        text = (f"Measured by `python benchmarks/train_speed.py{' --quick' if a.quick else ''} --markdown {a.markdown}` "
+                f"on {m['cpu']} ({m['cores']} cores; load average {load_before:.1f} before, "
+                f"{os.getloadavg()[0]:.1f} after), {versions}. One thread everywhere, process pinned to one core, "
+                f"median of n={res['n']} optimizer steps (process CPU time). \"M\": model step, batch 5 x 500 RK4 "
+                f"steps; \"C\": controller step, 50 references x 500 steps in closed loop. \"paper scale\": "
+                f"{PAPER_M_STEPS:,} M + {PAPER_C_STEPS:,} C steps, minutes per setup.\n\n" + table(res) + "\n")
+        with open(a.markdown, "w") as f:
+            f.write(text)
 
 
 if __name__ == "__main__":

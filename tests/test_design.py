@@ -112,7 +112,7 @@ def test_bad_training_data_is_rejected():
 
 def test_training_stops_cleanly_on_nan():
     u = np.zeros((2, 20))
-    y = np.full((2, 20), 1e200)  # squares overflow to inf
+    y = np.full((2, 20), 1e30)  # finite in float32, but its square overflows to inf
     model, result = fit_model(u[:1], y[:1], u[1:], y[1:], steps=50, progress=False, backend=BACKEND)
     assert result.stopped == "nan" and result.steps_done == 1
     assert all(torch.isfinite(p).all() for p in model.parameters())

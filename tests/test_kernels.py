@@ -106,6 +106,23 @@ def test_paper_shapes_f64():
     assert max(_rel(a, b) for a, b in zip(gf, gr)) <= 1e-10
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fixed_width_entries_match_runtime_width(dtype, monkeypatch):
+    """The lane-width-specialised entries (model 8, closed loop 64 lanes) match the generic ones."""
+    fixed = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
+    assert K._lanes_arg(8, K._MODEL_FWD) == 8 and K._lanes_arg(64, K._CL_FWD) == 64
+    monkeypatch.setattr(K, "_lanes_arg", lambda w, entries: 0)
+    generic = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
+    tol = {torch.float32: 1e-6, torch.float64: 1e-13}[dtype]
+    (pf, gf), _ = fixed[0]
+    (pg, gg), _ = generic[0]
+    assert _rel(pf, pg) <= tol and max(_rel(a, b) for a, b in zip(gf, gg)) <= tol
+    (pf, uf, gf), _ = fixed[1]
+    (pg, ug, gg), _ = generic[1]
+    assert _rel(pf, pg) <= tol and _rel(uf, ug) <= tol
+    assert max(_rel(a, b) for a, b in zip(gf, gg)) <= tol
+
+
 def test_model_output_at_t0_and_shapes():
     g = torch.Generator().manual_seed(5)
     ps = _model_params(4, torch.float64, g)
