@@ -30,6 +30,7 @@ import numpy as np
 
 from . import signals
 from .data import Recording, load_recording, rounded, save_recording
+from .paths import DATA_DIR
 
 __all__ = [
     "TRIAL_DURATION",
@@ -236,13 +237,15 @@ def reference_recordings(setup: int) -> list[tuple[str, Recording]]:
     return out
 
 
-def load_probing(setup: int, root: str | pathlib.Path = "data") -> list[Recording]:
-    """The six committed probing trials of ``setup`` (the last is validation)."""
+def load_probing(setup: int, root: str | pathlib.Path | None = None) -> list[Recording]:
+    """The six committed probing trials of ``setup`` (the last is validation); ``root`` defaults to the repository's ``data/``."""
+    root = DATA_DIR if root is None else root
     return [load_recording(pathlib.Path(root) / f"setup{setup}" / f"probe_{i:02d}") for i in range(6)]
 
 
-def load_references(setup: int, root: str | pathlib.Path = "data") -> dict[str, list[np.ndarray]]:
-    """The committed evaluation references of ``setup`` by family: ``{"step": [...], ...}``."""
+def load_references(setup: int, root: str | pathlib.Path | None = None) -> dict[str, list[np.ndarray]]:
+    """The committed evaluation references of ``setup`` by family: ``{"step": [...], ...}``; ``root`` defaults to ``data/``."""
+    root = DATA_DIR if root is None else root
     out: dict[str, list[np.ndarray]] = {}
     for fam in REFERENCE_FAMILIES[setup]:
         out[fam.name] = [

@@ -55,7 +55,7 @@ PULLEY_RADIUS = 0.006875
 REAL_DATA_DIR = pathlib.Path(__file__).resolve().parent.parent / "data" / "real"
 REAL_STEM = "pam_e2_5050"
 #: default location of the shared original (only needed to regenerate)
-SOURCE_MAT = pathlib.Path("../shared/data/pneu-sim-pam/data.mat")
+SOURCE_MAT = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "pneu-sim-pam" / "data.mat"
 
 _DECIMATE = 10
 _FS_RAW = 1000.0

@@ -2,7 +2,7 @@
 
 An antagonistic pair of Festo DMSP-10-250 pneumatic artificial muscles (PAMs)
 drives a hinge joint through a belt on a pulley (paper Sec. II and V-A). The
-twin follows ``/work/shared/design/twin-spec.md`` (v0.1, sections 0-8):
+twin follows the researched twin spec (``shared/design/twin-spec.md`` beside the repository) (v0.1, sections 0-8):
 
 * static muscle force: Sarosi-type surface fitted to the Martens & Boblan
   DMSP-10-250 force map, linear extrapolation for extension (eps < 0);

@@ -3,6 +3,7 @@
 import re
 
 import numpy as np
+import pytest
 
 from anodec.report import README, stale_blocks
 
@@ -15,8 +16,9 @@ def _example() -> str:
 
 def test_readme_example_runs_as_written_with_fewer_steps(tmp_path, monkeypatch, capsys):
     code = _example()
-    assert "model_steps=5_000" in code and "controller_steps=2_000" in code
-    code = code.replace("model_steps=5_000", "model_steps=300").replace("controller_steps=2_000", "controller_steps=30")
+    call = "anodec.design(Tank(), seed=0)"
+    assert call in code
+    code = code.replace(call, "anodec.design(Tank(), seed=0, model_steps=300, controller_steps=30, progress=False)")
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)
@@ -28,3 +30,12 @@ def test_readme_example_runs_as_written_with_fewer_steps(tmp_path, monkeypatch, 
 
 def test_readme_blocks_match_committed_results():
     assert stale_blocks() == [], "run `python -m anodec.report` after regenerating results"
+
+
+@pytest.mark.slow
+def test_readme_example_with_paper_defaults_beats_pi(tmp_path, monkeypatch, capsys):
+    """The README's claim about its example (about 3 min on one core): `pytest -m slow tests/test_readme.py`."""
+    monkeypatch.chdir(tmp_path)
+    exec(compile(_example().replace("anodec.design(Tank(), seed=0)", "anodec.design(Tank(), seed=0, progress=False)"), "README.md", "exec"), {})
+    out = dict(line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("ANODEC", "PI")))
+    assert float(out["ANODEC"]) < float(out["PI"])

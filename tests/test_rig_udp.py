@@ -363,7 +363,10 @@ def test_exception_in_user_code_context_manager(emu, tmp_path):
 
 
 DRIVER_SCRIPT = """
-import sys, time
+import signal, sys, time
+# A shell without job control starts background jobs with SIGINT ignored, and children inherit
+# that; restore Python's handler so the test sees what a user's Ctrl-C does.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from anodec.rig import UdpRig
 mode, port, rec = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 rig = UdpRig("127.0.0.1", port, recorder=rec, saturation_time=0.2, connect_timeout=5.0)
