@@ -27,6 +27,7 @@ SETUP_NOTEBOOKS = (
     "03_controller_learning.ipynb",
     "04_evaluation.ipynb",
     "05_disturbances.ipynb",
+    "07_more_probing_data.ipynb",
 )
 TABLE_NOTEBOOK = "06_table1.ipynb"
 
@@ -46,15 +47,6 @@ def run_notebook(name: str, parameters: dict, output_dir: Path) -> float:
         cwd=str(REPO_ROOT),
     )
     return time.perf_counter() - start
-
-
-def _all_cached(output: Path) -> bool:
-    """Whether every training in the executed notebooks came from the cache."""
-    flags = []
-    for path in output.glob("setup*/0[23]_*.ipynb"):
-        text = path.read_text()
-        flags += ["cached=True" in text, "cached=False" in text]
-    return bool(flags) and not any(flags[1::2])
 
 
 def _log(message: str) -> None:
@@ -121,7 +113,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         timings[TABLE_NOTEBOOK] = round(run_notebook(TABLE_NOTEBOOK, params, output), 1)
     total = time.perf_counter() - start
     timings["total_s"] = round(total, 1)
-    timings["cached"] = not args.force and _all_cached(output)
+    timings["forced"] = bool(args.force)
     (output / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
     if len(setups) == 2 and not args.quick:
         from .report import update_readme

@@ -12,6 +12,7 @@ The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->`
 | ``model-fit`` | ``figures/model_fit_setup{1,2}.csv`` | ``notebooks/02_model_learning.ipynb`` |
 | ``model-check`` | ``figures/model_closed_loop_setup{1,2}.csv`` | ``notebooks/03_controller_learning.ipynb`` |
 | ``disturbances`` | ``figures/disturbances_setup{1,2}.csv`` | ``notebooks/05_disturbances.ipynb`` |
+| ``more-probing`` | ``figures/more_probing_setup{1,2}.csv`` | ``notebooks/07_more_probing_data.ipynb`` |
 | ``timings`` | ``figures/reproduce_timings.json`` | ``python -m anodec reproduce`` |
 | ``calibration`` | ``docs/twin.md`` | ``python -m anodec.twin --calibration-table`` |
 | ``benchmark`` | ``benchmarks/results.md`` | ``python benchmarks/train_speed.py --markdown benchmarks/results.md`` |
@@ -88,6 +89,18 @@ def _model_check() -> str:
     return "\n".join(lines) + "\n"
 
 
+def _more_probing() -> str:
+    lines = ["| setup | probing trials | references | PI | ANODEC | ANODEC with 6 trials | ANODEC beats PI | model-check gap | validation RMSE |", "|---|---|---|---|---|---|---|---|---|"]
+    for setup in (1, 2):
+        path = FIGURES / f"more_probing_setup{setup}.csv"
+        if not path.exists():
+            return _read(path)
+        for r in _csv_rows(path):
+            six = f"{float(r['anodec_rmse_6_trials']):.2f}°" if r.get("anodec_rmse_6_trials") else "–"
+            lines.append(f"| {setup} | {r['n_trials']} | {r['references']} | {float(r['pid_rmse']):.2f}° | {float(r['anodec_rmse']):.2f}° | {six} | {r['anodec_wins']} | {float(r['model_check_gap_deg']):.2f}° | {float(r['validation_rmse_deg']):.2f}° |")
+    return "\n".join(lines) + "\n"
+
+
 def _disturbances() -> str:
     lines = ["| setup | trial | disturbance | start [s] | peak deviation | error before the next one |", "|---|---|---|---|---|---|"]
     for setup in (1, 2):
@@ -108,7 +121,7 @@ def _timings() -> str:
     for name in t.get("setup1", {}):
         lines.append(f"| `{name}` | {t['setup1'].get(name, '–')} | {t.get('setup2', {}).get(name, '–')} |")
     lines.append(f"\nTotal wall time of `make reproduce` (both setups in parallel, then Table I): **{t['total_s'] / 60:.1f} min**"
-                 + (f" on {t['machine']}" if "machine" in t else "") + (" (cached weights reused)" if t.get("cached") else " (training included)") + ".")
+                 + (f" on {t['machine']}" if "machine" in t else "") + (" with `FORCE=1` (cache emptied first, all training included)" if t.get("forced") else " (cached weights reused where config and data matched)") + ".")
     return "\n".join(lines) + "\n"
 
 
@@ -128,6 +141,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "model-fit": _model_fit,
     "model-check": _model_check,
     "disturbances": _disturbances,
+    "more-probing": _more_probing,
     "timings": _timings,
     "calibration": _calibration,
     "benchmark": _benchmark,

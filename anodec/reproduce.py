@@ -423,16 +423,24 @@ def baseline_pid() -> PID:
 __all__ += ["write_json", "baseline_pid", "FAMILY_NAMES", "TRIAL_DURATION"]
 
 
-def record_probing(setup: int) -> ProbingData:
-    """Record the six probing trials of ``setup`` again on the twin (what ``data/`` holds)."""
-    from .datasets import probing_recordings
+def record_probing(setup: int, n_trials: int = 6) -> ProbingData:
+    """Record probing trials of ``setup`` on the twin.
 
-    recs = probing_recordings(_check_setup(setup))
-    rig = twin(setup)
-    return ProbingData(
-        u=np.stack([r.u for r in recs]), phi=np.stack([r.phi for r in recs]), dt=rig.dt,
-        u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max,
-    )
+    With the paper's 6 trials this is exactly what ``data/`` holds. More
+    trials (the paper's iterative probing, Sec. III-A) extend the same seeded
+    input sequence: the last trial is still the validation trial.
+    """
+    from .datasets import PROBE_SEED, probing_recordings
+    from .design import probe
+    from .signals import probing_inputs
+
+    rig = twin(_check_setup(setup))
+    if n_trials == 6:
+        recs = probing_recordings(setup)
+        u, phi = np.stack([r.u for r in recs]), np.stack([r.phi for r in recs])
+        return ProbingData(u=u, phi=phi, dt=rig.dt, u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max)
+    inputs = probing_inputs(n_trials, TRIAL_DURATION[setup], rig.dt, rig.u_min, rig.u_max, seed=PROBE_SEED[setup])
+    return probe(rig, inputs)
 
 
 def predict(model: NeuralODEModel, data: ProbingData, backend: str = "fast") -> np.ndarray:
@@ -451,16 +459,20 @@ def wide_rmse(rmse: pd.DataFrame) -> pd.DataFrame:
     return wide.rename(columns={"pid": "pid_rmse", "anodec": "anodec_rmse"})[["setup", "references", "index", "pid_rmse", "anodec_rmse"]]
 
 
-def run_evaluation(config: TrainConfig, *, force: bool = False, progress: bool = True) -> tuple[pd.DataFrame, dict]:
+def run_evaluation(
+    config: TrainConfig, data: ProbingData | None = None, *, force: bool = False, progress: bool = True, save: bool = True
+) -> tuple[pd.DataFrame, dict]:
     """Learn (or load) model and controller for ``config`` and evaluate them and the PI on every reference.
 
-    Writes one recording per trial to :func:`results_dir` and returns the
-    wide per-reference table and the trials.
+    ``data`` defaults to the committed probing data. With ``save``, one
+    recording per trial goes to :func:`results_dir`. Returns the wide
+    per-reference table and the trials.
     """
-    data = probing_data(config.setup)
+    data = data if data is not None else probing_data(config.setup)
     model, _, _ = learn_model(config, data, force=force, progress=progress)
     controller, _, _ = learn_controller(config, model, data, force=force, progress=progress)
-    rmse, trials = evaluate_references(config.setup, {"pid": baseline_pid(), "anodec": controller}, save_to=results_dir(config.setup))
+    save_to = results_dir(config.setup) if save else None
+    rmse, trials = evaluate_references(config.setup, {"pid": baseline_pid(), "anodec": controller}, save_to=save_to)
     return wide_rmse(rmse), trials
 
 

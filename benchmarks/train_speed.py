@@ -318,7 +318,8 @@ def main(argv=None) -> None:
     if a.markdown:
         m = res["machine"]
         versions = ", ".join(f"{k} {v}" for k, v in m.items() if k not in ("cpu", "cores"))
-        text = (f"Measured by `python benchmarks/train_speed.py{' --quick' if a.quick else ''} --markdown {a.markdown}` "
+        flags = (" --quick" if a.quick else "") + (f" --dtype {a.dtype}" if a.dtype != "both" else "")
+        text = (f"Measured by `python benchmarks/train_speed.py{flags} --markdown {a.markdown}` "
                 f"on {m['cpu']} ({m['cores']} cores; load average {load_before:.1f} before, "
                 f"{os.getloadavg()[0]:.1f} after), {versions}. One thread everywhere, process pinned to one core, "
                 f"median of n={res['n']} optimizer steps (process CPU time). \"M\": model step, batch 5 x 500 RK4 "
