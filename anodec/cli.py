@@ -120,7 +120,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
         (REPO_ROOT / "figures" / "reproduce_timings.json").write_text(json.dumps(timings, indent=2) + "\n")
         _log("README blocks updated: " + (", ".join(update_readme()) or "none"))
-    _log(f"reproduce: done in {total / 60:.1f} min; executed notebooks in {output}, figures in figures/")
+    _log(f"reproduce: done in {total / 60:.1f} min; executed notebooks in {output}, figures in {'build/quick/figures' if args.quick else 'figures/'}")
     return 0
 
 
