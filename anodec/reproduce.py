@@ -24,7 +24,7 @@ import torch
 
 from . import __version__, checkpoint
 from .controllers import PID, NeuralODEController
-from .data import Recording, save_recording
+from .data import Recording, rounded, save_recording
 from .datasets import REFERENCE_FAMILIES, TRIAL_DURATION, TWIN_SEED, load_probing, load_references
 from .design import ProbingData, Trial, evaluate
 from .metrics import mean_std
@@ -117,16 +117,15 @@ def twin(setup: int, *, first_trial: int = 0, disturbances=None) -> PneumaticArm
 
 def probing_data(setup: int, data_dir: str | Path | None = None) -> ProbingData:
     """The six committed probing trials of ``setup`` as a :class:`~anodec.ProbingData`."""
-    recs = load_probing(_check_setup(setup), Path(data_dir) if data_dir else DATA_DIR)
+    return _from_recordings(setup, load_probing(_check_setup(setup), Path(data_dir) if data_dir else DATA_DIR))
+
+
+def _from_recordings(setup: int, recs: list[Recording]) -> ProbingData:
+    # Round to the CSV's digits, so freshly recorded trials equal the committed files exactly.
     rig = twin(setup)
     return ProbingData(
-        u=np.stack([r.u for r in recs]),
-        phi=np.stack([r.phi for r in recs]),
-        dt=rig.dt,
-        u_min=rig.u_min,
-        u_max=rig.u_max,
-        phi_min=rig.phi_min,
-        phi_max=rig.phi_max,
+        u=np.stack([rounded(r.u, "u") for r in recs]), phi=np.stack([rounded(r.phi, "phi") for r in recs]), dt=rig.dt,
+        u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max,
     )
 
 
@@ -434,11 +433,9 @@ def record_probing(setup: int, n_trials: int = 6) -> ProbingData:
     from .design import probe
     from .signals import probing_inputs
 
-    rig = twin(_check_setup(setup))
     if n_trials == 6:
-        recs = probing_recordings(setup)
-        u, phi = np.stack([r.u for r in recs]), np.stack([r.phi for r in recs])
-        return ProbingData(u=u, phi=phi, dt=rig.dt, u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max)
+        return _from_recordings(_check_setup(setup), probing_recordings(setup))
+    rig = twin(_check_setup(setup))
     inputs = probing_inputs(n_trials, TRIAL_DURATION[setup], rig.dt, rig.u_min, rig.u_max, seed=PROBE_SEED[setup])
     return probe(rig, inputs)
 

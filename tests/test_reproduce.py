@@ -61,3 +61,9 @@ def test_training_cache_hits_on_the_same_config_and_misses_on_another(tmp_path, 
     ctl, _, c1 = rp.learn_controller(config, model, data, progress=False)
     _, _, c2 = rp.learn_controller(config, again, data, progress=False)
     assert not c1 and c2
+
+
+def test_recording_the_probing_trials_again_gives_the_committed_data():
+    for setup in rp.SETUPS:
+        committed, again = rp.probing_data(setup), rp.record_probing(setup)
+        assert np.array_equal(committed.u, again.u) and np.array_equal(committed.phi, again.phi)
