@@ -75,6 +75,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 
         for setup in setups:
             shutil.rmtree(CACHE_DIR / f"setup{setup}", ignore_errors=True)
+    if not args.only_setup_notebooks:
+        # Compile the training kernels in a process of their own first: numba's freshly compiled
+        # code and the code it loads from its cache can differ in the last float32 bits, which
+        # training amplifies. With the cache filled first, every notebook process loads the same
+        # code, and a fresh clone reproduces the committed figures.
+        _log("compiling / loading the training kernels ...")
+        subprocess.run([sys.executable, "-c", "from anodec import kernels; kernels.warmup()"], check=True, cwd=REPO_ROOT)
     params = {"seed": args.seed, "model_steps": args.model_steps, "controller_steps": args.controller_steps}
     output = Path(args.output)
     env = dict(os.environ)
