@@ -36,14 +36,14 @@ reproduce: $(STAMP)
 
 ## Regenerate the raw data in data/ from the twin (bit for bit).
 data: $(STAMP)
-	$(BIN)/python -m anodec.datasets --out data
+	$(BIN)/python -m anodec.paper.datasets --out data
 
 ## Training-speed and deployment benchmarks (installs the optional JAX comparison), then the README block.
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[bench]'
 	$(BIN)/python benchmarks/train_speed.py --dtype f32 --markdown benchmarks/results.md
 	$(BIN)/python benchmarks/controller_deploy.py --markdown benchmarks/results.md
-	$(BIN)/python -m anodec.report
+	$(BIN)/python -m anodec.paper.report
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks

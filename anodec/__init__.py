@@ -2,23 +2,35 @@
 
 Design a feedback controller for an unknown SISO plant from input-output data
 (Bachhuber, Pawluchin, Pal, Boblan, Seel).
+
+The layers (``docs/architecture.md``): the core modules of this package,
+:mod:`anodec.plants` (simulated plants), :mod:`anodec.rig` (the real rig's
+driver, not imported here) and :mod:`anodec.paper` (the paper's reproduction,
+not imported here). The plants are loaded on first use (they compile numba
+kernels), so ``import anodec`` stays light.
 """
 
+from typing import TYPE_CHECKING
+
 from . import checkpoint
+from ._version import __version__
 from .controllers import PID, NeuralODEController
-from .design import DesignResult, ModelRig, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
 from .metrics import mean_std, rmse_deg
 from .models import NeuralODEModel
-from .rig.base import Rig, check_rig
+from .pipeline import DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
+from .protocols import Controller, ControllerRuntime, Rig, check_rig
 from .training import FitResult, fit_controller, fit_model
 
-__version__ = "0.1.0"
+if TYPE_CHECKING:  # the lazy names below, for type checkers
+    from .plants import BendingActuatorTwin, Disturbance, ModelRig, PlantBParams, PneumaticArmTwin, TwinParams
 
 __all__ = [
     "__version__",
     "checkpoint",
     "Rig",
     "check_rig",
+    "Controller",
+    "ControllerRuntime",
     "NeuralODEModel",
     "NeuralODEController",
     "PID",
@@ -36,4 +48,20 @@ __all__ = [
     "fit_controller",
     "rmse_deg",
     "mean_std",
+    "PneumaticArmTwin",
+    "TwinParams",
+    "Disturbance",
+    "BendingActuatorTwin",
+    "PlantBParams",
 ]
+
+_LAZY_PLANTS = ("ModelRig", "PneumaticArmTwin", "TwinParams", "Disturbance", "BendingActuatorTwin", "PlantBParams")
+
+
+def __getattr__(name: str):
+    """Load :mod:`anodec.plants` on first use of one of its names (PEP 562)."""
+    if name in _LAZY_PLANTS:
+        from . import plants
+
+        return getattr(plants, name)
+    raise AttributeError(f"module 'anodec' has no attribute {name!r}")

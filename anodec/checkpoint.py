@@ -16,6 +16,8 @@ from pathlib import Path
 
 import torch
 
+from ._io import atomic_write
+from ._version import __version__
 from .controllers import NeuralODEController
 from .models import NeuralODEModel
 
@@ -31,20 +33,6 @@ class CheckpointError(ValueError):
 def config_hash(config: dict) -> str:
     """SHA-256 of a JSON-serialisable configuration (keys sorted)."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None) -> Path:
@@ -68,8 +56,6 @@ def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None
     pathlib.Path
         The ``.pt`` file.
     """
-    from . import __version__
-
     kind = type(module).__name__
     if kind not in _CLASSES:
         raise TypeError(f"can only save {sorted(_CLASSES)}, got {kind}")
@@ -86,9 +72,9 @@ def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None
         "extra": extra or {},
     }
     state = {k: v.detach().clone() for k, v in module.state_dict().items()}
-    _atomic_write(weights, lambda fh: torch.save(state, fh))
+    atomic_write(weights, lambda fh: torch.save(state, fh))
     sidecar["weights_sha256"] = hashlib.sha256(weights.read_bytes()).hexdigest()
-    _atomic_write(base.with_suffix(".json"), lambda fh: fh.write(json.dumps(sidecar, indent=2, default=str).encode()))
+    atomic_write(base.with_suffix(".json"), lambda fh: fh.write(json.dumps(sidecar, indent=2, default=str).encode()))
     return weights
 
 

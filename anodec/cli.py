@@ -15,9 +15,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
-from .paths import BUILD_DIR, NOTEBOOKS_DIR, REPO_ROOT
+from .paper.artefacts import artefact
+from .paper.paths import BUILD_DIR, NOTEBOOKS_DIR, REPO_ROOT
 
 __all__ = ["SETUP_NOTEBOOKS", "TABLE_NOTEBOOK", "main", "run_notebook"]
 
@@ -71,7 +72,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.force and not args.only_setup_notebooks:
         import shutil
 
-        from .paths import CACHE_DIR
+        from .paper.paths import CACHE_DIR
 
         for setup in setups:
             shutil.rmtree(CACHE_DIR / f"setup{setup}", ignore_errors=True)
@@ -123,9 +124,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     timings["forced"] = bool(args.force)
     (output / "timings.json").write_text(json.dumps(timings, indent=2) + "\n")
     if len(setups) == 2 and not args.quick:
-        from .report import update_readme
+        from .paper.report import update_readme
 
-        (REPO_ROOT / "figures" / "reproduce_timings.json").write_text(json.dumps(timings, indent=2) + "\n")
+        (REPO_ROOT / "figures" / artefact("timings")).write_text(json.dumps(timings, indent=2) + "\n")
         _log("README blocks updated: " + (", ".join(update_readme()) or "none"))
     _log(f"reproduce: done in {total / 60:.1f} min; executed notebooks in {output}, figures in {'build/quick/figures' if args.quick else 'figures/'}")
     return 0
@@ -133,7 +134,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _design(args: argparse.Namespace) -> int:
     from . import checkpoint, design
-    from .twin import PneumaticArmTwin
+    from .plants.twin import PneumaticArmTwin
 
     rig = PneumaticArmTwin(args.setup, seed=args.seed)
     result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps, trial_duration=args.trial_duration)

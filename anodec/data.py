@@ -36,6 +36,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ._io import atomic_write
+from ._version import __version__
+
 __all__ = [
     "FORMAT_VERSION",
     "REQUIRED_META",
@@ -55,7 +58,7 @@ FORMAT_VERSION = 1
 
 #: metadata keys every recording must have
 REQUIRED_META = (
-    "kind", "setup", "sample_rate_hz", "units", "seed", "source", "start_time", "software_version",
+    "kind", "sample_rate_hz", "units", "seed", "source", "start_time", "software_version",
     "interrupted", "interrupt_reason", "param_hash", "u_min", "u_max", "phi_min", "phi_max",
 )
 
@@ -73,13 +76,8 @@ class RecordingError(ValueError):
 
 
 def software_version() -> str:
-    """The installed ``anodec`` version string."""
-    try:
-        from importlib.metadata import version
-
-        return version("anodec")
-    except Exception:  # pragma: no cover - not installed
-        return "0.1.0"
+    """The ``anodec`` version string (:data:`anodec.__version__`)."""
+    return __version__
 
 
 def utc_now_iso() -> str:
@@ -146,8 +144,8 @@ class Recording:
         cls,
         columns: Mapping[str, Sequence[float]],
         *,
-        setup: int,
         source: str,
+        setup: int | None = None,
         seed: int | None = None,
         param_hash: str | None = None,
         kind: str = "trial",
@@ -166,10 +164,10 @@ class Recording:
         ----------
         columns : mapping of str to array_like
             The samples.
-        setup : int
-            Setup number (1 or 2).
         source : {"twin", "rig", "reference"}
             Where the samples come from.
+        setup : int, optional
+            Free metadata: which hardware setup or configuration (the paper's 1 or 2); None if not applicable.
         seed, param_hash : optional
             Seed and twin parameter hash (None for the real rig).
         kind : {"trial", "reference"}
@@ -322,30 +320,6 @@ def _csv_bytes(rec: Recording, order: Sequence[str]) -> bytes:
     return buf.getvalue().encode("ascii")
 
 
-def _atomic_write(path: pathlib.Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # persist the rename itself
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:  # pragma: no cover - e.g. platforms without directory fsync
-        pass
-
-
 def _canonical_order(cols: Sequence[str]) -> list[str]:
     head = [c for c in ("t", "u", "phi", "reference") if c in cols]
     return head + [c for c in cols if c not in head]
@@ -389,8 +363,8 @@ def save_recording(path: str | os.PathLike, recording: Recording) -> pathlib.Pat
         "csv_sha256": hashlib.sha256(data).hexdigest(),
     })
     side = (json.dumps(meta, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
-    _atomic_write(csv_path, data)
-    _atomic_write(json_path, side)
+    atomic_write(csv_path, data)
+    atomic_write(json_path, side)
     return csv_path
 
 

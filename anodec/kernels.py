@@ -56,7 +56,7 @@ from numba import literally, njit, types
 from numba.core.compiler import Compiler
 from numba.extending import overload
 
-from .controllers import fold_linear_rk4  # re-exported: the deployed controller step lives there
+from ._folding import fold_linear_rk4  # re-exported: the deployed controller step lives there
 
 __all__ = [
     "model_rollout",

@@ -1,6 +1,7 @@
 """The user-facing pipeline: probe a rig, design a controller, evaluate it.
 
-Works with any object satisfying :class:`anodec.rig.Rig`.
+Works with any object satisfying :class:`anodec.Rig` (see :mod:`anodec.protocols`).
+This module was ``anodec/design.py``; :func:`design` is re-exported as ``anodec.design``.
 """
 
 from __future__ import annotations
@@ -11,11 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from .controllers import NeuralODEController
+from .data import Recording, rounded
 from .metrics import rmse_deg
 from .models import NeuralODEModel
-from .rig.base import check_rig
+from .protocols import Controller, ControllerRuntime, Rig, check_rig
 from .signals import probing_inputs
 from .training import FitResult, fit_controller, fit_model
 
@@ -53,6 +56,29 @@ class Trial:
         if self.reference is None:
             raise ValueError("this trial has no reference (an open-loop probing trial)")
         return rmse_deg(self.phi, self.reference)
+
+    def to_recording(self, rig: Rig, *, source: str, start_time: str | None = None, **meta) -> Recording:
+        """This trial as a :class:`~anodec.data.Recording` (columns ``t, u, phi`` and ``reference`` if any).
+
+        The ranges and the sample rate come from ``rig``; its ``setup``, ``seed`` and
+        ``param_hash`` attributes (if it has them, e.g. the twin) become metadata.
+        ``meta`` is further metadata (``controller=...``).
+        """
+        columns = {"t": self.t, "u": self.u, "phi": self.phi}
+        if self.reference is not None:
+            columns["reference"] = self.reference
+        return Recording.new(
+            columns, setup=getattr(rig, "setup", None), source=source, seed=getattr(rig, "seed", None),
+            param_hash=getattr(rig, "param_hash", None), sample_rate_hz=1.0 / float(rig.dt),
+            u_min=float(rig.u_min), u_max=float(rig.u_max), phi_min=float(rig.phi_min), phi_max=float(rig.phi_max),
+            start_time=start_time, **meta,
+        )
+
+    @classmethod
+    def from_recording(cls, recording: Recording) -> "Trial":
+        """The trial stored in ``recording`` (a ``kind="trial"`` recording)."""
+        cols = recording.columns
+        return cls(t=cols["t"], u=cols["u"], phi=cols["phi"], reference=cols.get("reference"))
 
 
 @dataclass
@@ -110,6 +136,20 @@ class ProbingData:
         """``(u, phi)`` of the validation trials."""
         return self.u[-self.n_val :], self.phi[-self.n_val :]
 
+    @classmethod
+    def from_trials(cls, trials: "list[Trial]", rig: Rig, *, n_val: int = 1) -> "ProbingData":
+        """Stack open-loop trials of ``rig`` (the last ``n_val`` validate); ranges and ``dt`` from ``rig``."""
+        return cls(
+            u=np.stack([tr.u for tr in trials]), phi=np.stack([tr.phi for tr in trials]), dt=float(rig.dt),
+            u_min=float(rig.u_min), u_max=float(rig.u_max), phi_min=float(rig.phi_min), phi_max=float(rig.phi_max), n_val=n_val,
+        )
+
+    @classmethod
+    def from_recordings(cls, recordings: "list[Recording]", rig: Rig, *, n_val: int = 1) -> "ProbingData":
+        """Probing data from trial recordings, rounded to the CSV's digits (so freshly recorded trials equal saved files)."""
+        trials = [Trial(t=r.columns["t"], u=rounded(r.u, "u"), phi=rounded(r.phi, "phi")) for r in recordings]
+        return cls.from_trials(trials, rig, n_val=n_val)
+
     def fingerprint(self) -> str:
         """SHA-256 of the data and sampling, for cache keys and sidecars."""
         import hashlib
@@ -153,7 +193,13 @@ def _measure(rig, value, k: int) -> float:
     return phi
 
 
-def run_trial(rig, u=None, *, controller=None, reference=None) -> Trial:
+def run_trial(
+    rig: Rig,
+    u: ArrayLike | None = None,
+    *,
+    controller: Controller | ControllerRuntime | None = None,
+    reference: ArrayLike | None = None,
+) -> Trial:
     """Run one trial from ``rig.reset()``: open loop (``u``) or closed loop.
 
     Parameters
@@ -207,7 +253,7 @@ def run_trial(rig, u=None, *, controller=None, reference=None) -> Trial:
     return Trial(t=t, u=us, phi=phis, reference=signal.copy() if controller is not None else None)
 
 
-def probe(rig, inputs) -> ProbingData:
+def probe(rig: Rig, inputs: ArrayLike) -> ProbingData:
     """Record one open-loop trial per row of ``inputs``, each from ``rig.reset()``.
 
     Parameters
@@ -224,20 +270,11 @@ def probe(rig, inputs) -> ProbingData:
     inputs = np.asarray(inputs, float)
     if inputs.ndim != 2:
         raise ValueError(f"inputs must have shape (n_trials, N), got {inputs.shape}")
-    trials = [run_trial(rig, row) for row in inputs]
-    return ProbingData(
-        u=np.stack([tr.u for tr in trials]),
-        phi=np.stack([tr.phi for tr in trials]),
-        dt=float(rig.dt),
-        u_min=float(rig.u_min),
-        u_max=float(rig.u_max),
-        phi_min=float(rig.phi_min),
-        phi_max=float(rig.phi_max),
-    )
+    return ProbingData.from_trials([run_trial(rig, row) for row in inputs], rig)
 
 
 def design(
-    rig,
+    rig: Rig,
     *,
     seed: int = 0,
     model_steps: int = 50_000,
@@ -325,7 +362,7 @@ def design(
     return DesignResult(model, controller, dataset, model_fit, controller_fit, config)
 
 
-def evaluate(rig, controller, reference) -> Trial:
+def evaluate(rig: Rig, controller: Controller | ControllerRuntime, reference: ArrayLike) -> Trial:
     """Run one closed-loop trial on ``rig`` from its saturated start state.
 
     Parameters
@@ -343,49 +380,3 @@ def evaluate(rig, controller, reference) -> Trial:
         With ``u``, ``phi``, ``reference`` and ``rmse_deg``.
     """
     return run_trial(rig, controller=controller, reference=reference)
-
-
-class ModelRig:
-    """A learned :class:`~anodec.models.NeuralODEModel` used as a plant (a :class:`~anodec.rig.Rig`).
-
-    ``reset()`` zeroes the latent state (the model's saturated start);
-    ``step(u)`` holds ``u`` for one period (one RK4 step). With it any
-    controller can be tried on the model, e.g. the PI baseline, to check
-    whether the model is good enough for control design: a model that
-    predicts an open-loop trial well can still get the closed loop wrong.
-
-    Parameters
-    ----------
-    model : NeuralODEModel
-        The model (float64 copy is used).
-    dt, u_min, u_max, phi_min, phi_max : float
-        The Rig attributes (take them from the real rig or the dataset).
-    """
-
-    def __init__(self, model: NeuralODEModel, dt: float, u_min: float, u_max: float, phi_min: float, phi_max: float) -> None:
-        import copy
-
-        self.model = copy.deepcopy(model).double().requires_grad_(False)
-        self.dt, self.u_min, self.u_max, self.phi_min, self.phi_max = float(dt), float(u_min), float(u_max), float(phi_min), float(phi_max)
-        self._xi = torch.zeros(1, self.model.latent_size, dtype=torch.float64)
-
-    @classmethod
-    def from_dataset(cls, model: NeuralODEModel, dataset: ProbingData) -> "ModelRig":
-        """With the sampling and ranges of ``dataset``."""
-        return cls(model, dataset.dt, dataset.u_min, dataset.u_max, dataset.phi_min, dataset.phi_max)
-
-    def reset(self) -> float:
-        """Zero the latent state; return the predicted start angle."""
-        self._xi.zero_()
-        return float(self.model.output(self._xi)[0])
-
-    def step(self, u: float) -> float:
-        """Hold ``u`` (clipped) for one period; return the predicted angle."""
-        from .integration import rk4_step
-
-        held = torch.tensor([min(max(float(u), self.u_min), self.u_max)], dtype=torch.float64)
-        self._xi = rk4_step(lambda t, xi: self.model.rhs(xi, held), 0.0, self._xi, self.dt)
-        return float(self.model.output(self._xi)[0])
-
-
-__all__ += ["ModelRig"]

@@ -26,6 +26,7 @@ __all__ = [
     "plot_model_fit",
     "plot_tracking_examples",
     "plot_disturbances",
+    "plot_controller_training",
 ]
 
 STYLE = {
@@ -176,4 +177,41 @@ def plot_disturbances(panels: Sequence[dict], *, title: str = "") -> plt.Figure:
         axes[-1, 0].set_xlabel("t [s]")
         if title:
             fig.suptitle(title, y=1.02)
+    return fig
+
+
+def plot_controller_training(
+    history: dict, t: np.ndarray, levels: np.ndarray, phi_hat: np.ndarray, *, title: str = ""
+) -> plt.Figure:
+    """Controller learning: the loss curves, and the closed loop on the learned model for constant references.
+
+    Parameters
+    ----------
+    history : dict
+        :attr:`anodec.FitResult.history` (``train_loss``, ``val_step``, ``val_loss``).
+    t : numpy.ndarray
+        Sample times (s).
+    levels : numpy.ndarray
+        The constant references (rad), one per row of ``phi_hat``.
+    phi_hat : numpy.ndarray
+        ``(len(levels), len(t))`` model angles in closed loop (rad).
+    title : str
+        Figure title.
+    """
+    with figure_style():
+        fig, (ax_loss, ax_cl) = plt.subplots(1, 2, figsize=(7.5, 2.8))
+        train = np.asarray(history["train_loss"])
+        w = max(1, train.size // 200)
+        ax_loss.plot(np.convolve(train, np.ones(w) / w, mode="valid"), label="training (moving mean)")
+        ax_loss.plot(history["val_step"], history["val_loss"], label="fixed validation grid")
+        ax_loss.set_yscale("log")
+        ax_loss.set_xlabel("optimizer step")
+        ax_loss.set_ylabel("loss")
+        ax_loss.legend()
+        for level, trace in zip(np.asarray(levels), np.asarray(phi_hat)):
+            ax_cl.plot(t, trace)
+            ax_cl.axhline(level, color="black", lw=0.6, ls="--")
+        ax_cl.set_xlabel("t [s]")
+        ax_cl.set_ylabel(r"$\hat\varphi$ [rad] (model)")
+        fig.suptitle(title)
     return fig

@@ -1,10 +1,11 @@
-"""The :class:`Rig` protocol: what ANODEC needs from a plant, real or simulated."""
+"""The protocols of the public API: :class:`Rig` (what ANODEC needs from a plant, real or simulated)
+and :class:`Controller` / :class:`ControllerRuntime` (what a controller offers a rig)."""
 
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-__all__ = ["Rig", "check_rig"]
+__all__ = ["Rig", "check_rig", "Controller", "ControllerRuntime"]
 
 
 @runtime_checkable
@@ -39,6 +40,28 @@ class Rig(Protocol):
 
     def step(self, u: float) -> float:
         """Apply ``u`` for one period; return the angle measured at its end."""
+        ...
+
+
+@runtime_checkable
+class ControllerRuntime(Protocol):
+    """A sampled controller in use: state reset, then one command per sample."""
+
+    def reset(self) -> None:
+        """Reset the controller state (start of a trial)."""
+        ...
+
+    def step(self, phi: float, reference: float) -> float:
+        """Given the measured angle and the reference at ``t_k``, return the command ``u_k``."""
+        ...
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A controller design: ``runtime(dt)`` gives a fresh :class:`ControllerRuntime` at sample period ``dt``."""
+
+    def runtime(self, dt: float) -> ControllerRuntime:
+        """A runtime sampled at ``dt`` seconds."""
         ...
 
 

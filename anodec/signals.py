@@ -2,7 +2,8 @@
 
 Probing inputs follow Algorithm 1 of the paper (``generateSinusoidal`` and
 ``drawSpline``). Evaluation references are constant steps, double steps and
-cubic splines. Every random draw takes an explicit ``seed`` (or a
+cubic splines (the building blocks; the paper's seeded draws of them are
+:func:`anodec.paper.datasets.reference_signal`). Every random draw takes an explicit ``seed`` (or a
 :class:`numpy.random.Generator`); nothing touches a global RNG.
 """
 
@@ -21,9 +22,6 @@ __all__ = [
     "step_reference",
     "double_step_reference",
     "spline_reference",
-    "draw_step_reference",
-    "draw_double_step_reference",
-    "draw_spline_reference",
 ]
 
 SeedLike = int | np.random.Generator
@@ -252,89 +250,3 @@ def spline_reference(t: np.ndarray, knot_times: Sequence[float], knot_values: Se
     numpy.ndarray
     """
     return CubicSpline(np.asarray(knot_times, float), np.asarray(knot_values, float), bc_type="clamped")(t)
-
-
-def draw_step_reference(n_samples: int, seed: SeedLike, low: float, high: float) -> np.ndarray:
-    """A constant reference with level ``U(low, high)``.
-
-    Parameters
-    ----------
-    n_samples : int
-        Number of samples.
-    seed : int or numpy.random.Generator
-        Seed of the draw.
-    low, high : float
-        Range of the level (rad).
-
-    Returns
-    -------
-    numpy.ndarray
-    """
-    low, high = _check_range("low", low, "high", high)
-    return step_reference(n_samples, _rng(seed).uniform(low, high))
-
-
-def draw_double_step_reference(
-    n_samples: int, seed: SeedLike, low: float, high: float, *, switch_fraction: tuple[float, float] = (0.3, 0.7)
-) -> np.ndarray:
-    """A double step: two levels ``U(low, high)``, switching at ``U(switch_fraction)`` of the trial.
-
-    Parameters
-    ----------
-    n_samples : int
-        Number of samples.
-    seed : int or numpy.random.Generator
-        Seed of the draw.
-    low, high : float
-        Range of the levels (rad).
-    switch_fraction : tuple of float
-        Range of the switch time as a fraction of the trial.
-
-    Returns
-    -------
-    numpy.ndarray
-    """
-    low, high = _check_range("low", low, "high", high)
-    rng = _rng(seed)
-    first, second = rng.uniform(low, high, size=2)
-    switch = int(round(rng.uniform(*switch_fraction) * n_samples))
-    return double_step_reference(n_samples, first, second, min(max(switch, 1), n_samples - 1))
-
-
-def draw_spline_reference(
-    t: np.ndarray,
-    seed: SeedLike,
-    low: float,
-    high: float,
-    *,
-    knot_dt_min: float = 0.5,
-    knot_dt_max: float = 1.5,
-) -> np.ndarray:
-    """A random clamped cubic spline: knots ``U(low, high)`` every ``U(knot_dt_min, knot_dt_max)`` s.
-
-    The result is clipped to ``[low, high]``.
-
-    Parameters
-    ----------
-    t : numpy.ndarray
-        Sample times (s), starting at 0.
-    seed : int or numpy.random.Generator
-        Seed of the draw.
-    low, high : float
-        Range of the knot values (rad).
-    knot_dt_min, knot_dt_max : float
-        Range of the knot spacing (s).
-
-    Returns
-    -------
-    numpy.ndarray
-    """
-    low, high = _check_range("low", low, "high", high)
-    knot_dt_min, knot_dt_max = _check_range("knot_dt_min", knot_dt_min, "knot_dt_max", knot_dt_max)
-    rng = _rng(seed)
-    t = np.asarray(t, float)
-    times, values = [float(t[0])], [rng.uniform(low, high)]
-    while times[-1] < t[-1]:
-        times.append(times[-1] + rng.uniform(knot_dt_min, knot_dt_max))
-        values.append(rng.uniform(low, high))
-    return np.clip(spline_reference(t, times, values), low, high)

@@ -1,7 +1,7 @@
 """Calibration of the twin against spec section 8 and the paper's Table I, and the committed raw data.
 
 The measurements are the same functions that write the table in docs/twin.md
-(``python -m anodec.twin --calibration-table``).
+(``python -m anodec.paper.calibration --calibration-table``).
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import pathlib
 import numpy as np
 import pytest
 
-from anodec import datasets
+from anodec.paper import datasets, setups
 from anodec.data import load_recording, rounded
-from anodec.twin import calibration_measurements
+from anodec.paper.calibration import calibration_measurements
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = ROOT / "data"
@@ -50,7 +50,7 @@ def test_committed_data_complete_and_valid():
     for setup, counts in ((1, (2, 2, 12)), (2, (2, 2, 4))):
         probes = datasets.load_probing(setup, DATA)
         assert len(probes) == 6
-        n = int(round(datasets.TRIAL_DURATION[setup] / 0.01))
+        n = int(round(setups.TRIAL_DURATION[setup] / 0.01))
         for i, rec in enumerate(probes):
             assert rec.n_samples == n and rec.meta["source"] == "twin" and rec.meta["setup"] == setup
             assert rec.phi[0] > 0.8 and list(rec.columns) == ["t", "u", "phi", "p1", "p2"]
@@ -76,11 +76,11 @@ def test_regenerates_bit_for_bit(tmp_path):
 
 
 def test_probe_matches_design_probe():
-    """The committed trials are what ``anodec.design.probe`` records on a fresh twin."""
-    from anodec.design import probe
-    from anodec.twin import PneumaticArmTwin
+    """The committed trials are what ``anodec.pipeline.probe`` records on a fresh twin."""
+    from anodec.pipeline import probe
+    from anodec.plants.twin import PneumaticArmTwin
 
     recs = [load_recording(DATA / "setup1" / f"probe_{i:02d}") for i in range(2)]
-    pd = probe(PneumaticArmTwin(1, datasets.TWIN_SEED), np.stack([r.u for r in recs]))
+    pd = probe(PneumaticArmTwin(1, setups.TWIN_SEED), np.stack([r.u for r in recs]))
     for i, rec in enumerate(recs):
         np.testing.assert_array_equal(rounded(pd.phi[i], "phi"), rec.phi)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import anodec
-from anodec.plant_b import BendingActuatorTwin, PlantBParams, plant_b_checks, plant_b_reference
+from anodec.plants.plant_b import BendingActuatorTwin, PlantBParams, plant_b_checks, plant_b_reference
 
 from .conftest import BACKEND
 

@@ -5,7 +5,7 @@ import re
 import numpy as np
 import pytest
 
-from anodec.report import README, stale_blocks
+from anodec.paper.report import README, stale_blocks
 
 
 def _example() -> str:
@@ -29,7 +29,7 @@ def test_readme_example_runs_as_written_with_fewer_steps(tmp_path, monkeypatch, 
 
 
 def test_readme_blocks_match_committed_results():
-    assert stale_blocks() == [], "run `python -m anodec.report` after regenerating results"
+    assert stale_blocks() == [], "run `python -m anodec.paper.report` after regenerating results"
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ import pytest
 
 import anodec
 from anodec.data import load_recording
-from anodec.realdata import REAL_DATA_DIR, REAL_STEM, load_real_pam, load_real_pam_recording
+from anodec.paper.realdata import REAL_DATA_DIR, REAL_STEM, load_real_pam, load_real_pam_recording
 
 from .conftest import BACKEND
 

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from anodec import reproduce as rp
+from anodec.paper import reproduce as rp
 
 
 def _per_reference() -> pd.DataFrame:

@@ -181,7 +181,9 @@ def test_bad_parameters():
     with pytest.raises(ValueError, match="stop_action"):
         UdpRig(stop_action="explode")
     with pytest.raises(ValueError, match="setup"):
-        UdpRig(setup=3)
+        UdpRig(setup=1.5)
+    with pytest.raises(ValueError, match="limits has unknown keys"):
+        UdpRig(limits={"dtt": 0.01})
 
 
 @pytest.mark.rig
@@ -479,9 +481,9 @@ def test_jitter_stats():
 # -- design() against the emulator ------------------------------------------------------------------------------
 @pytest.mark.rig  # ~12 s (7 real-time trials of 0.8 s plus tiny trainings): not marked slow, so `make test` runs it
 def test_design_and_evaluate_against_emulator(emu, tmp_path):
-    design_mod = pytest.importorskip("anodec.design", reason="anodec.design (lead's pipeline) is not importable yet")
+    design_mod = pytest.importorskip("anodec.pipeline", reason="anodec.pipeline is not importable")
     if not hasattr(design_mod, "design"):
-        pytest.skip("anodec.design.design does not exist yet")
+        pytest.skip("anodec.pipeline.design does not exist")
     e = emu("--setup", "1", plant="twin")
     with UdpRig("127.0.0.1", e.port, setup=1, recorder=tmp_path / "rec", stale_timeout=0.06, max_missed_deadlines=50,
                 **FAST) as rig:

@@ -26,12 +26,17 @@ def test_probing_inputs_seeded_and_bounded():
 
 
 def test_references_have_the_right_shapes():
+    from anodec.paper.datasets import reference_signal
+
     t = signals.time_grid(5.0)
-    assert np.all(signals.draw_step_reference(500, 0, -0.5, 0.5) == signals.draw_step_reference(500, 0, -0.5, 0.5)[0])
-    ds = signals.draw_double_step_reference(500, 1, -0.5, 0.5)
+    st = reference_signal(1, "step", 0)
+    assert st.shape == t.shape and np.all(st == st[0])
+    assert np.array_equal(st, reference_signal(1, "step", 0)), "seeded"
+    ds = reference_signal(1, "double_step", 1)
     assert len(np.unique(ds)) == 2
-    sp = signals.draw_spline_reference(t, 2, -0.5, 0.5)
-    assert sp.shape == t.shape and sp.min() >= -0.5 and sp.max() <= 0.5
+    sp = reference_signal(1, "spline", 2)
+    assert sp.shape == t.shape and sp.min() >= -0.9 and sp.max() <= 0.9 and len(np.unique(sp)) > 100
+    assert np.array_equal(signals.double_step_reference(4, 1.0, 2.0, 2), [1.0, 1.0, 2.0, 2.0])
 
 
 @pytest.mark.parametrize(

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from anodec.rig.base import Rig, check_rig
-from anodec.twin import Disturbance, PneumaticArmTwin, TwinParams, sarosi_force, setup_params
+from anodec.protocols import Rig, check_rig
+from anodec.plants.twin import Disturbance, PneumaticArmTwin, TwinParams, sarosi_force, setup_params
 
 
 @pytest.fixture(scope="module")

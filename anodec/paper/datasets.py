@@ -1,6 +1,6 @@
 """Regenerate every file under ``data/``: probing trials and evaluation references.
 
-``python -m anodec.datasets --out data`` rewrites the folder bit for bit:
+``python -m anodec.paper.datasets --out data`` rewrites the folder bit for bit:
 
 ``data/setup{1,2}/probe_{00..05}.csv/.json``
     The six open-loop probing trials of the paper's Algorithm 1 (2 sinusoids
@@ -28,17 +28,13 @@ from typing import Sequence
 
 import numpy as np
 
-from . import signals
-from .data import Recording, load_recording, rounded, save_recording
+from .. import signals
+from ..data import Recording, load_recording, rounded, save_recording
+from ..plants.twin import PneumaticArmTwin
 from .paths import DATA_DIR
+from .setups import DT, N_PROBING_TRIALS, PROBE_SEED, REFERENCE_FAMILIES, SIM_EPOCH, TRIAL_DURATION, TWIN_SEED, RefFamily, check_setup
 
 __all__ = [
-    "TRIAL_DURATION",
-    "TWIN_SEED",
-    "PROBE_SEED",
-    "SIM_EPOCH",
-    "RefFamily",
-    "REFERENCE_FAMILIES",
     "probing_recording",
     "probing_recordings",
     "reference_signal",
@@ -50,78 +46,13 @@ __all__ = [
     "main",
 ]
 
-#: trial length per setup in seconds (paper: 5 s; Setup 2 8 s, Sec. V-E)
-TRIAL_DURATION = {1: 5.0, 2: 8.0}
-#: seed of the twin that produced the probing data
-TWIN_SEED = 0
-#: seed of ``signals.probing_inputs`` per setup: 0, the seed ``design(twin, seed=0)`` probes with
-PROBE_SEED = {1: 0, 2: 0}
-#: fixed, documented start time of simulated recordings (bit-for-bit regeneration)
-SIM_EPOCH = "2025-01-01T00:00:00Z"
-DT = 0.01
-
-
-@dataclass(frozen=True)
-class RefFamily:
-    """Definition of one evaluation-reference family of one setup.
-
-    Attributes
-    ----------
-    name : {"step", "double_step", "spline"}
-    count : int
-        Number of references (paper Table I, N).
-    first : tuple of float
-        ``U(lo, hi)`` of the (first) level, rad; for splines the value of the
-        first knot at t = 0 as ``(v, v)``.
-    second : tuple of float
-        ``U(lo, hi)`` of the second level (double step) or of the later knots (spline).
-    switch : tuple of float
-        Double step: switch time as ``U(lo, hi)`` fraction of the trial.
-        Spline: knot spacing ``U(lo, hi)`` in seconds.
-    clip : tuple of float
-        The reference is clipped to this range (rad).
-    strata : tuple of (lo, hi), optional
-        Stratified levels: reference ``i`` draws its (first) level from
-        ``strata[i % len(strata)]`` instead of ``first`` (variance reduction
-        for N = 2: one step into each half of the range).
-    """
-
-    name: str
-    count: int
-    first: tuple[float, float]
-    second: tuple[float, float] = (0.0, 0.0)
-    switch: tuple[float, float] = (0.3, 0.7)
-    clip: tuple[float, float] = (-0.9, 0.9)
-    strata: tuple[tuple[float, float], ...] | None = None
-
-
 _FAMILY_ID = {"step": 1, "double_step": 2, "spline": 3}
-
-#: evaluation-reference definitions per setup (see docs/twin.md for the reasoning)
-REFERENCE_FAMILIES: dict[int, tuple[RefFamily, ...]] = {
-    1: (
-        RefFamily("step", 2, first=(-0.9, 0.9), strata=((-0.9, 0.0), (0.0, 0.9))),
-        RefFamily("double_step", 2, first=(-0.9, 0.9), second=(-0.9, 0.9), switch=(0.3, 0.7)),
-        RefFamily("spline", 12, first=(0.9, 0.9), second=(-0.75, 0.75), switch=(0.5, 1.5)),
-    ),
-    2: (
-        RefFamily("step", 2, first=(0.25, 0.75), clip=(-0.9, 0.85), strata=((0.25, 0.5), (0.5, 0.75))),
-        RefFamily("double_step", 2, first=(0.25, 0.75), second=(-0.75, 0.75), switch=(0.3, 0.7), clip=(-0.9, 0.85)),
-        RefFamily("spline", 4, first=(0.8, 0.8), second=(0.25, 0.75), switch=(0.5, 1.5), clip=(-0.9, 0.85)),
-    ),
-}
-
 
 def _family(setup: int, name: str) -> RefFamily:
     for fam in REFERENCE_FAMILIES[setup]:
         if fam.name == name:
             return fam
     raise ValueError(f"unknown reference family {name!r}; known: {[f.name for f in REFERENCE_FAMILIES[setup]]}")
-
-
-def _check_setup(setup: int) -> None:
-    if setup not in TRIAL_DURATION:
-        raise ValueError(f"setup must be 1 or 2, got {setup!r}")
 
 
 def reference_signal(setup: int, family: str, index: int) -> np.ndarray:
@@ -141,7 +72,7 @@ def reference_signal(setup: int, family: str, index: int) -> np.ndarray:
     numpy.ndarray
         ``N = T / dt`` reference angles (rad).
     """
-    _check_setup(setup)
+    check_setup(setup)
     fam = _family(setup, family)
     if not 0 <= index < fam.count:
         raise ValueError(f"index must be in [0, {fam.count}) for setup {setup} {family}, got {index!r}")
@@ -165,9 +96,7 @@ def reference_signal(setup: int, family: str, index: int) -> np.ndarray:
     return rounded(np.clip(ref, *fam.clip), "reference")
 
 
-def _twin(setup: int):
-    from .twin import PneumaticArmTwin
-
+def _twin(setup: int) -> PneumaticArmTwin:
     return PneumaticArmTwin(setup=setup, seed=TWIN_SEED)
 
 
@@ -187,9 +116,9 @@ def probing_recording(setup: int, index: int, twin=None) -> Recording:
         Columns ``t, u, phi, p1, p2``; ``phi[k]`` measured at ``t_k``, ``u[k]``
         applied on ``[t_k, t_{k+1})`` (the last one is not applied).
     """
-    _check_setup(setup)
+    check_setup(setup)
     T = TRIAL_DURATION[setup]
-    inputs = signals.probing_inputs(n_trials=6, duration=T, dt=DT, seed=PROBE_SEED[setup])
+    inputs = signals.probing_inputs(n_trials=N_PROBING_TRIALS, duration=T, dt=DT, seed=PROBE_SEED[setup])
     if not 0 <= index < inputs.shape[0]:
         raise ValueError(f"index must be in [0, {inputs.shape[0]}), got {index!r}")
     u = rounded(inputs[index], "u")
@@ -211,7 +140,7 @@ def probing_recording(setup: int, index: int, twin=None) -> Recording:
 def probing_recordings(setup: int) -> list[Recording]:
     """All six probing trials of ``setup`` (a fresh twin)."""
     tw = _twin(setup)
-    return [probing_recording(setup, i, tw) for i in range(6)]
+    return [probing_recording(setup, i, tw) for i in range(N_PROBING_TRIALS)]
 
 
 def reference_recording(setup: int, family: str, index: int) -> Recording:
@@ -240,7 +169,7 @@ def reference_recordings(setup: int) -> list[tuple[str, Recording]]:
 def load_probing(setup: int, root: str | pathlib.Path | None = None) -> list[Recording]:
     """The six committed probing trials of ``setup`` (the last is validation); ``root`` defaults to the repository's ``data/``."""
     root = DATA_DIR if root is None else root
-    return [load_recording(pathlib.Path(root) / f"setup{setup}" / f"probe_{i:02d}") for i in range(6)]
+    return [load_recording(pathlib.Path(root) / f"setup{setup}" / f"probe_{i:02d}") for i in range(N_PROBING_TRIALS)]
 
 
 def load_references(setup: int, root: str | pathlib.Path | None = None) -> dict[str, list[np.ndarray]]:
@@ -269,8 +198,8 @@ def generate(out: str | pathlib.Path = "data", setups: Sequence[int] = (1, 2)) -
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m anodec.datasets --out data``: regenerate the raw data."""
-    ap = argparse.ArgumentParser(prog="python -m anodec.datasets", description=__doc__.splitlines()[0])
+    """``python -m anodec.paper.datasets --out data``: regenerate the raw data."""
+    ap = argparse.ArgumentParser(prog="python -m anodec.paper.datasets", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="data", help="output folder (default: data)")
     ap.add_argument("--setup", type=int, action="append", choices=(1, 2), help="only this setup (repeatable)")
     args = ap.parse_args(argv)

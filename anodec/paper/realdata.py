@@ -24,7 +24,7 @@ Stored columns of ``data/real/pam_e2_5050.csv`` (a :mod:`anodec.data` recording)
 scales ``u`` by ``u_scale`` (default 6, so the input spans the paper's
 ``[-6, 6]`` bar range: the paper's model has no input normalisation).
 
-``python -m anodec.realdata --out data/real`` regenerates the files from the
+``python -m anodec.paper.realdata --out data/real`` regenerates the files from the
 shared ``data.mat`` (needs ``scipy``); tests only read the committed CSV.
 """
 
@@ -36,8 +36,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .data import Recording, load_recording, save_recording
-from .design import ProbingData
+from ..data import Recording, load_recording, save_recording
+from ..pipeline import ProbingData
+from .paths import DATA_DIR, REPO_ROOT
 
 __all__ = [
     "PULLEY_RADIUS",
@@ -52,10 +53,10 @@ __all__ = [
 #: pulley radius of the pneu-sim bench (m): angle = x / r, command = F r
 PULLEY_RADIUS = 0.006875
 #: folder of the committed recording, next to the package
-REAL_DATA_DIR = pathlib.Path(__file__).resolve().parent.parent / "data" / "real"
+REAL_DATA_DIR = DATA_DIR / "real"
 REAL_STEM = "pam_e2_5050"
 #: default location of the shared original (only needed to regenerate)
-SOURCE_MAT = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "pneu-sim-pam" / "data.mat"
+SOURCE_MAT = REPO_ROOT.parent / "shared" / "data" / "pneu-sim-pam" / "data.mat"
 
 _DECIMATE = 10
 _FS_RAW = 1000.0
@@ -199,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Command line: convert the shared data.mat into data/real/pam_e2_5050.csv + .json."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m anodec.realdata", description=main.__doc__)
+    ap = argparse.ArgumentParser(prog="python -m anodec.paper.realdata", description=main.__doc__)
     ap.add_argument("--mat", default=str(SOURCE_MAT), help="path of pneu-sim data.mat")
     ap.add_argument("--out", default=str(REAL_DATA_DIR), help="output folder")
     args = ap.parse_args(argv)

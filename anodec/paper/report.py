@@ -2,7 +2,7 @@
 
 The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
 :func:`update_readme` rewrites them from the committed results
-(``python -m anodec.report``; ``make reproduce`` calls it at the end), and
+(``python -m anodec.paper.report``; ``make reproduce`` calls it at the end), and
 :func:`stale_blocks` tells which differ (a test checks that none does).
 
 | block | source | written by |
@@ -14,7 +14,7 @@ The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->`
 | ``disturbances`` | ``figures/disturbances_setup{1,2}.csv`` | ``notebooks/05_disturbances.ipynb`` |
 | ``more-probing`` | ``figures/more_probing_setup{1,2}.csv`` | ``notebooks/07_more_probing_data.ipynb`` |
 | ``timings`` | ``figures/reproduce_timings.json`` | ``python -m anodec reproduce`` |
-| ``calibration`` | ``docs/twin.md`` | ``python -m anodec.twin --calibration-table`` |
+| ``calibration`` | ``docs/twin.md`` | ``python -m anodec.paper.calibration --calibration-table`` |
 | ``benchmark`` | ``benchmarks/results.md`` | ``python benchmarks/train_speed.py --markdown benchmarks/results.md`` |
 """
 
@@ -26,6 +26,8 @@ import re
 from pathlib import Path
 from typing import Callable, Sequence
 
+from .._io import replace_block
+from .artefacts import artefact
 from .paths import REPO_ROOT
 
 __all__ = ["README", "BLOCKS", "render_blocks", "replace_block", "update_readme", "stale_blocks", "main"]
@@ -41,11 +43,11 @@ def _read(path: Path) -> str:
 
 
 def _table1() -> str:
-    return _read(FIGURES / "table1.md")
+    return _read(FIGURES / artefact("table1_markdown"))
 
 
 def _headline() -> str:
-    path = FIGURES / "headline.json"
+    path = FIGURES / artefact("headline")
     if not path.exists():
         return _read(path)
     data = json.loads(path.read_text())
@@ -68,7 +70,7 @@ def _csv_rows(path: Path) -> list[dict]:
 def _model_fit() -> str:
     lines = ["| setup | training trials RMSE (mean) | validation trial RMSE |", "|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / f"model_fit_setup{setup}.csv"
+        path = FIGURES / artefact("model_fit", setup)
         if not path.exists():
             return _read(path)
         rows = _csv_rows(path)
@@ -81,7 +83,7 @@ def _model_fit() -> str:
 def _model_check() -> str:
     lines = ["| setup | reference [rad] | PI on the model | PI on the twin | final angle, model | final angle, twin |", "|---|---|---|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / f"model_closed_loop_setup{setup}.csv"
+        path = FIGURES / artefact("model_check", setup)
         if not path.exists():
             return _read(path)
         for r in _csv_rows(path):
@@ -92,7 +94,7 @@ def _model_check() -> str:
 def _more_probing() -> str:
     lines = ["| setup | probing trials | references | PI | ANODEC | ANODEC with 6 trials | ANODEC beats PI | model-check gap | validation RMSE |", "|---|---|---|---|---|---|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / f"more_probing_setup{setup}.csv"
+        path = FIGURES / artefact("more_probing", setup)
         if not path.exists():
             return _read(path)
         for r in _csv_rows(path):
@@ -104,7 +106,7 @@ def _more_probing() -> str:
 def _disturbances() -> str:
     lines = ["| setup | trial | disturbance | start [s] | peak deviation | error before the next one |", "|---|---|---|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / f"disturbances_setup{setup}.csv"
+        path = FIGURES / artefact("disturbances", setup)
         if not path.exists():
             return _read(path)
         for r in _csv_rows(path):
@@ -113,7 +115,7 @@ def _disturbances() -> str:
 
 
 def _timings() -> str:
-    path = FIGURES / "reproduce_timings.json"
+    path = FIGURES / artefact("timings")
     if not path.exists():
         return _read(path)
     t = json.loads(path.read_text())
@@ -153,14 +155,6 @@ def render_blocks() -> dict[str, str]:
     return {name: fn() for name, fn in BLOCKS.items()}
 
 
-def replace_block(text: str, name: str, body: str) -> str:
-    """Replace the body of block ``name`` in ``text``; raise if the markers are missing."""
-    pattern = re.compile(rf"(<!-- BEGIN {re.escape(name)} -->\n)(.*?)(<!-- END {re.escape(name)} -->)", re.S)
-    if not pattern.search(text):
-        raise ValueError(f"README has no block {name!r} (<!-- BEGIN {name} --> ... <!-- END {name} -->)")
-    return pattern.sub(lambda m: m.group(1) + body + m.group(3), text)
-
-
 def update_readme(path: Path = README) -> list[str]:
     """Rewrite every generated block of the README; return the names that changed."""
     text = path.read_text()
@@ -181,8 +175,8 @@ def stale_blocks(path: Path = README) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m anodec.report [--check]``."""
-    parser = argparse.ArgumentParser(prog="python -m anodec.report", description="Rewrite the generated blocks of README.md.")
+    """``python -m anodec.paper.report [--check]``."""
+    parser = argparse.ArgumentParser(prog="python -m anodec.paper.report", description="Rewrite the generated blocks of README.md.")
     parser.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
     args = parser.parse_args(argv)
     if args.check:

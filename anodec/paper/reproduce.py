@@ -22,24 +22,42 @@ import numpy as np
 import pandas as pd
 import torch
 
-from . import __version__, checkpoint
-from .controllers import PID, NeuralODEController
-from .data import Recording, rounded, save_recording
-from .datasets import REFERENCE_FAMILIES, TRIAL_DURATION, TWIN_SEED, load_probing, load_references
-from .design import ProbingData, Trial, evaluate
-from .metrics import mean_std
-from .models import NeuralODEModel
+from .. import checkpoint
+from .._version import __version__
+from ..controllers import NeuralODEController
+from ..data import Recording, save_recording
+from ..integration import simulate_model
+from ..metrics import mean_std
+from ..models import NeuralODEModel
+from ..pipeline import ProbingData, Trial, evaluate, probe
+from ..plants.model_rig import ModelRig
+from ..plants.twin import Disturbance, PneumaticArmTwin
+from ..signals import probing_inputs
+from ..training import FitResult, fit_controller, fit_model
+from .artefacts import ARTEFACTS, artefact, artefact_path
+from .datasets import load_probing, load_references, probing_recordings
 from .paths import BUILD_DIR, CACHE_DIR, DATA_DIR, FIGURES_DIR
-from .training import FitResult, fit_controller, fit_model
-from .twin import Disturbance, PneumaticArmTwin
+from .setups import (
+    EVAL_TRIAL_BASE,
+    FAMILY_NAMES,
+    N_PROBING_TRIALS,
+    PAPER_TABLE1,
+    PROBE_SEED,
+    REFERENCE_FAMILIES,
+    SETUP_NAMES,
+    SETUPS,
+    SIM_EPOCH,
+    TRIAL_DURATION,
+    TWIN_SEED,
+    baseline_pid,
+    check_setup,
+)
 
 __all__ = [
-    "SETUPS",
-    "SETUP_NAMES",
     "QUICK_MODEL_STEPS",
     "QUICK_CONTROLLER_STEPS",
-    "PAPER_TABLE1",
     "TrainConfig",
+    "notebook_setup",
     "quick_mode",
     "quick_steps",
     "figures_dir",
@@ -54,29 +72,27 @@ __all__ = [
     "table1",
     "table1_markdown",
     "headline",
+    "write_json",
+    "record_probing",
+    "predict",
+    "wide_rmse",
+    "run_evaluation",
+    "recovery_errors",
+    "model_closed_loop_check",
+    # the paper's constants, defined in anodec.paper.setups (re-exported for the notebooks)
+    "SETUPS",
+    "SETUP_NAMES",
+    "FAMILY_NAMES",
+    "TRIAL_DURATION",
+    "PAPER_TABLE1",
+    "ARTEFACTS",
+    "artefact",
+    "artefact_path",
+    "baseline_pid",
 ]
 
-SETUPS = (1, 2)
-SETUP_NAMES = {1: "Setup 1 (horizontal)", 2: "Setup 2 (vertical, 0.6 kg at 0.25 m)"}
-FAMILY_NAMES = {"step": "Steps", "double_step": "Double Steps", "spline": "Cubic Splines"}
 QUICK_MODEL_STEPS = 300
 QUICK_CONTROLLER_STEPS = 60
-#: Table I of the paper (RMSE in degrees, mean and std), for side-by-side comparison.
-PAPER_TABLE1 = pd.DataFrame(
-    [
-        (1, "step", 2, 12.89, 6.14, 10.03, 4.93),
-        (1, "double_step", 2, 12.86, 2.66, 11.08, 1.37),
-        (1, "spline", 12, 10.01, 1.44, 4.48, 1.11),
-        (2, "step", 2, 4.00, 0.45, 5.54, 0.53),
-        (2, "double_step", 2, 9.50, 4.03, 6.81, 0.75),
-        (2, "spline", 4, 4.56, 0.81, 5.01, 0.79),
-    ],
-    columns=["setup", "references", "n", "pid_mean", "pid_std", "anodec_mean", "anodec_std"],
-)
-# Noise-stream index of the first evaluation trial (probing trials use 0-5).
-_EVAL_TRIAL_BASE = 1000
-
-
 def quick_mode() -> bool:
     """True when ``ANODEC_QUICK`` is set to a non-empty value other than ``0``."""
     return os.environ.get("ANODEC_QUICK", "") not in ("", "0")
@@ -87,6 +103,21 @@ def quick_steps(model_steps: int, controller_steps: int) -> tuple[int, int]:
     if quick_mode():
         return min(model_steps, QUICK_MODEL_STEPS), min(controller_steps, QUICK_CONTROLLER_STEPS)
     return model_steps, controller_steps
+
+
+def notebook_setup(setup: int, seed: int = 0, model_steps: int = 50_000, controller_steps: int = 12_000) -> tuple[TrainConfig, Path]:
+    """The preamble of the notebooks: quick-mode step counts, the training configuration, the figures folder.
+
+    Returns
+    -------
+    config : TrainConfig
+        For ``setup`` and ``seed``, with the step counts cut in quick mode (:func:`quick_steps`).
+    figures : pathlib.Path
+        :func:`figures_dir`.
+    """
+    model_steps, controller_steps = quick_steps(model_steps, controller_steps)
+    config = TrainConfig(setup=check_setup(setup), seed=seed, model_steps=model_steps, controller_steps=controller_steps)
+    return config, figures_dir()
 
 
 def figures_dir() -> Path:
@@ -104,29 +135,19 @@ def results_dir(setup: int) -> Path:
     return path
 
 
-def _check_setup(setup: int) -> int:
-    if setup not in SETUPS:
-        raise ValueError(f"setup must be 1 (horizontal) or 2 (vertical with load), got {setup!r}")
-    return int(setup)
-
-
 def twin(setup: int, *, first_trial: int = 0, disturbances=None) -> PneumaticArmTwin:
     """The digital twin of ``setup`` that produced the committed data (seed ``TWIN_SEED``)."""
-    return PneumaticArmTwin(_check_setup(setup), seed=TWIN_SEED, first_trial=first_trial, disturbances=disturbances)
+    return PneumaticArmTwin(check_setup(setup), seed=TWIN_SEED, first_trial=first_trial, disturbances=disturbances)
 
 
 def probing_data(setup: int, data_dir: str | Path | None = None) -> ProbingData:
     """The six committed probing trials of ``setup`` as a :class:`~anodec.ProbingData`."""
-    return _from_recordings(setup, load_probing(_check_setup(setup), Path(data_dir) if data_dir else DATA_DIR))
+    return _from_recordings(setup, load_probing(check_setup(setup), Path(data_dir) if data_dir else DATA_DIR))
 
 
 def _from_recordings(setup: int, recs: list[Recording]) -> ProbingData:
     # Round to the CSV's digits, so freshly recorded trials equal the committed files exactly.
-    rig = twin(setup)
-    return ProbingData(
-        u=np.stack([rounded(r.u, "u") for r in recs]), phi=np.stack([rounded(r.phi, "phi") for r in recs]), dt=rig.dt,
-        u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max,
-    )
+    return ProbingData.from_recordings(recs, twin(setup))
 
 
 @dataclass(frozen=True)
@@ -260,18 +281,6 @@ def learn_controller(
     return _train_cached(key, config.seed, data, train, force)
 
 
-def trial_recording(trial: Trial, rig: PneumaticArmTwin, **meta) -> Recording:
-    """A :class:`~anodec.data.Recording` of a twin trial (columns t, u, phi, reference)."""
-    columns = {"t": trial.t, "u": trial.u, "phi": trial.phi}
-    if trial.reference is not None:
-        columns["reference"] = trial.reference
-    return Recording.new(
-        columns, setup=rig.setup, source="twin", seed=rig.seed, param_hash=rig.param_hash,
-        u_min=rig.u_min, u_max=rig.u_max, phi_min=rig.phi_min, phi_max=rig.phi_max,
-        start_time="2025-01-01T00:00:00Z", **meta,
-    )
-
-
 def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None = None) -> tuple[pd.DataFrame, dict]:
     """Run every committed evaluation reference of ``setup`` with each controller on the twin.
 
@@ -293,9 +302,9 @@ def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None =
     trials : dict
         ``(family, index, name) -> Trial``.
     """
-    refs = load_references(_check_setup(setup), DATA_DIR)
+    refs = load_references(check_setup(setup), DATA_DIR)
     rows, trials = [], {}
-    trial_number = _EVAL_TRIAL_BASE
+    trial_number = EVAL_TRIAL_BASE
     for family in (f.name for f in REFERENCE_FAMILIES[setup]):
         for index, reference in enumerate(refs[family]):
             for name, controller in controllers.items():
@@ -304,7 +313,7 @@ def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None =
                 trials[(family, index, name)] = trial
                 rows.append({"setup": setup, "references": family, "index": index, "controller": name, "rmse_deg": trial.rmse_deg})
                 if save_to is not None:
-                    save_recording(Path(save_to) / f"{family}_{index:02d}_{name}", trial_recording(trial, rig, controller=name, reference_family=family, reference_index=index))
+                    save_recording(Path(save_to) / f"{family}_{index:02d}_{name}", trial.to_recording(rig, source="twin", start_time=SIM_EPOCH, controller=name, reference_family=family, reference_index=index))
             trial_number += 1
     return pd.DataFrame(rows), trials
 
@@ -332,7 +341,7 @@ def disturbance_trials(setup: int, controller, reference_level: float = 0.0, *, 
     dict
         Name to ``(trial, disturbances)``.
     """
-    T = float(duration if duration is not None else TRIAL_DURATION[_check_setup(setup)])
+    T = float(duration if duration is not None else TRIAL_DURATION[check_setup(setup)])
     n = int(round(T / 0.01))
     scenarios = {
         "pokes": [Disturbance.poke(T * 0.3, torque=1.5), Disturbance.poke(T * 0.65, torque=-1.5)],
@@ -343,7 +352,7 @@ def disturbance_trials(setup: int, controller, reference_level: float = 0.0, *, 
     }
     out = {}
     for number, (name, dist) in enumerate(scenarios.items()):
-        rig = twin(setup, first_trial=_EVAL_TRIAL_BASE + 500 + number, disturbances=dist)
+        rig = twin(setup, first_trial=EVAL_TRIAL_BASE + 500 + number, disturbances=dist)
         out[name] = (evaluate(rig, controller, np.full(n, reference_level)), dist)
     return out
 
@@ -414,36 +423,22 @@ def write_json(path: Path, obj) -> None:
     Path(path).write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
-def baseline_pid() -> PID:
-    """The paper's PI baseline: kp=2, ki=30, kd=0, output clipped to [-6, 6] bar."""
-    return PID(kp=2.0, ki=30.0, kd=0.0)
-
-
-__all__ += ["write_json", "baseline_pid", "FAMILY_NAMES", "TRIAL_DURATION"]
-
-
-def record_probing(setup: int, n_trials: int = 6) -> ProbingData:
+def record_probing(setup: int, n_trials: int = N_PROBING_TRIALS) -> ProbingData:
     """Record probing trials of ``setup`` on the twin.
 
     With the paper's 6 trials this is exactly what ``data/`` holds. More
     trials (the paper's iterative probing, Sec. III-A) extend the same seeded
     input sequence: the last trial is still the validation trial.
     """
-    from .datasets import PROBE_SEED, probing_recordings
-    from .design import probe
-    from .signals import probing_inputs
-
-    if n_trials == 6:
-        return _from_recordings(_check_setup(setup), probing_recordings(setup))
-    rig = twin(_check_setup(setup))
+    if n_trials == N_PROBING_TRIALS:
+        return _from_recordings(check_setup(setup), probing_recordings(setup))
+    rig = twin(check_setup(setup))
     inputs = probing_inputs(n_trials, TRIAL_DURATION[setup], rig.dt, rig.u_min, rig.u_max, seed=PROBE_SEED[setup])
     return probe(rig, inputs)
 
 
 def predict(model: NeuralODEModel, data: ProbingData, backend: str = "fast") -> np.ndarray:
     """Open-loop model prediction for every trial of ``data``, ``(n_trials, N)``."""
-    from .integration import simulate_model
-
     with torch.no_grad():
         u = torch.as_tensor(data.u).to(model.A1.dtype)
         return simulate_model(model, u, dt=data.dt, backend=backend).double().numpy()
@@ -472,8 +467,6 @@ def run_evaluation(
     rmse, trials = evaluate_references(config.setup, {"pid": baseline_pid(), "anodec": controller}, save_to=save_to)
     return wide_rmse(rmse), trials
 
-
-__all__ += ["record_probing", "predict", "wide_rmse", "run_evaluation"]
 
 
 def recovery_errors(runs: dict, window: float = 0.2) -> pd.DataFrame:
@@ -508,8 +501,6 @@ def recovery_errors(runs: dict, window: float = 0.2) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-__all__ += ["recovery_errors"]
-
 
 def model_closed_loop_check(setup: int, model: NeuralODEModel, data: ProbingData, n_levels: int = 9) -> pd.DataFrame:
     """The PI baseline on the learned model and on the twin, for constant references.
@@ -523,18 +514,14 @@ def model_closed_loop_check(setup: int, model: NeuralODEModel, data: ProbingData
     pandas.DataFrame
         ``setup, reference, pid_rmse_model, pid_rmse_twin, final_model, final_twin`` (RMSE in degrees, angles in rad).
     """
-    from .design import ModelRig
-
     levels = np.linspace(data.phi_min, data.phi_max, n_levels)
     n = data.u.shape[1]
     rows = []
     for level in levels:
         reference = np.full(n, level)
         on_model = evaluate(ModelRig.from_dataset(model, data), baseline_pid(), reference)
-        on_twin = evaluate(twin(setup, first_trial=_EVAL_TRIAL_BASE + 900), baseline_pid(), reference)
+        on_twin = evaluate(twin(setup, first_trial=EVAL_TRIAL_BASE + 900), baseline_pid(), reference)
         rows.append({"setup": setup, "reference": level, "pid_rmse_model": on_model.rmse_deg, "pid_rmse_twin": on_twin.rmse_deg,
                      "final_model": on_model.phi[-1], "final_twin": on_twin.phi[-1]})
     return pd.DataFrame(rows)
 
-
-__all__ += ["model_closed_loop_check"]

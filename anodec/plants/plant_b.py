@@ -56,7 +56,7 @@ latency        0.020     s         [A] spec 9
 h              0.001     s         [A] 10 substeps per 10 ms period (omega_n h = 0.016)
 ============== ========= ========= ===================================================
 
-``python -m anodec.plant_b`` prints the acceptance measurements
+``python -m anodec.plants.plant_b`` prints the acceptance measurements
 (:func:`plant_b_checks`); ``docs/plant_b.md`` lists them.
 """
 
@@ -461,7 +461,7 @@ def plant_b_reference(family: str, index: int, duration: float = 30.0, dt: float
     numpy.ndarray
         ``round(duration / dt)`` reference angles (rad).
     """
-    from .signals import spline_reference, time_grid
+    from ..signals import spline_reference, time_grid
 
     fams = {"step": 0, "spline": 1}
     if family not in fams:
@@ -536,9 +536,9 @@ def plant_b_checks(n_refs: int = 4, duration: float = 30.0) -> dict[str, float]:
         ``pi_step_deg`` and ``pi_spline_deg`` (mean RMSE, spec 10-13 and 6-8),
         ``phi0`` (angle after reset).
     """
-    from .controllers import PID
-    from .design import evaluate
-    from .metrics import rmse_deg
+    from ..controllers import PID
+    from ..pipeline import evaluate
+    from ..metrics import rmse_deg
 
     tw = BendingActuatorTwin(0)
     out: dict[str, float] = {"loop_width": _loop_width(tw, 40.0)}
@@ -559,7 +559,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Command line: print the section-9 acceptance measurements."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m anodec.plant_b", description=main.__doc__)
+    ap = argparse.ArgumentParser(prog="python -m anodec.plants.plant_b", description=main.__doc__)
     ap.add_argument("--n-refs", type=int, default=4, help="references per family for the PI check")
     args = ap.parse_args(argv)
     for k, v in plant_b_checks(args.n_refs).items():

@@ -1,16 +1,16 @@
 """Plants for ANODEC: the :class:`Rig` protocol, the UDP driver for the real rig, its emulator.
 
-``base``: the protocol; ``protocol``: the wire format (``docs/protocol.md``);
+``anodec.protocols``: the :class:`Rig` protocol (re-exported here); ``protocol``: the wire format (``docs/protocol.md``);
 ``udp``: :class:`UdpRig`, the host-side driver with its safety layer;
 ``realtime``: deadline loop, jitter statistics, trial recorder;
 ``emulator``: the embedded side in software (``python -m anodec.rig.emulator``);
 ``ros2``: optional ROS 2 adapter (needs ``rclpy``). See ``docs/rig.md``.
 """
 
-from .base import Rig, check_rig
+from ..protocols import Rig, check_rig
 from .protocol import ProtocolError, StopReason
 from .realtime import JitterStats, TrialRecorder, jitter_stats
-from .udp import SETUPS, RigNotArmed, SafeStop, UdpRig, query_status
+from .udp import DEFAULT_LIMITS, RigNotArmed, SafeStop, UdpRig, query_status
 
 __all__ = [
     "Rig",
@@ -20,7 +20,7 @@ __all__ = [
     "RigNotArmed",
     "StopReason",
     "ProtocolError",
-    "SETUPS",
+    "DEFAULT_LIMITS",
     "query_status",
     "TrialRecorder",
     "JitterStats",

@@ -123,7 +123,7 @@ def make_plant(kind: str, setup: int, seed: int):
     Parameters
     ----------
     kind : {"twin", "toy"}
-        ``twin``: :class:`anodec.twin.PneumaticArmTwin`; ``toy``: :class:`ToyPlant`.
+        ``twin``: :class:`anodec.plants.PneumaticArmTwin`; ``toy``: :class:`ToyPlant`.
     setup : {1, 2}
     seed : int
 
@@ -133,7 +133,7 @@ def make_plant(kind: str, setup: int, seed: int):
         Reset to rest (no preconditioning: the host does that through the protocol).
     """
     if kind == "twin":
-        from ..twin import PneumaticArmTwin
+        from ..plants.twin import PneumaticArmTwin
 
         plant = PneumaticArmTwin(setup=setup, seed=seed)
     elif kind == "toy":

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Mapping
 
 try:
     import rclpy
@@ -32,7 +33,7 @@ except ImportError as exc:  # pragma: no cover - depends on the ROS 2 installati
 
 from .protocol import StopReason
 from .realtime import wait_until
-from .udp import SETUPS, RigNotArmed, SafeStop
+from .udp import DEFAULT_LIMITS, RigNotArmed, SafeStop
 
 __all__ = ["Ros2Rig"]
 
@@ -44,8 +45,9 @@ class Ros2Rig:  # pragma: no cover - needs a ROS 2 graph
     ----------
     namespace : str
         Topic prefix (``/anodec``).
-    setup : {1, 2}
-        Rig attributes from :data:`~anodec.rig.udp.SETUPS`.
+    limits : mapping, optional
+        ``dt, u_min, u_max, phi_min, phi_max`` (default :data:`~anodec.rig.udp.DEFAULT_LIMITS`;
+        the paper's per-setup values: ``anodec.paper.setups.RIG_LIMITS``).
     stale_timeout : float
         Safe stop if no angle arrived for this long (s).
     angle_limits : (float, float), optional
@@ -54,9 +56,9 @@ class Ros2Rig:  # pragma: no cover - needs a ROS 2 graph
         Seconds of u = u_max in :meth:`reset`.
     """
 
-    def __init__(self, namespace: str = "/anodec", *, setup: int = 1, stale_timeout: float = 0.030,
+    def __init__(self, namespace: str = "/anodec", *, limits: Mapping[str, float] | None = None, stale_timeout: float = 0.030,
                  angle_limits: tuple[float, float] | None = None, saturation_time: float = 3.0) -> None:
-        for k, v in SETUPS[setup].items():
+        for k, v in {**DEFAULT_LIMITS, **(limits or {})}.items():
             setattr(self, k, v)
         self.stale_timeout = stale_timeout
         self.angle_limits = angle_limits or (self.phi_min - 0.15, self.phi_max + 0.15)

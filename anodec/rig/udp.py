@@ -22,13 +22,11 @@ from typing import Mapping
 from . import protocol as P
 from .realtime import JitterStats, TrialRecorder, jitter_stats, wait_until
 
-__all__ = ["SETUPS", "SafeStop", "RigNotArmed", "UdpRig", "query_status"]
+__all__ = ["DEFAULT_LIMITS", "SafeStop", "RigNotArmed", "UdpRig", "query_status"]
 
-SETUPS: dict[int, dict[str, float]] = {
-    1: dict(dt=0.01, u_min=-6.0, u_max=6.0, phi_min=-1.0, phi_max=1.0),
-    2: dict(dt=0.01, u_min=-6.0, u_max=6.0, phi_min=-1.0, phi_max=1.0),
-}
-"""Rig parameters of the paper's two setups (100 Hz, u in [-6, 6] bar, phi in [-1, 1] rad)."""
+DEFAULT_LIMITS: dict[str, float] = dict(dt=0.01, u_min=-6.0, u_max=6.0, phi_min=-1.0, phi_max=1.0)
+"""Rig attributes used where none are given: 100 Hz, u in [-6, 6] bar, phi in [-1, 1] rad (the paper's arm;
+per-setup values live in :data:`anodec.paper.setups.RIG_LIMITS`)."""
 
 
 class SafeStop(RuntimeError):
@@ -89,11 +87,14 @@ class UdpRig:
     ----------
     host, port : str, int
         Address of the embedded side (or the emulator).
-    setup : {1, 2}, optional
-        Take ``dt``, ``u_min``, ``u_max``, ``phi_min``, ``phi_max`` from :data:`SETUPS`
-        (default: Setup 1's values); explicit arguments override.
+    setup : int, optional
+        A label of the hardware setup, written into every recording's metadata (the
+        paper's 1 or 2); it does not change the limits.
     dt, u_min, u_max, phi_min, phi_max : float, optional
-        Rig attributes (s, bar, rad).
+        Rig attributes (s, bar, rad); each one not given comes from ``limits``.
+    limits : mapping, optional
+        Defaults for ``dt, u_min, u_max, phi_min, phi_max`` (default :data:`DEFAULT_LIMITS`),
+        e.g. ``anodec.paper.setups.RIG_LIMITS[2]``.
     stale_timeout : float
         A sample is stale if no new measurement arrived within this many seconds (0.030).
     max_missed_deadlines : int
@@ -168,6 +169,7 @@ class UdpRig:
         u_max: float | None = None,
         phi_min: float | None = None,
         phi_max: float | None = None,
+        limits: Mapping[str, float] | None = None,
         stale_timeout: float = 0.030,
         max_missed_deadlines: int = 10,
         miss_tolerance: float | None = None,
@@ -186,9 +188,12 @@ class UdpRig:
         ack_timeout: float = 0.1,
         meta: Mapping | None = None,
     ) -> None:
-        if setup is not None and setup not in SETUPS:
-            raise ValueError(f"setup must be one of {sorted(SETUPS)}, got {setup!r}")
-        base = SETUPS[setup or 1]
+        if setup is not None and (isinstance(setup, bool) or int(setup) != setup):
+            raise ValueError(f"setup must be an integer label or None, got {setup!r}")
+        base = {**DEFAULT_LIMITS, **(limits or {})}
+        unknown = sorted(set(base) - set(DEFAULT_LIMITS))
+        if unknown:
+            raise ValueError(f"limits has unknown keys {unknown}; expected some of {sorted(DEFAULT_LIMITS)}")
         given = dict(dt=dt, u_min=u_min, u_max=u_max, phi_min=phi_min, phi_max=phi_max)
         for name, value in given.items():
             value = base[name] if value is None else float(value)
