@@ -10,7 +10,7 @@ JOBS   ?= 2
 SETUP  ?= all
 SEED   ?= 0
 
-.PHONY: all venv test test-fast reproduce bench lab data clean
+.PHONY: all venv lint test test-fast reproduce bench lab data clean
 
 all: test
 
@@ -22,8 +22,13 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
-## Unit, property, smoke and rig tests, plus every notebook under nbval in quick mode.
-test: $(STAMP)
+## Lint (ruff, notebooks included) and types (basedpyright, basic mode), configured in pyproject.toml.
+lint: $(STAMP)
+	$(BIN)/ruff check anodec tests benchmarks notebooks
+	$(BIN)/basedpyright -p pyproject.toml
+
+## Lint and types, then unit, property, smoke and rig tests, plus every notebook under nbval in quick mode.
+test: lint
 	ANODEC_QUICK=1 $(BIN)/python -m pytest -q -m "not slow" tests notebooks --nbval-lax -p no:cacheprovider
 
 ## Only the library tests (no notebooks).

@@ -14,8 +14,8 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 
 from .paper.artefacts import artefact
 from .paper.paths import BUILD_DIR, NOTEBOOKS_DIR, REPO_ROOT

@@ -30,11 +30,11 @@ import json
 import math
 import os
 import pathlib
-import tempfile
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._io import atomic_write
 from ._version import __version__
@@ -142,7 +142,7 @@ class Recording:
     @classmethod
     def new(
         cls,
-        columns: Mapping[str, Sequence[float]],
+        columns: Mapping[str, ArrayLike],
         *,
         source: str,
         setup: int | None = None,
@@ -277,8 +277,8 @@ def validate_recording(rec: Recording, where: str = "<recording>", *, from_file:
         raise _fail(where, "no samples")
     t = np.asarray(cols["t"], float)
     dt = 1.0 / float(meta["sample_rate_hz"])
-    if n > 1:
-        expected = t[0] + np.arange(n) * dt
+    if n > 1:  # pyright: ignore[reportOptionalOperand]
+        expected = t[0] + np.arange(n) * dt  # pyright: ignore[reportArgumentType, reportCallIssue]
         dev = np.abs(t - expected)
         tol = 1e-6 + 1e-9 * np.abs(expected)
         if (dev > tol).any():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -235,9 +236,9 @@ def run_trial(
         raise ValueError(f"{name} contains NaN or inf (first at sample {int(np.argmax(~np.isfinite(signal)))})")
     n = signal.size
     lo, hi = float(rig.u_min), float(rig.u_max)
-    runtime = None
+    runtime: Any = None
     if controller is not None:
-        runtime = controller.runtime(float(rig.dt)) if hasattr(controller, "runtime") else controller
+        runtime = controller.runtime(float(rig.dt)) if isinstance(controller, Controller) else controller
         if not (callable(getattr(runtime, "reset", None)) and callable(getattr(runtime, "step", None))):
             raise TypeError(f"controller {type(controller).__name__} needs runtime(dt), or reset() and step(phi, reference)")
         runtime.reset()

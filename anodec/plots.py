@@ -50,7 +50,7 @@ COLORS = {"reference": "black", "pid": "tab:orange", "anodec": "tab:blue", "mode
 @contextmanager
 def figure_style() -> Iterator[None]:
     """Context manager with the package's plot style (scoped ``plt.rc_context``)."""
-    with plt.rc_context(STYLE):
+    with plt.rc_context(STYLE):  # pyright: ignore[reportArgumentType]
         yield
 
 

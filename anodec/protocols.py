@@ -3,7 +3,7 @@ and :class:`Controller` / :class:`ControllerRuntime` (what a controller offers a
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 __all__ = ["Rig", "check_rig", "Controller", "ControllerRuntime"]
 
@@ -65,12 +65,12 @@ class Controller(Protocol):
         ...
 
 
-def check_rig(rig: object) -> None:
+def check_rig(rig: Any) -> None:
     """Raise a clear error if ``rig`` does not satisfy :class:`Rig`.
 
     Parameters
     ----------
-    rig : object
+    rig : Rig or object
         The candidate plant.
 
     Raises

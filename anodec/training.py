@@ -64,7 +64,7 @@ def controller_loss(
 ) -> torch.Tensor:
     """Mean squared tracking error plus ``lam * ||theta_c||_2``."""
     phi_hat, _ = simulate_closed_loop(model, controller, reference, dt=dt, backend=backend)
-    norm = torch.sqrt(sum(torch.sum(p**2) for p in controller.parameters()))
+    norm = torch.sqrt(sum(torch.sum(p**2) for p in controller.parameters()))  # pyright: ignore[reportArgumentType]
     return torch.mean((reference - phi_hat) ** 2) + lam * norm
 
 

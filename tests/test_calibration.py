@@ -11,8 +11,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from anodec.paper import datasets, setups
 from anodec.data import load_recording, rounded
+from anodec.paper import datasets, setups
 from anodec.paper.calibration import calibration_measurements
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

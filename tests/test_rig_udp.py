@@ -27,8 +27,8 @@ from anodec.rig import protocol as P
 ROOT = Path(__file__).resolve().parents[1]
 # Subprocesses import anodec.rig without running anodec/__init__.py (which imports torch, ~1.5 s per process):
 # a stub parent package keeps each emulator / driver process start well under a second.
-LEAN = ("import sys, types; m = types.ModuleType('anodec'); m.__path__ = [{root!r} + '/anodec']; "
-        "sys.modules['anodec'] = m; sys.argv[0] = 'anodec'; ").format(root=str(ROOT))
+LEAN = (f"import sys, types; m = types.ModuleType('anodec'); m.__path__ = [{str(ROOT)!r} + '/anodec']; "
+        "sys.modules['anodec'] = m; sys.argv[0] = 'anodec'; ")
 FAST = dict(saturation_time=0.3, connect_timeout=5.0)
 
 
@@ -456,7 +456,7 @@ def test_emulator_survives_malformed_datagrams(emu):
         for _ in junk:
             try:
                 replies.append(P.decode(s.recv(P.MAX_DATAGRAM)))
-            except socket.timeout:
+            except TimeoutError:
                 break
     assert len(replies) == len(junk) and all(isinstance(r, P.ErrorReport) for r in replies)
     assert {P.ErrorCode(r.code) for r in replies} >= {P.ErrorCode.BAD_LENGTH, P.ErrorCode.BAD_VERSION, P.ErrorCode.BAD_CRC}

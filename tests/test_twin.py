@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from anodec.protocols import Rig, check_rig
 from anodec.plants.twin import Disturbance, PneumaticArmTwin, TwinParams, sarosi_force, setup_params
+from anodec.protocols import Rig, check_rig
 
 
 @pytest.fixture(scope="module")

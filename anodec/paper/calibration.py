@@ -90,8 +90,8 @@ def calibration_measurements(data_root: str = "data") -> list[dict]:
     # 4: open-loop step u 0 -> 2 bar from rest (Setup 1)
     phi = tw.simulate_open_loop(np.full(100, 2.0), precondition=False, measured=False)
     final = phi[-1]  # at t+1 s: what follows is creep (check 7)
-    over = max(0.0, (phi.max() - final) / (final - phi[0]))
-    rise = _rise_time(phi, tw.dt, phi[0], final)
+    over = max(0.0, (phi.max() - final) / (final - phi[0]))  # pyright: ignore[reportAttributeAccessIssue]
+    rise = _rise_time(phi, tw.dt, phi[0], final)  # pyright: ignore[reportArgumentType]
     add("4", "open-loop step u 0->2 bar (S1), final = value at t+1 s: overshoot [%]; rise 10-90 % [s]", "<10; 0.15-0.35",
         (100 * over, rise), over < 0.10 and 0.15 <= rise <= 0.35, "{:.1f}; {:.2f}")
     # 5: small-signal gain
@@ -103,7 +103,7 @@ def calibration_measurements(data_root: str = "data") -> list[dict]:
         m = t >= t[-1] - np.floor(2.0 * freq) / freq if freq >= 1 else t >= T / 2  # the last whole cycles
         tt = t[m] + tw.dt
         A = np.column_stack([np.sin(2 * np.pi * freq * tt), np.cos(2 * np.pi * freq * tt), np.ones(tt.size)])
-        c = np.linalg.lstsq(A, y[m], rcond=None)[0]
+        c = np.linalg.lstsq(A, y[m], rcond=None)[0]  # pyright: ignore[reportArgumentType, reportCallIssue]
         return float(np.hypot(c[0], c[1]))
 
     g0 = gain(0.2)
@@ -117,7 +117,7 @@ def calibration_measurements(data_root: str = "data") -> list[dict]:
         tri = 5.0 * (2.0 / np.pi) * np.arcsin(np.sin(2 * np.pi * t / period))
         y = tw.simulate_open_loop(tri, precondition=False, measured=False)[1:]
         sel = t >= period
-        uu, yy = tri[sel], y[sel]
+        uu, yy = tri[sel], y[sel]  # pyright: ignore[reportArgumentType, reportCallIssue]
         du = np.gradient(uu)
         up = np.interp(0.0, uu[du > 0][np.argsort(uu[du > 0])], yy[du > 0][np.argsort(uu[du > 0])])
         dn = np.interp(0.0, uu[du < 0][np.argsort(uu[du < 0])], yy[du < 0][np.argsort(uu[du < 0])])
@@ -129,7 +129,7 @@ def calibration_measurements(data_root: str = "data") -> list[dict]:
     # 7: creep
     phi = tw.simulate_open_loop(np.concatenate([np.zeros(100), np.full(2100, 2.0)]), precondition=False,
                                 measured=False)
-    y0, y1, y20 = phi[100], phi[200], phi[2100]
+    y0, y1, y20 = phi[100], phi[200], phi[2100]  # pyright: ignore[reportGeneralTypeIssues]
     creep = (y20 - y1) / (y20 - y0)
     add("7", "creep: drift t+1 s..t+20 s after a 0->2 bar step / total [%]", "10-20", 100 * creep,
         0.10 <= creep <= 0.20, "{:.1f}")
@@ -141,7 +141,7 @@ def calibration_measurements(data_root: str = "data") -> list[dict]:
     uu = 5 * np.sin(2 * np.pi * 0.7 * np.arange(500) * 0.01)
     ref = PneumaticArmTwin(1, 0, params=dataclasses.replace(q1, h=0.00025)).simulate_open_loop(uu, measured=False)
     nom = PneumaticArmTwin(1, 0).simulate_open_loop(uu, measured=False)
-    dh = float(np.degrees(np.max(np.abs(ref - nom))))
+    dh = float(np.degrees(np.max(np.abs(ref - nom))))  # pyright: ignore[reportOperatorIssue]
     add("12", "determinism (same seed); h-convergence 1 ms vs 0.25 ms, max abs dphi [deg]", "identical; <0.2",
         (float(np.array_equal(a, b)), dh), np.array_equal(a, b) and dh < 0.2, "{:.0f}; {:.3f}")
     rows.sort(key=lambda r: float(r["id"].rstrip("ab")) + (0.1 if r["id"].endswith("b") else 0))

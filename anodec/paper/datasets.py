@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import pathlib
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -177,7 +176,7 @@ def load_references(setup: int, root: str | pathlib.Path | None = None) -> dict[
     root = DATA_DIR if root is None else root
     out: dict[str, list[np.ndarray]] = {}
     for fam in REFERENCE_FAMILIES[setup]:
-        out[fam.name] = [
+        out[fam.name] = [  # pyright: ignore[reportArgumentType]
             load_recording(pathlib.Path(root) / f"setup{setup}" / f"ref_{fam.name}_{i:02d}").reference
             for i in range(fam.count)
         ]
@@ -199,7 +198,7 @@ def generate(out: str | pathlib.Path = "data", setups: Sequence[int] = (1, 2)) -
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m anodec.paper.datasets --out data``: regenerate the raw data."""
-    ap = argparse.ArgumentParser(prog="python -m anodec.paper.datasets", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m anodec.paper.datasets", description=__doc__.splitlines()[0])  # pyright: ignore[reportOptionalMemberAccess]
     ap.add_argument("--out", default="data", help="output folder (default: data)")
     ap.add_argument("--setup", type=int, action="append", choices=(1, 2), help="only this setup (repeatable)")
     args = ap.parse_args(argv)

@@ -17,6 +17,7 @@ import json
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -66,7 +67,6 @@ __all__ = [
     "probing_data",
     "learn_model",
     "learn_controller",
-    "trial_recording",
     "evaluate_references",
     "disturbance_trials",
     "table1",
@@ -197,7 +197,7 @@ def _cached(path: Path) -> dict | None:
     return None
 
 
-def _train_cached(key: dict, seed: int, data: ProbingData, train, force: bool):
+def _train_cached(key: dict, seed: int, data: ProbingData, train, force: bool) -> tuple[Any, FitResult, bool]:
     """Load the cache entry of ``key`` or run ``train()`` and store its result (only if it completed)."""
     path, _ = _cache_paths(key["kind"], key)
     meta = None if force else _cached(path)
@@ -371,7 +371,7 @@ def table1(per_reference: pd.DataFrame) -> pd.DataFrame:
         ``setup, references, n, pid_mean, pid_std, anodec_mean, anodec_std``.
     """
     rows = []
-    for (setup, family), group in per_reference.groupby(["setup", "references"], sort=False):
+    for (setup, family), group in per_reference.groupby(["setup", "references"], sort=False):  # pyright: ignore[reportGeneralTypeIssues]
         pid_mean, pid_std = mean_std(group["pid_rmse"])
         an_mean, an_std = mean_std(group["anodec_rmse"])
         rows.append({"setup": setup, "references": family, "n": len(group), "pid_mean": pid_mean, "pid_std": pid_std, "anodec_mean": an_mean, "anodec_std": an_std})
@@ -448,7 +448,7 @@ def wide_rmse(rmse: pd.DataFrame) -> pd.DataFrame:
     """Per-reference RMSE in wide form: ``setup, references, index, pid_rmse, anodec_rmse``."""
     wide = rmse.pivot_table(index=["setup", "references", "index"], columns="controller", values="rmse_deg", sort=False).reset_index()
     wide.columns.name = None
-    return wide.rename(columns={"pid": "pid_rmse", "anodec": "anodec_rmse"})[["setup", "references", "index", "pid_rmse", "anodec_rmse"]]
+    return wide.rename(columns={"pid": "pid_rmse", "anodec": "anodec_rmse"})[["setup", "references", "index", "pid_rmse", "anodec_rmse"]]  # pyright: ignore[reportReturnType]
 
 
 def run_evaluation(

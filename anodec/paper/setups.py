@@ -133,7 +133,7 @@ def check_setup(setup: int) -> int:
 
 def baseline_pid() -> PID:
     """The paper's PI baseline: kp=2, ki=30, kd=0, output clipped to [-6, 6] bar."""
-    return PID(**BASELINE_PI)
+    return PID(kp=BASELINE_PI["kp"], ki=BASELINE_PI["ki"], kd=BASELINE_PI["kd"])
 
 
 def rig_limits(setup: int) -> dict[str, float]:

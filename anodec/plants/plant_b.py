@@ -537,8 +537,8 @@ def plant_b_checks(n_refs: int = 4, duration: float = 30.0) -> dict[str, float]:
         ``phi0`` (angle after reset).
     """
     from ..controllers import PID
-    from ..pipeline import evaluate
     from ..metrics import rmse_deg
+    from ..pipeline import evaluate
 
     tw = BendingActuatorTwin(0)
     out: dict[str, float] = {"loop_width": _loop_width(tw, 40.0)}
@@ -549,7 +549,7 @@ def plant_b_checks(n_refs: int = 4, duration: float = 30.0) -> dict[str, float]:
         vals = []
         for i in range(n_refs):
             tr = evaluate(tw, pi, plant_b_reference(fam, i, duration, tw.dt))
-            vals.append(rmse_deg(tr.phi[skip:], tr.reference[skip:]))
+            vals.append(rmse_deg(tr.phi[skip:], tr.reference[skip:]))  # pyright: ignore[reportOptionalSubscript]
         out[f"pi_{fam}_deg"] = float(np.mean(vals))
     out["phi0"] = BendingActuatorTwin(0).reset()
     return out

@@ -41,7 +41,7 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 from numba import njit
@@ -57,7 +57,7 @@ __all__ = [
 ]
 
 
-def _p(value: float, unit: str, source: str, doc: str):
+def _p(value: Any, unit: str, source: str, doc: str) -> Any:
     return field(default=value, metadata={"unit": unit, "source": source, "doc": doc})
 
 
@@ -161,7 +161,7 @@ def setup_params(setup: int, **overrides) -> TwinParams:
     """
     if setup not in (1, 2):
         raise ValueError(f"setup must be 1 or 2, got {setup!r}")
-    base = {} if setup == 1 else {"load_mass": 0.6, "gravity_on": 1.0}
+    base: dict[str, Any] = {} if setup == 1 else {"load_mass": 0.6, "gravity_on": 1.0}
     names = {f.name for f in dataclasses.fields(TwinParams)}
     bad = sorted(set(overrides) - names)
     if bad:
@@ -733,4 +733,4 @@ def static_angle(u: float, params: TwinParams | None = None) -> float:
         e = q.r * phi / q.L0
         return float(q.r * (sarosi_force(p1, q.eps0 + e, q) - sarosi_force(p2, q.eps0 - e, q)))
 
-    return brentq(tau, -1.5, 1.5)
+    return float(brentq(tau, -1.5, 1.5))  # pyright: ignore[reportArgumentType]

@@ -228,7 +228,7 @@ class Emulator:
             return
         copies = 2 if faults and self.duplicate and self.rng.random() < self.duplicate else 1
         if faults and self.reorder and self._held is None and self.rng.random() < self.reorder:
-            self._held = (data, addr)
+            self._held = (data, addr)  # pyright: ignore[reportAttributeAccessIssue]
             return
         t = now
         for _ in range(copies):
@@ -424,7 +424,7 @@ class Emulator:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point (``python -m anodec.rig.emulator --help``)."""
-    ap = argparse.ArgumentParser(prog="python -m anodec.rig.emulator", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m anodec.rig.emulator", description=__doc__.split("\n\n")[0])  # pyright: ignore[reportOptionalMemberAccess]
     ap.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     ap.add_argument("--port", type=int, required=True, help="UDP port to bind (0: any free port, printed)")
     ap.add_argument("--setup", type=int, default=1, choices=(1, 2))

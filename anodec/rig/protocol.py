@@ -403,7 +403,7 @@ def encode(msg: Message) -> bytes:
         raise ProtocolError(f"{type(msg).__name__}.t_ns={msg.t_ns!r} does not fit u64", ErrorCode.OUT_OF_RANGE)
     try:
         head = HEADER.pack(MAGIC, VERSION, int(msg.TYPE), 0, int(msg.seq) & _U32, int(msg.t_ns))
-        body = msg.PAYLOAD.pack(*(int(v) if isinstance(v, enum.Enum) else v for v in msg.payload()))
+        body = msg.PAYLOAD.pack(*(int(v) if isinstance(v, enum.Enum) else v for v in msg.payload()))  # pyright: ignore[reportArgumentType]
     except (struct.error, OverflowError, TypeError, ValueError) as exc:
         raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}", ErrorCode.OUT_OF_RANGE) from None
     data = head + body
@@ -461,7 +461,7 @@ def decode(data: bytes) -> AnyMessage:
         if not math.isfinite(getattr(msg, name)):
             raise ProtocolError(f"{cls.TYPE.name}.{name}={getattr(msg, name)!r}; expected a finite number",
                                 ErrorCode.BAD_VALUE)
-    return msg
+    return msg  # pyright: ignore[reportReturnType]
 
 
 def seq_newer(a: int, b: int) -> bool:

@@ -56,6 +56,12 @@ class Ros2Rig:  # pragma: no cover - needs a ROS 2 graph
         Seconds of u = u_max in :meth:`reset`.
     """
 
+    dt: float
+    u_min: float
+    u_max: float
+    phi_min: float
+    phi_max: float
+
     def __init__(self, namespace: str = "/anodec", *, limits: Mapping[str, float] | None = None, stale_timeout: float = 0.030,
                  angle_limits: tuple[float, float] | None = None, saturation_time: float = 3.0) -> None:
         for k, v in {**DEFAULT_LIMITS, **(limits or {})}.items():

@@ -548,7 +548,7 @@ class UdpRig:
         else:
             msg = P.Command(0, 0, mode=P.CommandMode.DIFFERENCE, u=u)
         self.counters["commands"] += 1
-        return self._send(msg)
+        return self._send(msg)  # pyright: ignore[reportReturnType]
 
     # -- Rig protocol --------------------------------------------------------------------------------
     def reset(self) -> float:
@@ -653,7 +653,7 @@ class UdpRig:
             deadline = self._t0 + (k + 1) * self.period_ns
             now = wait_until(deadline, self._poll, self.spin_ns)
             self._k = k + 1
-            self._take_sample(self._meas, now, deadline)  # recorded even if it fails the checks below
+            self._take_sample(self._meas, now, deadline)  # recorded even if it fails the checks below  # pyright: ignore[reportArgumentType]
             if now - deadline > self.miss_tolerance * 1e9:
                 self._missed += 1
                 if self._missed > self.max_missed_deadlines:
@@ -680,7 +680,7 @@ class UdpRig:
             "sample_rate_hz": 1.0 / self.dt,
             "phi_margin": max(0.1, self.phi_min - self.angle_limits[0], self.angle_limits[1] - self.phi_max),
             "simulated": bool(m is not None and m.status & P.StatusFlag.SIMULATED),
-            "driver": "anodec.rig.udp.UdpRig", "host": self.host, "port": self.port, "setup": self.setup, "dt": self.dt,
+            "driver": "anodec.rig.udp.UdpRig", "host": self.host, "port": self.port, "dt": self.dt,
             "u_min": self.u_min, "u_max": self.u_max, "phi_min": self.phi_min, "phi_max": self.phi_max,
             "stale_timeout": self.stale_timeout, "max_missed_deadlines": self.max_missed_deadlines,
             "miss_tolerance": self.miss_tolerance, "rate_limit": self.rate_limit,
@@ -756,7 +756,7 @@ def query_status(host: str, port: int, timeout: float = 0.5) -> P.Status | None:
             try:
                 s.settimeout(max(1e-3, deadline - time.monotonic()))
                 msg = P.decode(s.recv(P.MAX_DATAGRAM))
-            except (socket.timeout, ConnectionRefusedError):
+            except (TimeoutError, ConnectionRefusedError):
                 return None
             except P.ProtocolError:
                 continue
