@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -33,7 +34,7 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None) -> Path:
+def save(module: NeuralODEModel | NeuralODEController, path: str | os.PathLike, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None) -> Path:
     """Save a model or controller to ``path.pt`` + ``path.json``.
 
     Parameters
@@ -76,7 +77,7 @@ def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None
     return weights
 
 
-def read_sidecar(path) -> dict:
+def read_sidecar(path: str | os.PathLike) -> dict:
     """Read the JSON sidecar of a checkpoint (``path`` with or without suffix)."""
     sidecar = Path(path).with_suffix(".json")
     if not sidecar.exists():
@@ -87,7 +88,7 @@ def read_sidecar(path) -> dict:
         raise CheckpointError(f"{sidecar}: not valid JSON ({exc})") from None
 
 
-def load(path) -> NeuralODEModel | NeuralODEController:
+def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController:
     """Load a checkpoint written by :func:`save`.
 
     Parameters
