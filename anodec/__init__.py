@@ -7,6 +7,7 @@ Design a feedback controller for an unknown SISO plant from input-output data
 from . import checkpoint
 from .controllers import PID, NeuralODEController
 from .design import DesignResult, ModelRig, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
+from .export import export
 from .metrics import mean_std, rmse_deg
 from .models import NeuralODEModel
 from .rig.base import Rig, check_rig
@@ -29,6 +30,7 @@ __all__ = [
     "RigError",
     "FitResult",
     "design",
+    "export",
     "evaluate",
     "probe",
     "run_trial",

@@ -47,7 +47,8 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
-def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None) -> Path:
+def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None,
+         dt: float | None = None, ranges: dict | None = None) -> Path:
     """Save a model or controller to ``path.pt`` + ``path.json``.
 
     Parameters
@@ -62,6 +63,10 @@ def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None
         Hash of the training data (:meth:`anodec.ProbingData.fingerprint`).
     extra : dict, optional
         Further JSON-serialisable metadata (training config, losses).
+    dt : float, optional
+        Sample period (s) it was trained for (needed by :func:`anodec.export`).
+    ranges : dict, optional
+        ``u_min``, ``u_max``, ``phi_min``, ``phi_max`` of the rig.
 
     Returns
     -------
@@ -80,6 +85,8 @@ def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None
         "hyperparameters": module.hyperparameters(),
         "seed": seed,
         "data_hash": data_hash,
+        "dt": dt,
+        "ranges": ranges,
         "anodec_version": __version__,
         "torch_version": torch.__version__,
         "n_parameters": sum(p.numel() for p in module.parameters()),

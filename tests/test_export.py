@@ -1,0 +1,210 @@
+"""Controller export: JSON, C99 (compiled and compared with the Python runtime), python-control, CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import stat
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+import anodec
+from anodec import checkpoint
+from anodec.controllers import NeuralControllerRuntime, NeuralODEController
+from anodec.design import DesignResult, ProbingData
+from anodec.export import ExportError, export, folded_controller, main, to_statespace
+from anodec.training import FitResult
+
+DT = 0.01
+CC = shutil.which("cc")
+
+DRIVER = r"""
+#include <stdio.h>
+#include "anodec_controller.h"
+int main(void) {
+    anodec_controller_state s;
+    double phi, ref;
+    anodec_controller_reset(&s);
+    while (scanf("%lf %lf", &phi, &ref) == 2) {
+        if (phi != phi) { anodec_controller_reset(&s); continue; } /* NaN line: reset */
+        printf("%.17g\n", anodec_controller_step(&s, phi, ref));
+    }
+    return 0;
+}
+"""
+
+
+def make_controller(seed: int = 3, scale: float = 4.0) -> NeuralODEController:
+    """A controller with stable, lively dynamics whose output saturates at times (like a trained one)."""
+    c = NeuralODEController(5, -6.0, 6.0, seed=seed)
+    with torch.no_grad():
+        c.A1.mul_(scale)
+        c.A1[:, :5] -= 2.5 * torch.eye(5, dtype=c.A1.dtype)
+        c.A2.mul_(5 * scale)
+    return c.requires_grad_(False)
+
+
+def signals(n: int = 10_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    ref = np.repeat(rng.uniform(-0.8, 0.8, n // 250 + 1), 250)[:n]
+    phi = 0.9 * np.sin(np.arange(n) * DT * 1.3) + 0.02 * rng.standard_normal(n)
+    return phi, ref
+
+
+def python_run(controller, phi, ref) -> np.ndarray:
+    rt = NeuralControllerRuntime(controller, DT)
+    rt.reset()
+    return np.array([rt.step(float(p), float(r)) for p, r in zip(phi, ref)])
+
+
+@pytest.fixture
+def controller() -> NeuralODEController:
+    return make_controller()
+
+
+@pytest.mark.skipif(CC is None, reason="no system C compiler (cc)")
+def test_c_export_matches_python_runtime(tmp_path, controller):
+    paths = export(controller, tmp_path / "out", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0}, seed=7, data_hash="abc")
+    assert set(paths) == {"json", "h", "c"}
+    header = paths["h"].read_text()
+    for decl in (
+        "typedef struct { double xi[ANODEC_NX]; } anodec_controller_state;",
+        "void anodec_controller_reset(anodec_controller_state *s);",
+        "double anodec_controller_step(anodec_controller_state *s, double phi, double reference);",
+        "#define ANODEC_NX 5",
+    ):
+        assert decl in header
+    (tmp_path / "out" / "driver.c").write_text(DRIVER)
+    exe = tmp_path / "driver"
+    subprocess.run(
+        [CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe),
+         "driver.c", "anodec_controller.c", "-lm"],
+        cwd=tmp_path / "out", check=True, capture_output=True, text=True,
+    )
+    phi, ref = signals()
+    # a NaN line resets; the second half then runs from a zero state again
+    half = len(phi) // 2
+    lines = "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[:half], ref[:half])) + "nan 0\n" + \
+        "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[half:], ref[half:]))
+    out = subprocess.run([str(exe)], input=lines, capture_output=True, text=True, check=True).stdout.split()
+    u_c = np.array([float(v) for v in out])
+    u_py = np.concatenate([python_run(controller, phi[:half], ref[:half]), python_run(controller, phi[half:], ref[half:])])
+    assert u_c.shape == (10_000,)
+    assert np.max(np.abs(u_c - u_py)) <= 1e-9
+    # the comparison exercises the interior and both saturation bounds
+    assert np.ptp(u_py) > 3.0 and (np.abs(u_py) > 5.9).any() and (np.abs(u_py) < 4.0).any()
+
+
+def test_json_holds_weights_dt_ranges_provenance(tmp_path, controller):
+    paths = export(controller, tmp_path, dt=DT, formats=("json",), ranges={"phi_min": -1.2, "phi_max": 0.9}, seed=5, data_hash="d" * 64)
+    assert set(paths) == {"json"}
+    doc = json.loads(paths["json"].read_text())
+    assert doc["dt"] == DT
+    assert doc["ranges"] == {"u_min": -6.0, "u_max": 6.0, "phi_min": -1.2, "phi_max": 0.9}
+    assert doc["hyperparameters"]["latent_size"] == 5
+    assert doc["provenance"]["seed"] == 5 and doc["provenance"]["data_hash"] == "d" * 64
+    assert doc["provenance"]["anodec_version"] == anodec.__version__
+    np.testing.assert_array_equal(np.array(doc["weights"]["A1"]), controller.A1.numpy())  # exact: JSON floats round-trip
+    # the discrete matrices in the JSON reproduce the runtime exactly
+    M, N, a2, b2 = (np.array(doc["discrete"][k]) for k in ("M", "N", "a2", "b2"))
+    phi, ref = signals(2000, seed=1)
+    xi, u = np.zeros(5), []
+    for p, r in zip(phi, ref):
+        z = np.tanh(a2 @ xi + b2)
+        u.append(min(max(12.0 * (0.5 * z + 0.5) - 6.0, -6.0), 6.0))
+        xi = M @ xi + N @ np.array([p, r, 1.0])
+    np.testing.assert_allclose(u, python_run(controller, phi, ref), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("dt", [None, 0.0, -0.01, float("nan"), float("inf"), "0.01", True])
+def test_export_without_valid_dt_is_refused(tmp_path, controller, dt):
+    with pytest.raises(ExportError, match="dt"):
+        export(controller, tmp_path, dt=dt)
+    assert not list(tmp_path.iterdir())
+
+
+def test_bad_requests_are_refused(tmp_path, controller):
+    with pytest.raises(ExportError, match="onnx"):
+        export(controller, tmp_path, dt=DT, formats=("onnx",))
+    with pytest.raises(ExportError, match="phi_min"):
+        export(controller, tmp_path, dt=DT, ranges={"phi_min": 1.0, "phi_max": -1.0})
+    with pytest.raises(ExportError, match="u_min"):
+        export(controller, tmp_path, dt=DT, ranges={"u_min": -3.0})
+    with pytest.raises(ExportError, match="NeuralODEController"):
+        export(anodec.PID(), tmp_path, dt=DT)
+    with torch.no_grad():
+        controller.A1[0, 0] = float("nan")
+    with pytest.raises(ExportError, match="not finite"):
+        export(controller, tmp_path, dt=DT)
+    assert not list(tmp_path.iterdir())
+
+
+def test_files_are_0644_and_not_overwritten(tmp_path, controller):
+    old = os.umask(0o077)  # even a strict umask gives colleagues read access
+    try:
+        paths = export(controller, tmp_path, dt=DT)
+    finally:
+        os.umask(old)
+    for p in paths.values():
+        assert stat.S_IMODE(p.stat().st_mode) == 0o644, p
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    before = {k: p.read_bytes() for k, p in paths.items()}
+    with pytest.raises(FileExistsError, match="overwrite"):
+        export(make_controller(seed=9), tmp_path, dt=DT)
+    assert {k: p.read_bytes() for k, p in paths.items()} == before
+    # only the C files exist: a JSON export does not collide, a C export does
+    paths["json"].unlink()
+    with pytest.raises(FileExistsError, match="anodec_controller.h"):
+        export(make_controller(seed=9), tmp_path, dt=DT)
+    assert not paths["json"].exists()
+    export(make_controller(seed=9), tmp_path, dt=DT, overwrite=True)
+    assert paths["c"].read_bytes() != before["c"]
+
+
+def test_design_result_supplies_dt_ranges_and_provenance(tmp_path, controller):
+    rng = np.random.default_rng(0)
+    data = ProbingData(rng.uniform(-6, 6, (3, 50)), rng.uniform(-1, 1, (3, 50)), 0.02, -6.0, 6.0, -1.1, 1.1)
+    result = DesignResult(controller=controller, model=None, dataset=data, model_fit=FitResult(), controller_fit=FitResult(), config={"seed": 11})
+    doc = json.loads(anodec.export(result, tmp_path, dt=None, formats=["json"])["json"].read_text())
+    assert doc["dt"] == 0.02 and doc["ranges"]["phi_min"] == -1.1
+    assert doc["provenance"]["seed"] == 11 and doc["provenance"]["data_hash"] == data.fingerprint()
+
+
+def test_statespace_is_the_linear_part(controller):
+    control = pytest.importorskip("control")
+    sys_, out_map = to_statespace(controller, dt=DT)
+    assert isinstance(sys_, control.StateSpace) and sys_.dt == DT
+    assert (sys_.ninputs, sys_.noutputs, sys_.nstates) == (3, 1, 5)
+    phi, ref = signals(1500, seed=2)
+    w = np.vstack([phi, ref, np.ones_like(phi)])
+    z = np.asarray(control.forced_response(sys_, T=np.arange(phi.size) * DT, U=w).outputs).ravel()
+    np.testing.assert_allclose(out_map(z), python_run(controller, phi, ref), atol=1e-10, rtol=0)
+    with pytest.raises(ExportError, match="dt"):
+        to_statespace(controller, dt=None)
+
+
+def test_cli_exports_a_checkpoint(tmp_path, controller, capsys):
+    folded_controller(controller, DT)  # sanity: exportable
+    checkpoint.save(controller, tmp_path / "ck" / "controller", seed=3, data_hash="h", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0})
+    assert main([str(tmp_path / "ck" / "controller.pt"), "--out", str(tmp_path / "out")]) == 0
+    doc = json.loads((tmp_path / "out" / "anodec_controller.json").read_text())
+    assert doc["dt"] == DT and doc["ranges"]["phi_max"] == 1.0 and doc["provenance"]["seed"] == 3
+    assert (tmp_path / "out" / "anodec_controller.c").exists()
+    # a second run refuses to overwrite; --overwrite replaces
+    assert main([str(tmp_path / "ck" / "controller"), "--out", str(tmp_path / "out")]) == 2
+    assert "overwrite" in capsys.readouterr().err
+    assert main([str(tmp_path / "ck" / "controller"), "--out", str(tmp_path / "out"), "--overwrite", "--format", "json"]) == 0
+
+
+def test_cli_without_dt_is_refused(tmp_path, controller, capsys):
+    checkpoint.save(controller, tmp_path / "controller")  # an older checkpoint: no dt in the sidecar
+    assert main([str(tmp_path / "controller"), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "dt" in err and "--dt" in err
+    assert not (tmp_path / "out").exists()
+    assert main([str(tmp_path / "controller"), "--out", str(tmp_path / "out"), "--dt", "0.01"]) == 0
+    assert json.loads((tmp_path / "out" / "anodec_controller.json").read_text())["dt"] == 0.01
