@@ -63,4 +63,12 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, overwrite: bool 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    try:  # persist the rename itself
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:  # pragma: no cover - platforms without directory fsync
+        pass
     return path

@@ -678,3 +678,4 @@ class RecordingWriter:
         part.unlink()
         part_meta.unlink()
         return out
+from ._import_csv import import_csv  # noqa: E402,F401  (plain CSV logs; at the end: it imports Recording from here)
