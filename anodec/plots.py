@@ -1,20 +1,21 @@
 """The one figure helper and the paper's figures.
 
 :func:`save_figure` writes PDF and PNG with a scoped style
-(``plt.rc_context``), so importing this module changes no global state.
+(``plt.rc_context``), so importing this module changes no global state: in
+particular it leaves matplotlib's backend alone, so Jupyter's inline backend
+shows every figure, and a headless script gets ``Agg`` from matplotlib itself
+(no ``MPLBACKEND`` needed). Figures stay open after saving, for display.
 """
 
 from __future__ import annotations
 
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Iterator, Mapping, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg", force=False)  # headless by default; Jupyter's inline backend still wins there
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 __all__ = [
     "STYLE",
@@ -23,6 +24,8 @@ __all__ = [
     "save_figure",
     "plot_probing_data",
     "plot_losses",
+    "plot_controller_learning",
+    "best_snapshot",
     "plot_model_fit",
     "plot_tracking_examples",
     "plot_disturbances",
@@ -43,7 +46,11 @@ STYLE = {
     "pdf.fonttype": 42,
     "svg.hashsalt": "anodec",
 }
-COLORS = {"reference": "black", "pid": "tab:orange", "anodec": "tab:blue", "model": "tab:red", "data": "tab:gray"}
+COLORS = {"reference": "black", "pid": "tab:orange", "anodec": "tab:blue", "model": "tab:red", "data": "tab:gray", "limit": "tab:green"}
+#: legend names of the controllers; "PI" as in Table I (the paper's baseline has kd = 0)
+LABELS = {"pid": "PI", "anodec": "ANODEC"}
+#: the paper's input range (bar), the default limits drawn in Fig. 5
+PAPER_U_RANGE = (-6.0, 6.0)
 
 
 @contextmanager
@@ -57,7 +64,8 @@ def save_figure(fig: plt.Figure, name: str, directory: str | Path) -> list[Path]
     """Save ``fig`` as ``<directory>/<name>.pdf`` and ``.png``; return both paths.
 
     PDF metadata carries no creation date, so reruns give identical bytes
-    where matplotlib allows.
+    where matplotlib allows. The figure is left open, so a notebook cell
+    shows it inline; close it with ``plt.close(fig)`` in long scripts.
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -94,25 +102,115 @@ def plot_probing_data(u: np.ndarray, phi: np.ndarray, dt: float, *, u_range: tup
     return fig
 
 
-def plot_losses(histories: dict[str, dict], *, title: str = "") -> plt.Figure:
-    """Training (and validation) loss over optimizer steps, log scale; one panel per run."""
+def _steps_label(x: float, _pos=None) -> str:
+    return f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"
+
+
+def _step_axis(ax: plt.Axes) -> None:
+    """Optimizer steps on x: at most five ticks, ``12k`` rather than ``12000``."""
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=5, integer=True, min_n_ticks=3))
+    ax.xaxis.set_major_formatter(FuncFormatter(_steps_label))
+    ax.set_xlabel("optimizer step")
+
+
+def best_snapshot(history: Mapping) -> tuple[int, float] | None:
+    """``(step, validation loss)`` of the snapshot training returns (early stopping), or None.
+
+    The first minimum of the finite validation losses, as in
+    :func:`anodec.training.fit_model` (a snapshot replaces the kept one only
+    if strictly better; step 0 is the initial parameters).
+    """
+    val = np.asarray(history.get("val_loss", []), float)
+    if not val.size or not np.isfinite(val).any():
+        return None
+    i = int(np.argmin(np.where(np.isfinite(val), val, np.inf)))
+    return int(np.asarray(history["val_step"])[i]), float(val[i])
+
+
+def _history_and_best(run) -> tuple[Mapping, tuple[int, float] | None]:
+    """Accept a history dict or a :class:`~anodec.training.FitResult`."""
+    if hasattr(run, "history"):
+        history = run.history
+        if hasattr(run, "best_step") and len(history.get("val_loss", [])):
+            steps = list(history["val_step"])
+            if run.best_step in steps:
+                return history, (int(run.best_step), float(history["val_loss"][steps.index(run.best_step)]))
+        return history, best_snapshot(history)
+    return run, best_snapshot(run)
+
+
+def _loss_panel(ax: plt.Axes, run, *, train_label: str = "training", val_label: str = "validation") -> None:
+    h, best = _history_and_best(run)
+    train = np.asarray(h.get("train_loss", []), float)
+    if train.size:
+        window = max(1, train.size // 200)
+        smooth = np.convolve(train, np.ones(window) / window, mode="valid")
+        ax.plot(np.arange(smooth.size) + window, smooth, label=train_label if window == 1 else f"{train_label} (moving mean)",
+                color="tab:blue")
+    if len(h.get("val_loss", [])):
+        ax.plot(h["val_step"], h["val_loss"], label=val_label, color="tab:red", alpha=0.8)
+    if best is not None:
+        ax.axvline(best[0], color="black", lw=0.8, ls=":")
+        ax.plot([best[0]], [best[1]], marker="o", ms=5, mfc="none", color="black", ls="none",
+                label="snapshot used (lowest validation loss)")
+        ax.annotate(f"step {_steps_label(best[0])}", (best[0], best[1]), xytext=(4, 6), textcoords="offset points", fontsize=7)
+    ax.set_yscale("log")
+    _step_axis(ax)
+    ax.set_ylabel("loss")
+
+
+def _legend_below(fig: plt.Figure, ax: plt.Axes) -> None:
+    """One figure legend under the panels (never over the curves)."""
+    fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=min(3, len(labels)))
+
+
+def plot_losses(histories: Mapping[str, Mapping], *, title: str = "") -> plt.Figure:
+    """Training (and validation) loss over optimizer steps, log scale; one panel per run.
+
+    Each value is a history dict (``FitResult.history``) or a
+    :class:`~anodec.training.FitResult`; the snapshot that training returns
+    (lowest validation loss, early stopping) is marked.
+    """
     with figure_style():
-        fig, axes = plt.subplots(1, len(histories), figsize=(3.4 * len(histories), 2.6), squeeze=False)
-        for ax, (name, h) in zip(axes[0], histories.items()):
-            train = np.asarray(h["train_loss"])
-            if train.size:
-                window = max(1, train.size // 200)
-                smooth = np.convolve(train, np.ones(window) / window, mode="valid")
-                ax.plot(np.arange(smooth.size) + window - 1, smooth, label="training", color="tab:blue")
-            if len(h.get("val_loss", [])):
-                ax.plot(h["val_step"], h["val_loss"], label="validation", color="tab:red", alpha=0.8)
-            ax.set_yscale("log")
-            ax.set_xlabel("optimizer step")
-            ax.set_ylabel("loss")
+        fig, axes = plt.subplots(1, len(histories), figsize=(3.6 * len(histories), 2.7), squeeze=False)
+        for ax, (name, run) in zip(axes[0], histories.items()):
+            _loss_panel(ax, run)
             ax.set_title(name)
-            ax.legend()
         if title:
-            fig.suptitle(title, y=1.03)
+            fig.suptitle(title)
+        _legend_below(fig, axes[0, 0])
+    return fig
+
+
+def plot_controller_learning(fit, t: np.ndarray, levels: Sequence[float], phi_hat: np.ndarray, *, title: str = "") -> plt.Figure:
+    """Controller learning: loss over steps (used snapshot marked) and the learned closed loop on the model.
+
+    Parameters
+    ----------
+    fit : FitResult or dict
+        The controller's training run (or its history).
+    t : numpy.ndarray
+        Sample times of the closed-loop simulation (s).
+    levels : sequence of float
+        Constant references simulated.
+    phi_hat : numpy.ndarray
+        ``(len(levels), len(t))`` model angles in closed loop.
+    title : str
+    """
+    with figure_style():
+        fig, (ax_loss, ax_cl) = plt.subplots(1, 2, figsize=(7.8, 2.9))
+        _loss_panel(ax_loss, fit, val_label="fixed validation grid")
+        for level, trace in zip(np.asarray(levels, float), np.asarray(phi_hat, float)):
+            (line,) = ax_cl.plot(t, trace)
+            ax_cl.axhline(level, color=line.get_color(), lw=0.7, ls="--")
+        ax_cl.set_xlabel("t [s]")
+        ax_cl.set_ylabel(r"$\hat\varphi$ [rad] (model)")
+        ax_cl.set_title("closed loop on the model (dashed: references)", fontsize=8)
+        if title:
+            fig.suptitle(title)
+        _legend_below(fig, ax_loss)
     return fig
 
 
@@ -132,36 +230,54 @@ def plot_model_fit(t: np.ndarray, u: np.ndarray, measured: np.ndarray, predicted
     return fig
 
 
-def plot_tracking_examples(examples: Sequence[dict], *, title: str = "") -> plt.Figure:
-    """Fig. 5: one panel per example with reference, PI and ANODEC, RMSE in the legend.
+def plot_tracking_examples(examples: Sequence[dict], *, u_range: tuple[float, float] | None = PAPER_U_RANGE, title: str = "") -> plt.Figure:
+    """Fig. 5: one column per example with reference, PI and ANODEC (RMSE in the legend) over the input.
 
-    Each example is ``{"title", "t", "reference", "pid": Trial, "anodec": Trial}``.
+    Each example is ``{"title", "t", "reference", "pid": Trial, "anodec": Trial}``
+    (optionally ``"u_range"``). The input panels share one y-range and show
+    the input limits ``u_range`` (default the paper's [-6, 6] bar; None: no
+    limits drawn).
     """
     with figure_style():
-        fig, axes = plt.subplots(2, len(examples), figsize=(3.3 * len(examples), 3.8), sharex="col", height_ratios=(2, 1), squeeze=False)
+        fig, axes = plt.subplots(2, len(examples), figsize=(3.3 * len(examples), 3.9), sharex="col", height_ratios=(2, 1), squeeze=False)
         for col, ex in enumerate(examples):
             ax, ax_u = axes[0, col], axes[1, col]
+            if col:
+                ax_u.sharey(axes[1, 0])
             ax.plot(ex["t"], ex["reference"], color=COLORS["reference"], ls="--", label="reference")
-            for name, label in (("pid", "PI"), ("anodec", "ANODEC")):
+            for name in ("pid", "anodec"):
                 trial = ex[name]
-                ax.plot(trial.t, trial.phi, color=COLORS[name], label=f"{label} ({trial.rmse_deg:.1f}°)")
+                ax.plot(trial.t, trial.phi, color=COLORS[name], label=f"{LABELS[name]} ({trial.rmse_deg:.1f}°)")
                 ax_u.plot(trial.t, trial.u, color=COLORS[name], lw=0.9)
+            limits = ex.get("u_range", u_range)
+            if limits is not None:
+                for bound in limits:
+                    ax_u.axhline(bound, color=COLORS["limit"], lw=0.8, ls=":")
             ax.set_title(ex["title"])
             ax.legend(loc="best")
             ax_u.set_xlabel("t [s]")
             if col == 0:
                 ax.set_ylabel(r"$\varphi$ [rad]")
                 ax_u.set_ylabel("u [bar]")
+            else:
+                ax_u.tick_params(labelleft=False)
+        ranges = [ex.get("u_range", u_range) for ex in examples]
+        if all(r is not None for r in ranges):
+            lo, hi = min(r[0] for r in ranges), max(r[1] for r in ranges)
+            pad = 0.08 * (hi - lo)
+            axes[1, 0].set_ylim(lo - pad, hi + pad)
         if title:
             fig.suptitle(title, y=1.02)
     return fig
 
 
 def plot_disturbances(panels: Sequence[dict], *, title: str = "") -> plt.Figure:
-    """Fig. 6: disturbed trials; disturbance windows shaded.
+    """Fig. 6: disturbed trials; disturbance windows shaded; one legend outside the data, on the right.
 
     Each panel is ``{"title", "trial": Trial, "windows": [(t0, t1), ...]}``.
     """
+    from matplotlib.patches import Patch
+
     with figure_style():
         fig, axes = plt.subplots(len(panels), 1, figsize=(6.5, 2.2 * len(panels)), sharex=True, squeeze=False)
         for ax, panel in zip(axes[:, 0], panels):
@@ -172,7 +288,10 @@ def plot_disturbances(panels: Sequence[dict], *, title: str = "") -> plt.Figure:
             ax.plot(trial.t, trial.phi, color=COLORS["anodec"], label="ANODEC")
             ax.set_ylabel(r"$\varphi$ [rad]")
             ax.set_title(panel["title"])
-            ax.legend(loc="lower right")
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        handles.append(Patch(color="tab:red", alpha=0.15, lw=0))
+        labels.append("disturbance")
+        axes[0, 0].legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
         axes[-1, 0].set_xlabel("t [s]")
         if title:
             fig.suptitle(title, y=1.02)

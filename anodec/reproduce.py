@@ -372,7 +372,7 @@ def table1(per_reference: pd.DataFrame) -> pd.DataFrame:
 def table1_markdown(ours: pd.DataFrame, paper: pd.DataFrame = PAPER_TABLE1) -> str:
     """Markdown of our Table I beside the paper's (RMSE in degrees, mean ± std)."""
     lines = [
-        "| setup | references | N | PID (twin) | ANODEC (twin) | PID (paper) | ANODEC (paper) |",
+        "| setup | references | N | PI (twin) | ANODEC (twin) | PI (paper) | ANODEC (paper) |",
         "|---|---|---|---|---|---|---|",
     ]
     for _, row in ours.iterrows():
