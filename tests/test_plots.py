@@ -166,3 +166,24 @@ def test_controller_loss_ticks_do_not_run_together():
     assert all(a.x1 < b.x0 for a, b in zip(boxes, boxes[1:])), "x tick labels overlap"
     assert any(lab.get_text().endswith("k") for lab in ax.get_xticklabels())
     plt.close(fig)
+
+
+def test_an_executed_notebook_shows_the_figure_inline(tmp_path, monkeypatch):
+    """The bug of issue 13: after ``from anodec import plots`` the backend was Agg and cells had no image."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    pytest.importorskip("matplotlib_inline")
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [
+        nbformat.v4.new_code_cell("import sys; sys.path.insert(0, %r)\nfrom anodec import plots" % ROOT),
+        nbformat.v4.new_code_cell(
+            "fig = plots.plot_losses({'run': {'train_loss': [3.0, 2.0, 1.0], 'val_step': [0, 3], 'val_loss': [3.0, 1.5]}})\n"
+            f"paths = plots.save_figure(fig, 'loss', {str(tmp_path)!r})"
+        ),
+    ]
+    monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel inherits the environment
+    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3").execute()
+    outputs = nb.cells[1].outputs
+    assert any("image/png" in out.get("data", {}) for out in outputs), outputs
+    assert (tmp_path / "loss.pdf").exists() and (tmp_path / "loss.png").exists()
