@@ -94,7 +94,9 @@ def test_c_export_matches_python_runtime(tmp_path, controller):
     u_c = np.array([float(v) for v in out])
     u_py = np.concatenate([python_run(controller, phi[:half], ref[:half]), python_run(controller, phi[half:], ref[half:])])
     assert u_c.shape == (10_000,)
-    assert np.max(np.abs(u_c - u_py)) <= 1e-9
+    diff = np.abs(u_c - u_py)
+    print(f"C vs Python runtime, 10,000 samples: max abs diff {diff.max():.3g}, bit-identical {np.mean(diff == 0):.0%}")
+    assert diff.max() <= 1e-9
     # the comparison exercises the interior and both saturation bounds
     assert np.ptp(u_py) > 3.0 and (np.abs(u_py) > 5.9).any() and (np.abs(u_py) < 4.0).any()
 
