@@ -192,6 +192,8 @@ def test_statespace_is_the_linear_part(controller):
 def test_cli_exports_a_checkpoint(tmp_path, controller, capsys):
     folded_controller(controller, DT)  # sanity: exportable
     checkpoint.save(controller, tmp_path / "ck" / "controller", seed=3, data_hash="h", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0})
+    sidecar = checkpoint.read_sidecar(tmp_path / "ck" / "controller")
+    assert sidecar["dt"] == DT and sidecar["ranges"] == {"phi_min": -1.0, "phi_max": 1.0}
     assert main([str(tmp_path / "ck" / "controller.pt"), "--out", str(tmp_path / "out")]) == 0
     doc = json.loads((tmp_path / "out" / "anodec_controller.json").read_text())
     assert doc["dt"] == DT and doc["ranges"]["phi_max"] == 1.0 and doc["provenance"]["seed"] == 3
