@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 from . import checkpoint
 from ._version import __version__
 from .controllers import PID, NeuralODEController
+from .export import export
 from .metrics import mean_std, rmse_deg
 from .models import NeuralODEModel
 from .pipeline import DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
@@ -41,6 +42,7 @@ __all__ = [
     "RigError",
     "FitResult",
     "design",
+    "export",
     "evaluate",
     "probe",
     "run_trial",

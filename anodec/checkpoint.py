@@ -34,7 +34,8 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def save(module: NeuralODEModel | NeuralODEController, path: str | os.PathLike, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None) -> Path:
+def save(module: NeuralODEModel | NeuralODEController, path: str | os.PathLike, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None,
+         dt: float | None = None, ranges: dict | None = None) -> Path:
     """Save a model or controller to ``path.pt`` + ``path.json``.
 
     Parameters
@@ -49,6 +50,10 @@ def save(module: NeuralODEModel | NeuralODEController, path: str | os.PathLike, 
         Hash of the training data (:meth:`anodec.ProbingData.fingerprint`).
     extra : dict, optional
         Further JSON-serialisable metadata (training config, losses).
+    dt : float, optional
+        Sample period (s) it was trained for (needed by :func:`anodec.export`).
+    ranges : dict, optional
+        ``u_min``, ``u_max``, ``phi_min``, ``phi_max`` of the rig.
 
     Returns
     -------
@@ -65,6 +70,8 @@ def save(module: NeuralODEModel | NeuralODEController, path: str | os.PathLike, 
         "hyperparameters": module.hyperparameters(),
         "seed": seed,
         "data_hash": data_hash,
+        "dt": dt,
+        "ranges": ranges,
         "anodec_version": __version__,
         "torch_version": torch.__version__,
         "n_parameters": sum(p.numel() for p in module.parameters()),

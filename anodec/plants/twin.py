@@ -412,7 +412,7 @@ _NOISE_BLOCK = 1024
 
 
 class PneumaticArmTwin:
-    """Simulated pneumatic arm implementing the :class:`anodec.rig.base.Rig` protocol.
+    """Simulated pneumatic arm implementing the :class:`anodec.Rig` protocol.
 
     Parameters
     ----------
