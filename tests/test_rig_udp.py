@@ -29,17 +29,23 @@ ROOT = Path(__file__).resolve().parents[1]
 # a stub parent package keeps each emulator / driver process start well under a second.
 LEAN = ("import sys, types; m = types.ModuleType('anodec'); m.__path__ = [{root!r} + '/anodec']; "
         "sys.modules['anodec'] = m; sys.argv[0] = 'anodec'; ").format(root=str(ROOT))
-FAST = dict(saturation_time=0.3, connect_timeout=5.0)
+KEY = bytes(range(100, 132))  # the test lab key (tests only)
+FAST = dict(saturation_time=0.3, connect_timeout=5.0, key=KEY)
 
 
 class Emu:
     """An emulator subprocess; ``port``, ``log`` (JSON-lines events), ``status()``."""
 
-    def __init__(self, tmp_path: Path, *args: str, plant: str = "toy") -> None:
+    def __init__(self, tmp_path: Path, *args: str, plant: str = "toy", port: int = 0, key: bytes | None = KEY) -> None:
         self.log_path = tmp_path / f"emu_{time.monotonic_ns()}.jsonl"
         boot = LEAN + "from anodec.rig.emulator import main; sys.exit(main(sys.argv[1:]))"
-        cmd = [sys.executable, "-c", boot, "--port", "0", "--plant", plant, "--max-runtime", "60",
-               "--idle-exit", "30", "--log", str(self.log_path), *args]
+        auth = []
+        if key is not None:
+            key_file = tmp_path / f"key_{time.monotonic_ns()}.hex"
+            key_file.write_text(key.hex() + "\n")
+            auth = ["--key-file", str(key_file)]
+        cmd = [sys.executable, "-c", boot, "--port", str(port), "--plant", plant, "--max-runtime", "60",
+               "--idle-exit", "30", "--log", str(self.log_path), *auth, *args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         ready, _, _ = select.select([self.proc.stdout], [], [], 30)
         line = self.proc.stdout.readline() if ready else ""
@@ -50,7 +56,7 @@ class Emu:
 
     def status(self) -> P.Status:
         for _ in range(5):
-            st = query_status("127.0.0.1", self.port, timeout=0.3)
+            st = query_status("127.0.0.1", self.port, timeout=0.3, key=KEY)
             if st is not None:
                 return st
         raise AssertionError("emulator does not answer STATUS_REQUEST")
@@ -73,8 +79,8 @@ class Emu:
 def emu(tmp_path):
     started: list[Emu] = []
 
-    def start(*args: str, plant: str = "toy") -> Emu:
-        e = Emu(tmp_path, *args, plant=plant)
+    def start(*args: str, plant: str = "toy", **kw) -> Emu:
+        e = Emu(tmp_path, *args, plant=plant, **kw)
         started.append(e)
         return e
 
@@ -116,7 +122,7 @@ def expect_stop(rig, reason, n=300, **kw) -> tuple[SafeStop, float]:
 
 
 def only_recording(tmp_path):
-    csvs = sorted((tmp_path / "rec").glob("*.csv"))
+    csvs = sorted((tmp_path / "rec").rglob("*.csv"))
     csvs = [c for c in csvs if not c.name.endswith(".partial.csv")]
     assert len(csvs) == 1, csvs
     return load_recording(csvs[0])
@@ -172,16 +178,20 @@ def test_no_emulator_connection_error():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # bound but silent
         with pytest.raises(ConnectionError, match="no measurement"):
-            UdpRig("127.0.0.1", port, connect_timeout=0.2)
+            UdpRig("127.0.0.1", port, connect_timeout=0.2, key=KEY)
 
 
 def test_bad_parameters():
     with pytest.raises(ValueError, match="u_min"):
-        UdpRig(u_min=5, u_max=1)
+        UdpRig(u_min=5, u_max=1, key=KEY)
     with pytest.raises(ValueError, match="stop_action"):
-        UdpRig(stop_action="explode")
+        UdpRig(stop_action="explode", key=KEY)
     with pytest.raises(ValueError, match="setup"):
-        UdpRig(setup=3)
+        UdpRig(setup=3, key=KEY)
+    with pytest.raises(ValueError, match="watchdog"):  # bounded on the host side too
+        UdpRig(watchdog=0xFFFFFFFF / 1000, key=KEY)
+    with pytest.raises(ValueError, match="hardware limits"):
+        UdpRig(u_min=-1e6, u_max=1e6, key=KEY)
 
 
 @pytest.mark.rig
@@ -369,7 +379,7 @@ import signal, sys, time
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from anodec.rig import UdpRig
 mode, port, rec = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-rig = UdpRig("127.0.0.1", port, recorder=rec, saturation_time=0.2, connect_timeout=5.0)
+rig = UdpRig("127.0.0.1", port, recorder=rec, saturation_time=0.2, connect_timeout=5.0, key=bytes.fromhex(sys.argv[4]))
 rig.arm()
 rig.reset()
 print("RUNNING", flush=True)
@@ -388,7 +398,7 @@ def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
     script = tmp_path / "driver.py"
     script.write_text(DRIVER_SCRIPT.format(n=500 if mode.startswith("sig") else 40))
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    p = subprocess.Popen([sys.executable, "-c", LEAN + f"exec(open({str(script)!r}).read())", mode, str(e.port), str(tmp_path / "rec")],
+    p = subprocess.Popen([sys.executable, "-c", LEAN + f"exec(open({str(script)!r}).read())", mode, str(e.port), str(tmp_path / "rec"), KEY.hex()],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         ready, _, _ = select.select([p.stdout], [], [], 20)
@@ -408,7 +418,7 @@ def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
         time.sleep(0.2)
         st = e.status()
         assert st.state == P.State.SAFE_STOP and st.last_stop_reason == StopReason.WATCHDOG
-        (partial,) = (tmp_path / "rec").glob("*.partial.csv")
+        (partial,) = (tmp_path / "rec").rglob("*.partial.csv")
         stem = str(partial).removesuffix(".partial.csv")
         rec = load_recording(RecordingWriter.recover(stem))
         assert rec.meta["interrupted"] and 10 < rec.n_samples < 60
@@ -432,7 +442,8 @@ def test_consecutive_trials_pressure_mode_and_naming(emu, tmp_path):
         run(rig, 20)
         run(rig, 30)  # reset() ends the first trial as complete
         assert rig.end_trial() is not None and rig.end_trial() is None
-    a, b = load_recording(tmp_path / "rec" / "probe_0"), load_recording(tmp_path / "rec" / "trial_001")
+    d = rig.recorder.directory
+    a, b = load_recording(d / "probe_0"), load_recording(d / "trial_001")
     assert (a.n_samples, b.n_samples) == (20, 30) and a.meta["purpose"] == "probing"
     assert not a.meta["interrupted"] and not b.meta["interrupted"]
     cmds = [c for c in e.events("command") if c["mode"] == 1]
@@ -443,7 +454,7 @@ def test_consecutive_trials_pressure_mode_and_naming(emu, tmp_path):
 @pytest.mark.rig
 def test_emulator_survives_malformed_datagrams(emu):
     e = emu()
-    good = P.encode(P.Heartbeat(1, 1))
+    good = P.encode(P.Heartbeat(1, 1), KEY)
     junk = [b"", b"x", b"\x00" * 200, good[:-1], good[:4] + b"\x09" + good[5:], good[:-1] + b"\x00", b"ANDC" + b"\x01" * 30]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(0.5)
@@ -453,11 +464,11 @@ def test_emulator_survives_malformed_datagrams(emu):
         replies = []
         for _ in junk:
             try:
-                replies.append(P.decode(s.recv(P.MAX_DATAGRAM)))
+                replies.append(P.decode(s.recv(P.MAX_DATAGRAM), KEY))
             except socket.timeout:
                 break
     assert len(replies) == len(junk) and all(isinstance(r, P.ErrorReport) for r in replies)
-    assert {P.ErrorCode(r.code) for r in replies} >= {P.ErrorCode.BAD_LENGTH, P.ErrorCode.BAD_VERSION, P.ErrorCode.BAD_CRC}
+    assert {P.ErrorCode(r.code) for r in replies} >= {P.ErrorCode.BAD_LENGTH, P.ErrorCode.BAD_VERSION, P.ErrorCode.BAD_MAC}
     st = e.status()
     assert st.rx_bad == len(junk) and st.state == P.State.DISARMED
     with UdpRig("127.0.0.1", e.port, **FAST) as rig:  # still serves
@@ -490,7 +501,7 @@ def test_design_and_evaluate_against_emulator(emu, tmp_path):
                                    backend="torch")
         trial = design_mod.evaluate(rig, result.controller, np.full(50, 0.3))
     assert trial.phi.shape == (50,) and np.isfinite(trial.rmse_deg)
-    recs = sorted(p for p in (tmp_path / "rec").glob("*.csv"))
+    recs = sorted(p for p in (tmp_path / "rec").rglob("*.csv"))
     assert len(recs) == 7
     for p in recs:
         r = load_recording(p)

@@ -176,8 +176,16 @@ class Emulator:
                  duplicate: float = 0.0, reorder: float = 0.0, delay: float = 0.0, jitter: float = 0.0,
                  freeze_after: float | None = None, stale_after: float | None = None,
                  nan_after: float | None = None, die_after: float | None = None, garbage: float = 0.0,
-                 log=None, seed: int = 0) -> None:
+                 log=None, seed: int = 0, key: bytes = P.INSECURE_KEY,
+                 hardware_u: tuple[float, float] | None = None) -> None:
         self.sock, self.plant = sock, plant
+        self.key = bytes(key)
+        self.hardware_u = (float(plant.u_min), float(plant.u_max)) if hardware_u is None else hardware_u
+        self.offer = P.new_nonce()  # device nonce a new session's ARM must carry (fresh after each new session)
+        self.session = 0  # session nonce of the current (or last) session; 0 before the first ARM
+        self.session_host: tuple | None = None
+        self.session_device_nonce = 0
+        self.session_rx_seq = 0
         self.period_ns = int(round(1e9 / rate))
         self.loss, self.duplicate, self.reorder = loss / 100, duplicate / 100, reorder / 100
         self.delay_ns, self.jitter_ns = int(delay * 1e9), int(jitter * 1e9)
@@ -220,7 +228,7 @@ class Emulator:
         addr = addr or self.host
         if addr is None:
             return
-        self._enqueue(P.encode(msg), addr, faults)
+        self._enqueue(P.encode(msg, self.key), addr, faults)
 
     def _enqueue(self, data: bytes, addr: tuple, faults: bool = True, loss: bool = False) -> None:
         now = time.monotonic_ns()
@@ -263,11 +271,24 @@ class Emulator:
         self._log("stop", state=state.name, reason=P.StopReason(reason).name if reason in P.StopReason._value2member_map_ else reason)
 
     # -- receive -----------------------------------------------------------------
+    def _locked_by_other(self, addr: tuple, session: int) -> bool:
+        """Armed for a session that this datagram is not part of."""
+        return self.state == P.State.ARMED and not (session == self.session and addr == self.session_host)
+
+    def _reject(self, code: P.ErrorCode, msg: P.Message, addr: tuple, detail: str) -> None:
+        self.counters["rx_bad"] += 1
+        self.counters["rejected"] = self.counters.get("rejected", 0) + 1
+        self.error = code
+        self._log("rejected", code=code.name, type=msg.TYPE.name, seq=msg.seq, session=msg.session, detail=detail,
+                  addr=list(addr))
+        self._send(P.ErrorReport(self._next_seq(), time.monotonic_ns(), msg.session, code=code,
+                                 offending_type=msg.TYPE, offending_seq=msg.seq), addr)
+
     def handle(self, data: bytes, addr: tuple) -> None:
         """Process one received datagram."""
         self.counters["rx_total"] += 1
         try:
-            msg = P.decode(data)
+            msg = P.decode(data, self.key)
         except P.ProtocolError as exc:
             self.counters["rx_bad"] += 1
             self.error = exc.code
@@ -277,13 +298,37 @@ class Emulator:
             return
         now = time.monotonic_ns()
         if isinstance(msg, P.StatusRequest):
-            self._send(self._status(), addr, faults=False)
+            self._send(self._status(msg.session), addr, faults=False)
             return
-        if isinstance(msg, (P.Command, P.ArmCommand, P.Heartbeat, P.DisarmCommand, P.SafeStopCommand, P.VentCommand)):
-            self.host = addr
+        if isinstance(msg, (P.Measurement, P.Ack, P.Status, P.ErrorReport)):  # a message only the embedded side sends
+            self._reject(P.ErrorCode.UNKNOWN_TYPE, msg, addr, "message type only the embedded side sends")
+            return
+        in_session = self.session != 0 and msg.session == self.session and addr == self.session_host
+        if in_session:  # strictly increasing seq within a session: replays and reordered datagrams are dropped
+            if not P.seq_newer(msg.seq, self.session_rx_seq):
+                self._reject(P.ErrorCode.REPLAY, msg, addr, f"seq {msg.seq} not newer than {self.session_rx_seq}")
+                return
+            self.session_rx_seq = msg.seq
+        if isinstance(msg, P.Hello):
+            self._log("hello", seq=msg.seq, session=msg.session)
+            if not self._locked_by_other(addr, msg.session):
+                self.host = addr
+            self._send(P.Ack(self._next_seq(), now, msg.session, acked_type=msg.TYPE, result=P.ErrorCode.OK,
+                             acked_seq=msg.seq, nonce=self.offer), addr, faults=False)
+            return
+        if isinstance(msg, P.Heartbeat):
+            if in_session or not self._locked_by_other(addr, msg.session):
+                self.host = addr
+            return
         if isinstance(msg, P.Command):
             self.counters["commands"] += 1
-            self._log("command", seq=msg.seq, mode=msg.mode, u=msg.u, p_d1=msg.p_d1, p_d2=msg.p_d2)
+            self._log("command", seq=msg.seq, mode=msg.mode, u=msg.u, p_d1=msg.p_d1, p_d2=msg.p_d2,
+                      session=msg.session)
+            if not in_session:
+                self._reject(P.ErrorCode.NOT_HOST if self.state == P.State.ARMED else P.ErrorCode.BAD_SESSION,
+                             msg, addr, "COMMAND outside the armed session")
+                return
+            self.host = addr
             if self.state != P.State.ARMED:
                 self.error = P.ErrorCode.NOT_ARMED
                 return
@@ -293,7 +338,7 @@ class Emulator:
                 u = msg.p_d1 - msg.p_d2
             else:
                 self.error = P.ErrorCode.BAD_MODE
-                self._send(P.ErrorReport(self._next_seq(), now, code=P.ErrorCode.BAD_MODE,
+                self._send(P.ErrorReport(self._next_seq(), now, self.session, code=P.ErrorCode.BAD_MODE,
                                          offending_type=P.MsgType.COMMAND, offending_seq=msg.seq), addr)
                 return
             clipped = min(max(u, self.u_min), self.u_max)
@@ -303,12 +348,32 @@ class Emulator:
         result = P.ErrorCode.OK
         if isinstance(msg, P.ArmCommand):
             self._log("arm", seq=msg.seq, u_min=msg.u_min, u_max=msg.u_max, p_mean=msg.p_mean,
-                      watchdog_ms=msg.watchdog_ms)
-            if not msg.u_min < msg.u_max or msg.watchdog_ms == 0:
+                      watchdog_ms=msg.watchdog_ms, session=msg.session)
+            new = msg.session != 0 and msg.device_nonce == self.offer
+            refresh = in_session and msg.device_nonce == self.session_device_nonce
+            why = P.check_arm_limits(msg.u_min, msg.u_max, msg.p_mean, msg.watchdog_ms, self.hardware_u)
+            if not (new or refresh):
+                result = P.ErrorCode.BAD_SESSION
+                self._log("rejected", code="BAD_SESSION", type="ARM", seq=msg.seq, session=msg.session,
+                          detail="device nonce is not the current one (replayed or stale ARM)", addr=list(addr))
+            elif self._locked_by_other(addr, msg.session) and not (new and addr == self.session_host):
+                result = P.ErrorCode.NOT_HOST
+                self._log("rejected", code="NOT_HOST", type="ARM", seq=msg.seq, session=msg.session,
+                          detail="armed by another host", addr=list(addr))
+            elif why is not None:
                 result = P.ErrorCode.OUT_OF_RANGE
+                self._log("rejected", code="OUT_OF_RANGE", type="ARM", seq=msg.seq, session=msg.session,
+                          detail=why, addr=list(addr))
             elif self.flags & P.StatusFlag.SENSOR_FAULT:
                 result = P.ErrorCode.SENSOR_FAULT
             else:
+                if new:
+                    self.session, self.session_host = msg.session, addr
+                    self.session_device_nonce, self.session_rx_seq = self.offer, msg.seq
+                    self.offer = P.new_nonce()
+                    self.last_cmd_seq = 0
+                    self._log("session", session=msg.session, addr=list(addr))
+                self.host = addr
                 self.u_min, self.u_max, self.p_mean = msg.u_min, msg.u_max, msg.p_mean
                 self.watchdog_ns = msg.watchdog_ms * 1_000_000
                 self.state, self.u_cmd, self.last_cmd_ns = P.State.ARMED, 0.0, now
@@ -318,24 +383,24 @@ class Emulator:
                 if self.first_arm_ns is None:
                     self.first_arm_ns = now
         elif isinstance(msg, P.DisarmCommand):
-            self._log("disarm", seq=msg.seq)
-            self.state, self.u_cmd = P.State.DISARMED, 0.0
-            self.flags &= ~P.StatusFlag.ARMED
-        elif isinstance(msg, P.SafeStopCommand):
-            self._log("safe_stop", seq=msg.seq, reason=msg.reason)
+            self._log("disarm", seq=msg.seq, session=msg.session)
+            if not in_session:
+                result = P.ErrorCode.NOT_HOST if self.state == P.State.ARMED else P.ErrorCode.BAD_SESSION
+            else:
+                self.state, self.u_cmd = P.State.DISARMED, 0.0
+                self.flags &= ~P.StatusFlag.ARMED
+        elif isinstance(msg, P.SafeStopCommand):  # an authenticated stop is obeyed from anyone (fail safe)
+            self._log("safe_stop", seq=msg.seq, reason=msg.reason, session=msg.session, in_session=in_session)
             self._stop(P.State.SAFE_STOP, msg.reason)
         elif isinstance(msg, P.VentCommand):
-            self._log("vent", seq=msg.seq, reason=msg.reason)
+            self._log("vent", seq=msg.seq, reason=msg.reason, session=msg.session, in_session=in_session)
             self._stop(P.State.VENTED, msg.reason)
-        elif isinstance(msg, P.Heartbeat):
-            return
-        else:  # a message only the embedded side sends
-            result = P.ErrorCode.UNKNOWN_TYPE
-        self._send(P.Ack(self._next_seq(), now, acked_type=msg.TYPE, result=result, acked_seq=msg.seq), addr)
+        self._send(P.Ack(self._next_seq(), now, msg.session, acked_type=msg.TYPE, result=result, acked_seq=msg.seq),
+                   addr)
 
-    def _status(self) -> P.Status:
+    def _status(self, session: int = 0) -> P.Status:
         c = self.counters
-        return P.Status(self._next_seq(), time.monotonic_ns(), state=self.state, last_error=self.error,
+        return P.Status(self._next_seq(), time.monotonic_ns(), session, state=self.state, last_error=self.error,
                         last_stop_reason=self.stop_reason, status=int(self.flags), rx_total=c["rx_total"],
                         rx_bad=c["rx_bad"], commands=c["commands"], safe_stops=c["safe_stops"], vents=c["vents"],
                         last_cmd_seq=self.last_cmd_seq, last_u=self.u_cmd)
@@ -366,9 +431,9 @@ class Emulator:
         if self.stale_after is not None and since >= self.stale_after and self._stale_dgram is not None:
             self._enqueue(self._stale_dgram, self.host, loss=True)
             return
-        msg = P.Measurement(self._next_seq(), now, phi=phi, p1=p1, p2=p2, status=int(self.flags), state=self.state,
+        msg = P.Measurement(self._next_seq(), now, self.session, phi=phi, p1=p1, p2=p2, status=int(self.flags), state=self.state,
                             error=self.error, cmd_seq=self.last_cmd_seq, u_applied=u)
-        data = P.encode(msg)
+        data = P.encode(msg, self.key)
         self._stale_dgram = data
         self._enqueue(data, self.host, loss=True)
         if self.garbage and self.rng.random() < self.garbage:
@@ -441,6 +506,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--nan-after", type=float, default=None, help="s after first ARM: angle is NaN")
     ap.add_argument("--garbage", type=float, default=0.0, help="percent of ticks that also send a malformed datagram")
     ap.add_argument("--die-after", type=float, default=None, help="s after first ARM: exit (status 3)")
+    ap.add_argument("--key-file", default=None,
+                    help=f"lab key file (hex; default ${P.KEY_FILE_ENV}, else the hex in ${P.KEY_ENV})")
+    ap.add_argument("--insecure", action="store_true",
+                    help="run without a key (a public one): only allowed when --host is a loopback address")
     ap.add_argument("--log", default=None, help="JSON-lines event log path")
     ap.add_argument("--max-runtime", type=float, default=3600.0, help="exit after this many s (3600)")
     ap.add_argument("--idle-exit", type=float, default=600.0, help="exit after this many s without a datagram (600)")
@@ -450,6 +519,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"--{name} must be a percentage in [0, 100], got {getattr(args, name)}")
     if args.delay < 0 or args.jitter < 0:
         ap.error("--delay and --jitter must be >= 0 ms")
+    try:
+        key = P.load_key(key_file=args.key_file, host=args.host, insecure=args.insecure)
+    except P.RigKeyError as exc:
+        ap.error(str(exc))
     plant = make_plant(args.plant, args.setup, args.seed)
     stop = {"flag": False}
 
@@ -467,8 +540,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                        delay=args.delay / 1000, jitter=args.jitter / 1000, freeze_after=args.freeze_after,
                        stale_after=args.stale_after, nan_after=args.nan_after, die_after=args.die_after,
                        garbage=args.garbage, log=log,
-                       seed=args.seed)
-        print(f"READY port={sock.getsockname()[1]} plant={args.plant} setup={args.setup}", flush=True)
+                       seed=args.seed, key=key)
+        print(f"READY port={sock.getsockname()[1]} plant={args.plant} setup={args.setup} "
+              f"auth={'insecure' if key == P.INSECURE_KEY else 'key'}", flush=True)
         try:
             return emu.serve(args.max_runtime, args.idle_exit)
         except KeyboardInterrupt:

@@ -2,14 +2,16 @@
 
 Every datagram is one message::
 
-    header (20 B) | payload (fixed length per type) | crc32 (4 B)
+    header (28 B) | payload (fixed length per type) | mac (32 B)
 
-all little-endian, packed with :mod:`struct`. The full specification, written so
-the embedded side can be implemented from it alone, is ``docs/protocol.md``; the
-constants and layouts below are the normative copy of that document.
+all little-endian, packed with :mod:`struct`. ``mac`` is HMAC-SHA256 over header +
+payload with the pre-shared lab key (:func:`load_key`). The full specification,
+written so the embedded side can be implemented from it alone, with its threat
+model, is ``docs/protocol.md``; the constants and layouts below are the normative
+copy of that document.
 
 Decoding never trusts the input: any malformed datagram (too short, wrong
-length for its type, bad magic, unsupported version, unknown type, bad CRC,
+length for its type, bad magic, unsupported version, unknown type, bad MAC,
 non-finite fields where they are forbidden) raises :class:`ProtocolError`
 with an :class:`ErrorCode`, and nothing else.
 """
@@ -17,9 +19,14 @@ with an :class:`ErrorCode`, and nothing else.
 from __future__ import annotations
 
 import enum
+import hashlib
+import hmac
+import ipaddress
 import math
+import os
+import secrets
+import socket
 import struct
-import zlib
 from dataclasses import astuple, dataclass, fields
 from typing import ClassVar, Union
 
@@ -27,8 +34,16 @@ __all__ = [
     "MAGIC",
     "VERSION",
     "HEADER",
-    "CRC",
+    "MAC_SIZE",
     "MAX_DATAGRAM",
+    "KEY_ENV",
+    "KEY_FILE_ENV",
+    "MIN_KEY_BYTES",
+    "INSECURE_KEY",
+    "WATCHDOG_MS_MIN",
+    "WATCHDOG_MS_MAX",
+    "U_ABS_MAX",
+    "P_MEAN_MAX",
     "MsgType",
     "State",
     "StatusFlag",
@@ -36,6 +51,7 @@ __all__ = [
     "StopReason",
     "CommandMode",
     "ProtocolError",
+    "RigKeyError",
     "Message",
     "Command",
     "Measurement",
@@ -48,22 +64,44 @@ __all__ = [
     "StatusRequest",
     "Status",
     "ErrorReport",
+    "Hello",
     "MESSAGE_TYPES",
     "encode",
     "decode",
     "seq_newer",
+    "new_nonce",
+    "load_key",
+    "write_key_file",
+    "is_loopback",
+    "check_arm_limits",
 ]
 
 MAGIC = b"ANDC"
 """Four magic bytes opening every datagram (0x41 0x4E 0x44 0x43)."""
-VERSION = 1
-"""Protocol version carried in byte 4; a receiver rejects any other value."""
-HEADER = struct.Struct("<4sBBHIQ")
-"""magic[4], version u8, type u8, flags u16 (reserved, 0), seq u32, t_ns u64."""
-CRC = struct.Struct("<I")
-"""CRC-32 (zlib / IEEE 802.3, as ``zlib.crc32``) over header + payload."""
+VERSION = 2
+"""Protocol version carried in byte 4; a receiver rejects any other value (1: unauthenticated, retired)."""
+HEADER = struct.Struct("<4sBBHQIQ")
+"""magic[4], version u8, type u8, flags u16 (reserved, 0), session u64, seq u32, t_ns u64."""
+MAC_SIZE = 32
+"""HMAC-SHA256 (RFC 2104, ``hmac.new(key, header + payload, "sha256").digest()``), untruncated."""
 MAX_DATAGRAM = 512
 """Receive buffer size; every valid message is far smaller."""
+KEY_ENV = "ANODEC_RIG_KEY"
+"""Environment variable holding the lab key as hex (at least :data:`MIN_KEY_BYTES` bytes)."""
+KEY_FILE_ENV = "ANODEC_RIG_KEY_FILE"
+"""Environment variable naming a key file (one line of hex, see :func:`write_key_file`)."""
+MIN_KEY_BYTES = 16
+"""Shortest accepted key (128 bit)."""
+INSECURE_KEY = b"anodec-insecure-loopback-only-key"
+"""Public key used with ``insecure=True`` on loopback: integrity against bit errors, no authenticity."""
+WATCHDOG_MS_MIN = 10
+"""Smallest watchdog an ARM may ask for (ms); both sides refuse anything outside [min, max]."""
+WATCHDOG_MS_MAX = 1000
+"""Largest watchdog an ARM may ask for (ms): the arm is never left on its last command longer."""
+U_ABS_MAX = 10.0
+"""|u_min|, |u_max| above this (bar) are refused by both sides whatever the hardware."""
+P_MEAN_MAX = 10.0
+"""p_mean must lie in (0, P_MEAN_MAX] bar (the embedded side may bound it further)."""
 
 
 class MsgType(enum.IntEnum):
@@ -80,6 +118,7 @@ class MsgType(enum.IntEnum):
     STATUS_REQUEST = 0x09
     STATUS = 0x0A
     ERROR = 0x0B
+    HELLO = 0x0C
 
 
 class State(enum.IntEnum):
@@ -121,6 +160,8 @@ class ErrorCode(enum.IntEnum):
     BAD_MAGIC = 1
     BAD_VERSION = 2
     BAD_LENGTH = 3
+    BAD_MAC = 4
+    """Authentication failed (wrong key, tampered or corrupted datagram); version 1 called it BAD_CRC."""
     BAD_CRC = 4
     UNKNOWN_TYPE = 5
     NOT_ARMED = 6
@@ -130,6 +171,12 @@ class ErrorCode(enum.IntEnum):
     WATCHDOG = 10
     BAD_VALUE = 11
     INTERNAL = 12
+    BAD_SESSION = 13
+    """The datagram belongs to no session the receiver knows (earlier session, stale device nonce)."""
+    REPLAY = 14
+    """Sequence number not newer than the last one accepted in this session (replay or reordering)."""
+    NOT_HOST = 15
+    """The embedded side is armed by another host (session); only SAFE_STOP / VENT are accepted."""
 
 
 class StopReason(enum.IntEnum):
@@ -148,6 +195,8 @@ class StopReason(enum.IntEnum):
     FROZEN = 10
     SENSOR_FAULT = 11
     NO_RESPONSE = 12
+    LATENCY = 13
+    """The newest measurement echoes a command sent longer ago than ``max_echo_age`` (a delayed stream)."""
 
 
 class CommandMode(enum.IntEnum):
@@ -157,6 +206,10 @@ class CommandMode(enum.IntEnum):
     """``u`` in bar: p_d1 = p_m + u/2, p_d2 = p_m - u/2 (p_m from ARM)."""
     PRESSURES = 1
     """``p_d1``, ``p_d2`` in bar are the desired pressures directly."""
+
+
+class RigKeyError(ValueError):
+    """No usable lab key: missing, too short, unreadable, or ``insecure`` asked for off loopback."""
 
 
 class ProtocolError(ValueError):
@@ -186,6 +239,9 @@ class Message:
     t_ns : int
         Sender's monotonic clock in ns at sending (u64; clocks of the two sides are
         not synchronised, only differences on one side are meaningful).
+    session : int
+        Session nonce (u64; 0 = none): the host's random nonce of the session agreed
+        at ARM (see ``docs/protocol.md``, "Sessions").
     """
 
     TYPE: ClassVar[MsgType]
@@ -194,10 +250,11 @@ class Message:
 
     seq: int
     t_ns: int
+    session: int = 0
 
     def payload(self) -> tuple:
         """Payload field values in wire order."""
-        return astuple(self)[2:]
+        return astuple(self)[3:]
 
 
 @dataclass(frozen=True)
@@ -252,20 +309,22 @@ class Heartbeat(Message):
 
 @dataclass(frozen=True)
 class ArmCommand(Message):
-    """Host -> embedded: enable outputs (type 0x04, 16 B payload).
+    """Host -> embedded: enable outputs, start or refresh a session (type 0x04, 24 B payload).
 
-    Layout ``<fffI``: u_min f32, u_max f32 [bar] (embedded clips to them),
+    Layout ``<fffIQ``: u_min f32, u_max f32 [bar] (embedded clips to them),
     p_mean f32 [bar] (p_m of the mean-pressure approach), watchdog_ms u32
-    (no command for this long while armed -> latched SAFE_STOP, u = 0).
+    (no command for this long while armed -> latched SAFE_STOP, u = 0),
+    device_nonce u64 (the embedded side's nonce from the ACK to :class:`Hello`).
     """
 
     TYPE = MsgType.ARM
-    PAYLOAD = struct.Struct("<fffI")
+    PAYLOAD = struct.Struct("<fffIQ")
     FINITE = ("u_min", "u_max", "p_mean")
     u_min: float = -6.0
     u_max: float = 6.0
     p_mean: float = 3.0
     watchdog_ms: int = 100
+    device_nonce: int = 0
 
 
 @dataclass(frozen=True)
@@ -302,17 +361,20 @@ class VentCommand(Message):
 
 @dataclass(frozen=True)
 class Ack(Message):
-    """Embedded -> host: reply to ARM, DISARM, SAFE_STOP, VENT (type 0x08, 8 B payload).
+    """Embedded -> host: reply to HELLO, ARM, DISARM, SAFE_STOP, VENT (type 0x08, 16 B payload).
 
-    Layout ``<BBxxI``: acked_type u8 (:class:`MsgType`), result u8
-    (:class:`ErrorCode`, 0 = done), 2 pad bytes, acked_seq u32.
+    Layout ``<BBxxIQ``: acked_type u8 (:class:`MsgType`), result u8
+    (:class:`ErrorCode`, 0 = done), 2 pad bytes, acked_seq u32, nonce u64 (the
+    embedded side's current device nonce in the reply to HELLO, else 0). Its header
+    ``session`` is the session of the acknowledged message.
     """
 
     TYPE = MsgType.ACK
-    PAYLOAD = struct.Struct("<BBxxI")
+    PAYLOAD = struct.Struct("<BBxxIQ")
     acked_type: int = 0
     result: int = ErrorCode.OK
     acked_seq: int = 0
+    nonce: int = 0
 
 
 @dataclass(frozen=True)
@@ -362,15 +424,27 @@ class ErrorReport(Message):
     offending_seq: int = 0
 
 
+@dataclass(frozen=True)
+class Hello(Message):
+    """Host -> embedded: ask for the device nonce before ARM (type 0x0C, empty payload).
+
+    Its header ``session`` is the session nonce the host proposes (fresh, random); the
+    ACK carries the same session and, in ``nonce``, the device nonce to put in the ARM.
+    """
+
+    TYPE = MsgType.HELLO
+    PAYLOAD = struct.Struct("<")
+
+
 AnyMessage = Union[
     Command, Measurement, Heartbeat, ArmCommand, DisarmCommand, SafeStopCommand,
-    VentCommand, Ack, StatusRequest, Status, ErrorReport,
+    VentCommand, Ack, StatusRequest, Status, ErrorReport, Hello,
 ]
 
 MESSAGE_TYPES: dict[int, type[Message]] = {
     cls.TYPE: cls
     for cls in (Command, Measurement, Heartbeat, ArmCommand, DisarmCommand, SafeStopCommand,
-                VentCommand, Ack, StatusRequest, Status, ErrorReport)
+                VentCommand, Ack, StatusRequest, Status, ErrorReport, Hello)
 }
 """Message class for each type byte."""
 
@@ -378,45 +452,65 @@ _U32 = 0xFFFFFFFF
 _U64 = 0xFFFFFFFFFFFFFFFF
 
 
-def encode(msg: Message) -> bytes:
-    """Serialise one message to a datagram.
+def _key_bytes(key) -> bytes:
+    if not isinstance(key, (bytes, bytearray)) or len(key) < MIN_KEY_BYTES:
+        raise RigKeyError(f"key must be bytes of at least {MIN_KEY_BYTES} bytes, got "
+                          f"{type(key).__name__}{'' if not isinstance(key, (bytes, bytearray)) else f' of {len(key)} bytes'}")
+    return bytes(key)
+
+
+def _mac(key: bytes, data: bytes) -> bytes:
+    return hmac.new(key, data, hashlib.sha256).digest()
+
+
+def encode(msg: Message, key: bytes) -> bytes:
+    """Serialise and authenticate one message.
 
     Parameters
     ----------
     msg : Message
         Any of the message dataclasses; ``seq`` is taken modulo 2**32.
+    key : bytes
+        The lab key (:func:`load_key`).
 
     Returns
     -------
     bytes
-        header + payload + CRC-32.
+        header + payload + HMAC-SHA256.
 
     Raises
     ------
     ProtocolError
         If a field does not fit its wire type (e.g. a negative ``t_ns``).
+    RigKeyError
+        If ``key`` is not a key.
     """
+    key = _key_bytes(key)
     if type(msg) not in MESSAGE_TYPES.values():
         raise ProtocolError(f"cannot encode {type(msg).__name__}; expected one of "
                             f"{sorted(c.__name__ for c in MESSAGE_TYPES.values())}", ErrorCode.UNKNOWN_TYPE)
     if not 0 <= int(msg.t_ns) <= _U64:
         raise ProtocolError(f"{type(msg).__name__}.t_ns={msg.t_ns!r} does not fit u64", ErrorCode.OUT_OF_RANGE)
+    if not 0 <= int(msg.session) <= _U64:
+        raise ProtocolError(f"{type(msg).__name__}.session={msg.session!r} does not fit u64", ErrorCode.OUT_OF_RANGE)
     try:
-        head = HEADER.pack(MAGIC, VERSION, int(msg.TYPE), 0, int(msg.seq) & _U32, int(msg.t_ns))
+        head = HEADER.pack(MAGIC, VERSION, int(msg.TYPE), 0, int(msg.session), int(msg.seq) & _U32, int(msg.t_ns))
         body = msg.PAYLOAD.pack(*(int(v) if isinstance(v, enum.Enum) else v for v in msg.payload()))
     except (struct.error, OverflowError, TypeError, ValueError) as exc:
         raise ProtocolError(f"cannot encode {type(msg).__name__}: {exc}", ErrorCode.OUT_OF_RANGE) from None
     data = head + body
-    return data + CRC.pack(zlib.crc32(data) & _U32)
+    return data + _mac(key, data)
 
 
-def decode(data: bytes) -> AnyMessage:
-    """Parse and validate one datagram.
+def decode(data: bytes, key: bytes) -> AnyMessage:
+    """Parse, authenticate and validate one datagram.
 
     Parameters
     ----------
     data : bytes
         The received datagram.
+    key : bytes
+        The lab key (:func:`load_key`).
 
     Returns
     -------
@@ -426,37 +520,37 @@ def decode(data: bytes) -> AnyMessage:
     Raises
     ------
     ProtocolError
-        With ``code`` BAD_LENGTH (shorter than header + CRC, or wrong length for the
-        type), BAD_MAGIC, BAD_VERSION, UNKNOWN_TYPE, BAD_CRC, or BAD_VALUE (a
-        non-finite value in a field that must be finite).
+        With ``code`` BAD_LENGTH (shorter than header + MAC, or wrong length for the
+        type), BAD_MAGIC, BAD_VERSION, UNKNOWN_TYPE, BAD_MAC (wrong key, tampered or
+        corrupted), or BAD_VALUE (a non-finite value in a field that must be finite).
+        Session and sequence checks are the receiver's (they need its state).
     """
+    key = _key_bytes(key)
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise ProtocolError(f"datagram must be bytes, got {type(data).__name__}", ErrorCode.BAD_VALUE)
     data = bytes(data)
     n = len(data)
-    if n < HEADER.size + CRC.size:
-        raise ProtocolError(f"datagram length {n} B is shorter than header + crc = "
-                            f"{HEADER.size + CRC.size} B", ErrorCode.BAD_LENGTH)
-    magic, version, mtype, _flags, seq, t_ns = HEADER.unpack_from(data, 0)
-    if magic != MAGIC:
-        raise ProtocolError(f"bad magic {magic!r}; expected {MAGIC!r}", ErrorCode.BAD_MAGIC)
-    if version != VERSION:
-        raise ProtocolError(f"unsupported protocol version {version}; this side speaks version {VERSION}",
+    if n < HEADER.size + MAC_SIZE:
+        raise ProtocolError(f"datagram length {n} B is shorter than header + mac = "
+                            f"{HEADER.size + MAC_SIZE} B", ErrorCode.BAD_LENGTH)
+    if data[:4] != MAGIC:
+        raise ProtocolError(f"bad magic {data[:4]!r}; expected {MAGIC!r}", ErrorCode.BAD_MAGIC)
+    if data[4] != VERSION:
+        raise ProtocolError(f"unsupported protocol version {data[4]}; this side speaks version {VERSION}",
                             ErrorCode.BAD_VERSION)
+    magic, version, mtype, _flags, session, seq, t_ns = HEADER.unpack_from(data, 0)
     cls = MESSAGE_TYPES.get(mtype)
     if cls is None:
         raise ProtocolError(f"unknown message type 0x{mtype:02X}; expected one of "
                             f"{', '.join(f'0x{int(t):02X}' for t in MESSAGE_TYPES)}", ErrorCode.UNKNOWN_TYPE)
-    expected = HEADER.size + cls.PAYLOAD.size + CRC.size
+    expected = HEADER.size + cls.PAYLOAD.size + MAC_SIZE
     if n != expected:
         raise ProtocolError(f"{cls.TYPE.name} datagram length {n} B; expected {expected} B", ErrorCode.BAD_LENGTH)
-    (crc,) = CRC.unpack_from(data, n - CRC.size)
-    actual = zlib.crc32(data[: n - CRC.size]) & _U32
-    if crc != actual:
-        raise ProtocolError(f"{cls.TYPE.name} crc32 0x{crc:08X} does not match computed 0x{actual:08X}",
-                            ErrorCode.BAD_CRC)
+    if not hmac.compare_digest(data[n - MAC_SIZE:], _mac(key, data[: n - MAC_SIZE])):
+        raise ProtocolError(f"{cls.TYPE.name} datagram fails authentication (HMAC-SHA256): wrong key, "
+                            "tampered or corrupted", ErrorCode.BAD_MAC)
     values = cls.PAYLOAD.unpack_from(data, HEADER.size)
-    msg = cls(seq, t_ns, *values)
+    msg = cls(seq, t_ns, session, *values)
     for name in cls.FINITE:
         if not math.isfinite(getattr(msg, name)):
             raise ProtocolError(f"{cls.TYPE.name}.{name}={getattr(msg, name)!r}; expected a finite number",
@@ -481,10 +575,160 @@ def seq_newer(a: int, b: int) -> bool:
     return 0 < d < 0x80000000
 
 
+def new_nonce() -> int:
+    """A fresh non-zero u64 nonce from the operating system's CSPRNG (never seeded: it must be unpredictable)."""
+    while True:
+        n = secrets.randbits(64)
+        if n:
+            return n
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) resolves to a loopback address only."""
+    try:
+        infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except (OSError, UnicodeError):
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
+
+
+def _key_from_hex(text: str, where: str) -> bytes:
+    text = text.strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise RigKeyError(f"{where}: the key must be hex digits (e.g. from `python -m anodec.rig.protocol "
+                          f"--new-key FILE`), got {len(text)} characters that are not hex") from None
+    if len(key) < MIN_KEY_BYTES:
+        raise RigKeyError(f"{where}: key of {len(key)} bytes; expected at least {MIN_KEY_BYTES} bytes "
+                          f"({2 * MIN_KEY_BYTES} hex digits)")
+    return key
+
+
+def load_key(key: bytes | str | None = None, key_file: str | os.PathLike | None = None, *,
+             host: str = "127.0.0.1", insecure: bool = False) -> bytes:
+    """Find the pre-shared lab key, or refuse.
+
+    In this order: ``key`` (bytes, or a hex string), ``key_file`` (one line of hex),
+    the file named by ``$ANODEC_RIG_KEY_FILE``, the hex in ``$ANODEC_RIG_KEY``. Without
+    any, :data:`INSECURE_KEY` is used only if ``insecure`` is true and ``host`` is a
+    loopback address.
+
+    Parameters
+    ----------
+    key : bytes or str, optional
+    key_file : path-like, optional
+    host : str
+        The address this side talks to (host driver) or binds (embedded side).
+    insecure : bool
+        Allow running without a key on loopback (tests, a local emulator).
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    RigKeyError
+        No key, a short or unreadable one, or ``insecure`` off loopback.
+    """
+    if key is not None:
+        if isinstance(key, str):
+            return _key_from_hex(key, "key argument")
+        return _key_bytes(key)
+    env_file = os.environ.get(KEY_FILE_ENV)
+    path = key_file if key_file is not None else (env_file or None)
+    if path is not None:
+        where = f"key file {os.fspath(path)}" + ("" if key_file is not None else f" (from ${KEY_FILE_ENV})")
+        try:
+            with open(path, encoding="ascii") as fh:
+                text = fh.read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RigKeyError(f"{where}: cannot read it ({exc})") from None
+        return _key_from_hex(text, where)
+    if os.environ.get(KEY_ENV):
+        return _key_from_hex(os.environ[KEY_ENV], f"${KEY_ENV}")
+    if insecure:
+        if not is_loopback(host):
+            raise RigKeyError(f"insecure mode (no key) is allowed on loopback only, not for host {host!r}; "
+                              f"give a key file (key_file=, --key-file, ${KEY_FILE_ENV}) or ${KEY_ENV}")
+        return INSECURE_KEY
+    raise RigKeyError(f"no lab key: give key_file= (--key-file), ${KEY_FILE_ENV} or ${KEY_ENV} (hex); "
+                      f"create one with `python -m anodec.rig.protocol --new-key FILE` and copy it to the "
+                      f"embedded side. Only on loopback, insecure=True (--insecure) runs without one.")
+
+
+def write_key_file(path: str | os.PathLike, nbytes: int = 32) -> bytes:
+    """Create a new random key file (hex, mode 0600); refuses to replace an existing file.
+
+    Returns
+    -------
+    bytes
+        The key.
+    """
+    if nbytes < MIN_KEY_BYTES:
+        raise RigKeyError(f"nbytes must be >= {MIN_KEY_BYTES}, got {nbytes}")
+    key = secrets.token_bytes(nbytes)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="ascii") as fh:
+        fh.write(key.hex() + "\n")
+    return key
+
+
+def check_arm_limits(u_min: float, u_max: float, p_mean: float, watchdog_ms: int,
+                     hardware_u: tuple[float, float] = (-U_ABS_MAX, U_ABS_MAX)) -> str | None:
+    """Why an ARM's safety parameters are refused, or None if they are acceptable (both sides use it).
+
+    Parameters
+    ----------
+    u_min, u_max : float
+        Clip limits (bar): finite, ``u_min < u_max``, within ``hardware_u`` and +-:data:`U_ABS_MAX`.
+    p_mean : float
+        In (0, :data:`P_MEAN_MAX`] bar.
+    watchdog_ms : int
+        In [:data:`WATCHDOG_MS_MIN`, :data:`WATCHDOG_MS_MAX`].
+    hardware_u : (float, float)
+        The embedded side's physical limits of u.
+    """
+    vals = (u_min, u_max, p_mean)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in vals):
+        return f"u_min, u_max, p_mean must be finite numbers, got {vals!r}"
+    if not u_min < u_max:
+        return f"u_min={u_min} must be < u_max={u_max}"
+    lo, hi = max(-U_ABS_MAX, hardware_u[0]), min(U_ABS_MAX, hardware_u[1])
+    if u_min < lo - 1e-6 or u_max > hi + 1e-6:
+        return f"[u_min, u_max]=[{u_min}, {u_max}] bar outside the hardware limits [{lo}, {hi}] bar"
+    if not 0 < p_mean <= P_MEAN_MAX:
+        return f"p_mean={p_mean} bar outside (0, {P_MEAN_MAX}] bar"
+    if isinstance(watchdog_ms, bool) or int(watchdog_ms) != watchdog_ms or \
+            not WATCHDOG_MS_MIN <= watchdog_ms <= WATCHDOG_MS_MAX:
+        return f"watchdog_ms={watchdog_ms} outside [{WATCHDOG_MS_MIN}, {WATCHDOG_MS_MAX}] ms"
+    return None
+
+
 # sanity: payload layout sizes documented in docs/protocol.md
-assert {c.__name__: HEADER.size + c.PAYLOAD.size + CRC.size for c in MESSAGE_TYPES.values()} == {
-    "Command": 40, "Measurement": 48, "Heartbeat": 28, "ArmCommand": 40, "DisarmCommand": 24,
-    "SafeStopCommand": 28, "VentCommand": 28, "Ack": 32, "StatusRequest": 24, "Status": 60,
-    "ErrorReport": 32,
+assert {c.__name__: HEADER.size + c.PAYLOAD.size + MAC_SIZE for c in MESSAGE_TYPES.values()} == {
+    "Command": 76, "Measurement": 84, "Heartbeat": 64, "ArmCommand": 84, "DisarmCommand": 60,
+    "SafeStopCommand": 64, "VentCommand": 64, "Ack": 76, "StatusRequest": 60, "Status": 96,
+    "ErrorReport": 68, "Hello": 60,
 }
-assert all(len(fields(c)) - 2 == len(c.PAYLOAD.unpack(bytes(c.PAYLOAD.size))) for c in MESSAGE_TYPES.values())
+assert all(len(fields(c)) - 3 == len(c.PAYLOAD.unpack(bytes(c.PAYLOAD.size))) for c in MESSAGE_TYPES.values())
+
+
+def main(argv=None) -> int:
+    """``python -m anodec.rig.protocol --new-key FILE``: write a new lab key file."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m anodec.rig.protocol", description="Create a lab key file.")
+    ap.add_argument("--new-key", required=True, metavar="FILE", help="path of the new key file (must not exist)")
+    args = ap.parse_args(argv)
+    try:
+        write_key_file(args.new_key)
+    except FileExistsError:
+        ap.error(f"{args.new_key} exists; refusing to replace a key")
+    print(f"wrote a 256-bit key to {args.new_key} (mode 0600); copy it to the embedded side over a trusted channel")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -126,17 +126,19 @@ def jitter_stats(t_ns, deadline_ns, dt: float, miss_tolerance: float) -> JitterS
 
 
 RECORD_COLUMNS = (
-    "t", "u", "phi", "t_host", "overrun", "meas_age", "p1", "p2",
+    "t", "u", "phi", "k", "t_host", "overrun", "meas_age", "echo_age", "p1", "p2",
     "status", "state", "meas_seq", "cmd_seq", "echo_lag", "limited",
 )
 """Columns of a rig trial recording, one row per sample k (all finite).
 
-``t`` nominal time k*dt (s); ``u`` command applied on [t_k, t_{k+1}) after
+``t`` nominal time k*dt (s); ``k`` the sample index (exact integer); ``u`` command applied on [t_k, t_{k+1}) after
 clipping and rate limiting (bar; on the last row of a trial, the value the
 embedded side then holds: the last command, or 0 after a safe stop); ``phi``
 angle phi_k (rad); ``t_host`` host monotonic time of the sample relative to
 t_0 (s); ``overrun`` lateness behind the deadline (s); ``meas_age`` age of the
-measurement when used (s); ``p1``, ``p2`` measured pressures (bar); ``status``,
+measurement when used (s, since its arrival); ``echo_age`` upper bound on its age
+from the command it echoes (s since that command was sent; -1 before the first
+echo); ``p1``, ``p2`` measured pressures (bar); ``status``,
 ``state`` the embedded status word and state; ``meas_seq`` the measurement's
 sequence number counted from the trial's first one; ``cmd_seq`` the host
 command sequence number sent at this sample counted from the trial's first
@@ -147,7 +149,8 @@ clipped or rate limited (or was not finite), else 0.
 """
 
 RECORD_UNITS = {
-    "t": "s", "u": "bar", "phi": "rad", "t_host": "s", "overrun": "s", "meas_age": "s", "p1": "bar",
+    "t": "s", "u": "bar", "phi": "rad", "k": "count", "t_host": "s", "overrun": "s", "meas_age": "s",
+    "echo_age": "s", "p1": "bar",
     "p2": "bar", "status": "bitfield", "state": "enum", "meas_seq": "count", "cmd_seq": "count",
     "echo_lag": "count", "limited": "bool",
 }
@@ -157,8 +160,11 @@ RECORD_UNITS = {
 class TrialRecorder:
     """Record each rig trial to disk while it runs, as :mod:`anodec.data` recordings.
 
-    Trial ``i`` goes to ``directory / f"{prefix}{i:03d}"`` (``.csv`` + ``.json``)
-    unless :meth:`name_next` sets a name. Rows stream through
+    Each recorder is one session and writes into a new folder
+    ``directory / "session_<UTC time>[_n]"`` (:attr:`directory`), so a second
+    session on the same ``directory`` never touches the first one's files. Trial
+    ``i`` goes to ``<session folder> / f"{prefix}{i:03d}"`` (``.csv`` + ``.json``)
+    unless :meth:`name_next` sets a name; an existing stem is refused. Rows stream through
     :class:`anodec.data.RecordingWriter` (flushed to ``<stem>.partial.csv`` on
     every row); :meth:`finish` saves the recording atomically, ``interrupted``
     False, or True with ``interrupt_reason``. After a hard crash (power, SIGKILL)
@@ -168,7 +174,7 @@ class TrialRecorder:
     Parameters
     ----------
     directory : str or Path
-        Created if missing.
+        Parent of the session folders; created if missing.
     prefix : str
         File name prefix.
     meta : mapping, optional
@@ -176,6 +182,10 @@ class TrialRecorder:
 
     Attributes
     ----------
+    root : Path
+        ``directory`` as given.
+    directory : Path
+        This session's folder (new, empty at construction).
     paths : list of Path
         CSV paths of the trials saved so far.
     dropped : int
@@ -184,8 +194,21 @@ class TrialRecorder:
     """
 
     def __init__(self, directory: str | os.PathLike, prefix: str = "trial_", meta: Mapping | None = None) -> None:
-        self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
+        import datetime as _dt
+
+        self.root = Path(directory)
+        self.root.mkdir(parents=True, exist_ok=True)
+        base = "session_" + _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        for n in range(1, 10_000):
+            folder = self.root / (base if n == 1 else f"{base}_{n}")
+            try:
+                folder.mkdir()
+                break
+            except FileExistsError:
+                continue
+        else:  # pragma: no cover
+            raise RecordingError(f"{self.root}: no free session folder name for {base}")
+        self.directory = folder
         self.prefix = prefix
         self.meta = dict(meta or {})
         self.index = 0

@@ -47,13 +47,24 @@ class SafeStop(RuntimeError):
     detail : str
     recording : Path or None
         The (partial, ``interrupted``) recording of the trial, if recorded.
+    acknowledged : bool or None
+        Whether the embedded side acknowledged the SAFE_STOP / VENT (None: not sent yet).
+        False means the arm may still be pressurised: the message says so.
     """
 
     def __init__(self, reason: P.StopReason, detail: str) -> None:
         self.reason = P.StopReason(reason)
         self.detail = detail
         self.recording: Path | None = None
+        self.acknowledged: bool | None = None
         super().__init__(f"safe stop ({self.reason.name.lower()}): {detail}")
+
+    def _set_acknowledged(self, acked: bool, tries: int) -> None:
+        self.acknowledged = bool(acked)
+        if not acked:
+            self.detail += (f"; the {'SAFE_STOP/VENT'} was NOT acknowledged by the embedded side after {tries} tries: "
+                            "the arm may still hold its last command until the embedded watchdog trips; check the rig")
+            self.args = (f"safe stop ({self.reason.name.lower()}): {self.detail}",)
 
 
 class RigNotArmed(RuntimeError):
@@ -131,6 +142,16 @@ class UdpRig:
         Seconds to wait for the first measurement on construction (2.0).
     ack_timeout : float
         Seconds to wait for each ACK before resending (0.1; 5 tries).
+    max_echo_age : float, optional
+        Safe stop (LATENCY) when the newest measurement echoes (``cmd_seq``) a command
+        sent more than this many seconds ago: an upper bound on the measurement's age
+        that a constant delay of the stream cannot hide (arrival time does not show it).
+        Default ``stale_timeout + 3 dt`` (0.06 s); None disables.
+    key, key_file : bytes or str, path-like, optional
+        The pre-shared lab key (see :func:`anodec.rig.protocol.load_key`: otherwise
+        ``$ANODEC_RIG_KEY_FILE`` or ``$ANODEC_RIG_KEY``).
+    insecure : bool
+        Allow running without a key, on a loopback ``host`` only (a local emulator).
 
     Attributes
     ----------
@@ -185,6 +206,10 @@ class UdpRig:
         connect_timeout: float = 2.0,
         ack_timeout: float = 0.1,
         meta: Mapping | None = None,
+        max_echo_age: float | None = None,
+        key: bytes | str | None = None,
+        key_file: str | os.PathLike | None = None,
+        insecure: bool = False,
     ) -> None:
         if setup is not None and setup not in SETUPS:
             raise ValueError(f"setup must be one of {sorted(SETUPS)}, got {setup!r}")
@@ -218,8 +243,17 @@ class UdpRig:
             raise ValueError(f"command_mode must be 'difference' or 'pressures', got {command_mode!r}")
         if saturation_time < 0:
             raise ValueError(f"saturation_time must be >= 0 s, got {saturation_time!r}")
-        if not watchdog > 0:
-            raise ValueError(f"watchdog must be > 0 s, got {watchdog!r}")
+        if not (isinstance(watchdog, (int, float)) and
+                P.WATCHDOG_MS_MIN <= round(watchdog * 1000) <= P.WATCHDOG_MS_MAX):
+            raise ValueError(f"watchdog must be in [{P.WATCHDOG_MS_MIN / 1000}, {P.WATCHDOG_MS_MAX / 1000}] s, "
+                             f"got {watchdog!r}")
+        why = P.check_arm_limits(self.u_min, self.u_max, float(p_mean), int(round(watchdog * 1000)))
+        if why is not None:
+            raise ValueError(f"unsafe ARM parameters: {why}")
+        if max_echo_age is None:
+            max_echo_age = stale_timeout + 3 * self.dt
+        elif max_echo_age is not False and not max_echo_age > 0:
+            raise ValueError(f"max_echo_age must be > 0 s or None, got {max_echo_age!r}")
         if frozen_timeout is not None and not frozen_timeout > 0:
             raise ValueError(f"frozen_timeout must be > 0 s or None, got {frozen_timeout!r}")
         if angle_limits is None:
@@ -243,6 +277,8 @@ class UdpRig:
         self.command_mode = command_mode
         self.p_mean = float(p_mean)
         self.watchdog = float(watchdog)
+        self.max_echo_age = float(max_echo_age) if max_echo_age is not False else None
+        self._key = P.load_key(key, key_file, host=host, insecure=insecure)
         self.spin_ns = int(spin * 1e9)
         self.ack_timeout = float(ack_timeout)
         self.period_ns = int(round(self.dt * 1e9))
@@ -252,7 +288,7 @@ class UdpRig:
         self.meta = dict(meta or {})
 
         self.counters = dict(measurements=0, bad=0, duplicates=0, reordered=0, unreachable=0, errors=0,
-                             acks=0, commands=0, safe_stops=0)
+                             acks=0, commands=0, safe_stops=0, foreign=0)
         self.last_error: P.ErrorReport | None = None
         self.last_stop: SafeStop | None = None
         self.last_trial_stats: JitterStats | None = None
@@ -261,13 +297,16 @@ class UdpRig:
         self._armed = False
         self._ever_armed = False
         self._stop_acked = False
+        self.last_stop_acknowledged: bool | None = None
         self._closed = False
         self._stopping = False
         self._meas: P.Measurement | None = None
         self._meas_rx_ns = 0
         self._phi_changed_ns = 0
-        self._armed_after_seq: int | None = None
-        self._acks: dict[int, P.Ack] = {}
+        self._session = 0  # this host's nonce of the current session (0: none yet)
+        self._cmd_sent: dict[int, int] = {}  # seq -> send time (ns) of this session's recent commands
+        self._first_cmd_ns: int | None = None
+        self._acks: dict[tuple[int, int], P.Ack] = {}
         self._trial = False
         self._k = 0
         self._t0 = 0
@@ -316,8 +355,8 @@ class UdpRig:
         if not getattr(self, "_closed", True):
             try:
                 if self._ever_armed and not self._stop_acked:
-                    self.sock.send(P.encode(P.SafeStopCommand(self._next_seq(), time.monotonic_ns(),
-                                                              reason=int(P.StopReason.EXIT))))
+                    self.sock.send(P.encode(P.SafeStopCommand(self._next_seq(), time.monotonic_ns(), self._session,
+                                                              reason=int(P.StopReason.EXIT)), self._key))
             except Exception:  # noqa: BLE001
                 pass
             try:
@@ -348,10 +387,11 @@ class UdpRig:
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         return self._seq
 
-    def _send(self, msg: P.Message) -> P.Message:
-        msg = type(msg)(self._next_seq(), time.monotonic_ns(), *msg.payload())
+    def _send(self, msg: P.Message, session: int | None = None) -> P.Message:
+        msg = type(msg)(self._next_seq(), time.monotonic_ns(), self._session if session is None else session,
+                        *msg.payload())
         try:
-            self.sock.send(P.encode(msg))
+            self.sock.send(P.encode(msg, self._key))
         except (BlockingIOError, ConnectionRefusedError, InterruptedError):
             self.counters["unreachable"] += 1
         return msg
@@ -369,7 +409,7 @@ class UdpRig:
                 self.counters["unreachable"] += 1
                 continue
             try:
-                msg = P.decode(data)
+                msg = P.decode(data, self._key)
             except P.ProtocolError:
                 self.counters["bad"] += 1
                 continue
@@ -378,9 +418,13 @@ class UdpRig:
     def _handle(self, msg: P.Message) -> None:
         if isinstance(msg, P.Measurement):
             last = self._meas
-            if last is not None and msg.seq == last.seq:
+            if self._session and msg.session != self._session:
+                # not of this host's session: an earlier session (replayed), another host's, or a restarted
+                # embedded side that has not been armed yet (its stream then ends this trial as stale)
+                self.counters["foreign"] += 1
+            elif last is not None and last.session == msg.session and msg.seq == last.seq:
                 self.counters["duplicates"] += 1
-            elif last is not None and not P.seq_newer(msg.seq, last.seq):
+            elif last is not None and last.session == msg.session and not P.seq_newer(msg.seq, last.seq):
                 self.counters["reordered"] += 1
             else:
                 now = time.monotonic_ns()
@@ -390,7 +434,7 @@ class UdpRig:
                 self.counters["measurements"] += 1
         elif isinstance(msg, P.Ack):
             self.counters["acks"] += 1
-            self._acks[msg.acked_seq] = msg
+            self._acks[(msg.session, msg.acked_seq)] = msg
             if len(self._acks) > 64:
                 self._acks.pop(next(iter(self._acks)))
         elif isinstance(msg, P.ErrorReport):
@@ -399,17 +443,19 @@ class UdpRig:
         elif isinstance(msg, P.Status):
             self.last_status = msg
 
-    def _request(self, msg: P.Message, tries: int = 5) -> P.Ack | None:
-        """Send ``msg`` until ACKed (``tries`` times, ``ack_timeout`` each)."""
+    def _request(self, msg: P.Message, tries: int = 5, session: int | None = None) -> P.Ack | None:
+        """Send ``msg`` until ACKed (``tries`` times, ``ack_timeout`` each); the ACK must carry its session."""
         for _ in range(tries):
-            sent = self._send(msg)
+            sent = self._send(msg, session)
             deadline = time.monotonic_ns() + int(self.ack_timeout * 1e9)
             while time.monotonic_ns() < deadline:
                 self._poll(max(0.0, (deadline - time.monotonic_ns()) / 1e9))
-                ack = self._acks.pop(sent.seq, None)
+                ack = self._acks.pop((sent.session, sent.seq), None)
                 if ack is not None:
                     return ack
         return None
+
+    _STOP_TRIES = 3
 
     def _send_stop(self, reason: P.StopReason) -> bool:
         """Send SAFE_STOP or VENT; a few quick tries, never blocking for long."""
@@ -418,7 +464,9 @@ class UdpRig:
         self._u_last = 0.0
         saved, self.ack_timeout = self.ack_timeout, min(self.ack_timeout, 0.05)
         try:
-            self._stop_acked = self._request(cls(0, 0, reason=int(reason)), tries=3) is not None
+            ack = self._request(cls(0, 0, reason=int(reason)), tries=self._STOP_TRIES)
+            self._stop_acked = ack is not None and ack.result == P.ErrorCode.OK
+            self.last_stop_acknowledged = self._stop_acked
             return self._stop_acked
         finally:
             self.ack_timeout = saved
@@ -432,12 +480,12 @@ class UdpRig:
         try:
             self._armed = False
             try:
-                self._send_stop(reason)
+                err._set_acknowledged(self._send_stop(reason), self._STOP_TRIES)
             finally:
                 if self._trial:
-                    err.recording = self._finish_trial(True, f"{err.reason.name.lower()}: {detail}")
+                    err.recording = self._finish_trial(True, f"{err.reason.name.lower()}: {err.detail}")
                 elif self.recorder is not None and self.recorder.active:  # stopped during saturation
-                    self.recorder.finish(True, f"{err.reason.name.lower()}: {detail}")
+                    self.recorder.finish(True, f"{err.reason.name.lower()}: {err.detail}")
         finally:
             self._stopping = False
         self.last_stop = err
@@ -450,14 +498,17 @@ class UdpRig:
         return self._armed
 
     def arm(self) -> None:
-        """Arm the embedded side (limits, p_m and watchdog sent with ARM); required before reset/step.
+        """Arm the embedded side in a new session (limits, p_m and watchdog sent with ARM); needed before reset/step.
+
+        Returns only when the embedded side's stream shows it ARMED in this session.
 
         Raises
         ------
         ConnectionError
-            No ACK after 5 tries.
+            No ACK after 5 tries, or no measurement of the new session showing ARMED.
         RuntimeError
-            The embedded side refused (ACK result names the error code).
+            The embedded side refused (ACK result names the error code, e.g. NOT_HOST
+            when another host holds it armed).
         """
         self._check_open()
         self._arm_remote()
@@ -465,25 +516,55 @@ class UdpRig:
         self.last_stop = None
 
     def _arm_remote(self) -> None:
+        """HELLO (fresh session nonce) -> device nonce -> ARM -> ACK -> an ARMED measurement of the session."""
+        proposed = P.new_nonce()
+        hello = self._request(P.Hello(0, 0), session=proposed)
+        if hello is None:
+            raise ConnectionError(f"no ACK to HELLO from {self.host}:{self.port} after 5 tries of "
+                                  f"{self.ack_timeout} s (embedded side down, or a different lab key?)")
         msg = P.ArmCommand(0, 0, u_min=self.u_min, u_max=self.u_max, p_mean=self.p_mean,
-                           watchdog_ms=max(1, int(round(self.watchdog * 1000))))
-        ack = self._request(msg)
+                           watchdog_ms=int(round(self.watchdog * 1000)), device_nonce=hello.nonce)
+        ack = self._request(msg, session=proposed)
         if ack is None:
             raise ConnectionError(f"no ACK to ARM from {self.host}:{self.port} after 5 tries of {self.ack_timeout} s")
         if ack.result != P.ErrorCode.OK:
-            raise RuntimeError(f"embedded side refused ARM: {P.ErrorCode(ack.result).name} (code {ack.result})")
+            name = P.ErrorCode(ack.result).name if ack.result in P.ErrorCode._value2member_map_ else str(ack.result)
+            raise RuntimeError(f"embedded side refused ARM: {name} (code {ack.result})")
+        self._session = proposed
+        self._cmd_sent, self._first_cmd_ns = {}, None
         self._ever_armed = True
         self._stop_acked = False
-        self._armed_after_seq = ack.seq
         self._u_last = 0.0
+        # arm() reflects reality: wait until the stream of this session shows the embedded side armed
+        deadline = time.monotonic_ns() + int(max(0.2, 5 * self.ack_timeout) * 1e9)
+        while time.monotonic_ns() < deadline:
+            m = self._meas
+            if m is not None and m.session == proposed and m.state == P.State.ARMED:
+                return
+            self._poll(0.005)
+        m = self._meas
+        seen = "no measurement of the new session" if m is None or m.session != proposed else \
+            f"its stream shows state {m.state}"
+        raise ConnectionError(f"embedded side ACKed ARM but {seen} within {max(0.2, 5 * self.ack_timeout)} s")
 
     def disarm(self) -> None:
-        """End the open trial (complete), send DISARM (u = 0); :meth:`arm` is needed again."""
+        """End the open trial (complete), send DISARM (u = 0, ends the session); :meth:`arm` is needed again."""
         self._check_open()
         if self._trial:
             self._finish_trial(False, None)
         self._armed = False
         self._request(P.DisarmCommand(0, 0))
+
+    def safe_stop(self, reason: P.StopReason = P.StopReason.USER, detail: str = "safe_stop() called") -> SafeStop:
+        """Stop the plant now (SAFE_STOP or VENT), end the trial as interrupted, disarm.
+
+        Returns
+        -------
+        SafeStop
+            The stop (not raised; ``acknowledged`` says whether the embedded side confirmed it).
+        """
+        self._check_open()
+        return self._stop(reason, detail)
 
     def end_trial(self) -> Path | None:
         """Mark the running trial complete and save it; returns its recording path (or None)."""
@@ -510,13 +591,24 @@ class UdpRig:
             raise RigNotArmed(f"UdpRig.{what}() before arm(){why}; call rig.arm() once the rig is safe to move")
 
     # -- checks -------------------------------------------------------------------------------------
+    def _echo_age(self, m: P.Measurement, now: int) -> float | None:
+        """Upper bound (s) on the age of ``m``: it was made after the command it echoes was sent."""
+        if m.session != self._session or self._first_cmd_ns is None:
+            return None
+        sent = self._cmd_sent.get(m.cmd_seq)
+        if sent is None:  # no command of this session echoed yet (or older than the log): the first one bounds it
+            sent = self._first_cmd_ns
+        return (now - sent) / 1e9
+
     def _check_sample(self, now: int, in_trial: bool) -> P.Measurement:
         m = self._meas
         age = (now - self._meas_rx_ns) / 1e9
-        if m is None or age > self.stale_timeout:
+        if m is None or age > self.stale_timeout or m.session != self._session:
             raise self._stop(P.StopReason.STALE, f"no new measurement for {age * 1e3:.1f} ms "
-                                                 f"(stale_timeout={self.stale_timeout * 1e3:.1f} ms)")
-        if self._armed_after_seq is not None and P.seq_newer(m.seq, self._armed_after_seq):
+                                                 f"(stale_timeout={self.stale_timeout * 1e3:.1f} ms)"
+                                                 + ("" if m is None or m.session == self._session else
+                                                    "; the newest one is not of this session"))
+        if m.session == self._session:
             if m.status & P.StatusFlag.SENSOR_FAULT or m.state == P.State.FAULT:
                 raise self._stop(P.StopReason.SENSOR_FAULT, f"embedded side reports a fault (status 0x{m.status:04X}, "
                                                             f"error {m.error})")
@@ -530,6 +622,11 @@ class UdpRig:
         if not lo <= m.phi <= hi:
             raise self._stop(P.StopReason.ANGLE_LIMIT, f"measured angle phi={m.phi:.4f} rad outside "
                                                        f"angle_limits=[{lo}, {hi}] rad")
+        echo = self._echo_age(m, now) if self.max_echo_age is not None else None
+        if echo is not None and echo > self.max_echo_age:
+            raise self._stop(P.StopReason.LATENCY, f"the newest measurement echoes a command sent {echo * 1e3:.1f} ms "
+                                                   f"ago (max_echo_age={self.max_echo_age * 1e3:.1f} ms): the stream "
+                                                   "is delayed")
         if in_trial and self.frozen_timeout is not None:
             frozen = (now - max(self._phi_changed_ns, self._t0)) / 1e9
             if frozen > self.frozen_timeout:
@@ -543,7 +640,13 @@ class UdpRig:
         else:
             msg = P.Command(0, 0, mode=P.CommandMode.DIFFERENCE, u=u)
         self.counters["commands"] += 1
-        return self._send(msg)
+        sent = self._send(msg)
+        self._cmd_sent[sent.seq] = sent.t_ns
+        if self._first_cmd_ns is None:
+            self._first_cmd_ns = sent.t_ns
+        if len(self._cmd_sent) > 512:
+            self._cmd_sent.pop(next(iter(self._cmd_sent)))
+        return sent
 
     # -- Rig protocol --------------------------------------------------------------------------------
     def reset(self) -> float:
@@ -682,7 +785,8 @@ class UdpRig:
             "angle_limits": list(self.angle_limits), "frozen_timeout": self.frozen_timeout,
             "saturation_time": self.saturation_time, "saturation_u": self.saturation_u,
             "stop_action": self.stop_action, "command_mode": self.command_mode, "p_mean": self.p_mean,
-            "watchdog": self.watchdog, "protocol_version": P.VERSION, **self.meta,
+            "watchdog": self.watchdog, "max_echo_age": self.max_echo_age, "protocol_version": P.VERSION,
+            "authenticated": self._key != P.INSECURE_KEY, **self.meta,
         }
 
     def _begin_trial(self) -> None:
@@ -697,7 +801,9 @@ class UdpRig:
         self._t_hist.append(now)
         self._d_hist.append(deadline)
         lag = (self._seq - m.cmd_seq) & 0xFFFFFFFF
-        self.last_sample = self._pending = dict(t=self._k * self.dt, phi=float(m.phi), t_host=(now - self._t0) / 1e9,
+        echo = self._echo_age(m, now)
+        self.last_sample = self._pending = dict(t=self._k * self.dt, k=self._k, echo_age=-1.0 if echo is None else echo,
+                             phi=float(m.phi), t_host=(now - self._t0) / 1e9,
                              overrun=max(0, now - deadline) / 1e9, meas_age=(now - self._meas_rx_ns) / 1e9,
                              p1=float(m.p1), p2=float(m.p2), status=int(m.status), state=int(m.state),
                              meas_seq=(m.seq - self._seq0_meas) & 0xFFFFFFFF,
@@ -727,7 +833,8 @@ class UdpRig:
         return self.recorder.finish(interrupted=interrupted, reason=reason, meta=meta)
 
 
-def query_status(host: str, port: int, timeout: float = 0.5) -> P.Status | None:
+def query_status(host: str, port: int, timeout: float = 0.5, *, key: bytes | str | None = None,
+                 key_file: str | os.PathLike | None = None, insecure: bool = False) -> P.Status | None:
     """Ask an embedded side (or emulator) for its status without subscribing to its stream.
 
     Parameters
@@ -736,21 +843,24 @@ def query_status(host: str, port: int, timeout: float = 0.5) -> P.Status | None:
         Its address.
     timeout : float
         Seconds to wait for the reply.
+    key, key_file, insecure
+        The lab key, as for :class:`UdpRig`.
 
     Returns
     -------
     Status or None
         None if no valid STATUS arrived in time.
     """
+    key = P.load_key(key, key_file, host=host, insecure=insecure)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(timeout)
         s.connect((host, int(port)))
-        s.send(P.encode(P.StatusRequest(1, time.monotonic_ns())))
+        s.send(P.encode(P.StatusRequest(1, time.monotonic_ns()), key))
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
                 s.settimeout(max(1e-3, deadline - time.monotonic()))
-                msg = P.decode(s.recv(P.MAX_DATAGRAM))
+                msg = P.decode(s.recv(P.MAX_DATAGRAM), key)
             except (socket.timeout, ConnectionRefusedError):
                 return None
             except P.ProtocolError:
