@@ -3,7 +3,11 @@
 ``<name>.pt`` holds the tensors (loaded with ``torch.load(weights_only=True)``),
 ``<name>.json`` the class, its hyperparameters, the seed, a hash of the
 training data, the package version and anything else passed as ``extra``.
-Both files are written atomically.
+Both files are written atomically; nothing is overwritten unless asked
+(``overwrite=True``); a name with dots is kept whole (``run.v2`` -> ``run.v2.pt``).
+Loading checks everything and raises :class:`CheckpointError` on any failure:
+a missing or mismatching ``weights_sha256``, an unreadable file, tensors whose
+names, shapes or dtypes do not fit the class, non-finite weights.
 """
 
 from __future__ import annotations
@@ -25,7 +29,17 @@ _CLASSES = {"NeuralODEModel": NeuralODEModel, "NeuralODEController": NeuralODECo
 
 
 class CheckpointError(ValueError):
-    """A checkpoint is missing, inconsistent or of an unknown kind."""
+    """A checkpoint is missing, inconsistent, damaged or of an unknown kind (every load failure)."""
+
+
+def _base(path) -> Path:
+    """The checkpoint's base name: ``path`` without a ``.pt`` / ``.json`` suffix (other dots kept)."""
+    p = Path(path)
+    return p.with_suffix("") if p.suffix in (".pt", ".json") else p
+
+
+def _with(base: Path, suffix: str) -> Path:
+    return base.with_name(base.name + suffix)
 
 
 def config_hash(config: dict) -> str:
@@ -47,7 +61,7 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
-def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None) -> Path:
+def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None, overwrite: bool = False) -> Path:
     """Save a model or controller to ``path.pt`` + ``path.json``.
 
     Parameters
@@ -55,26 +69,38 @@ def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None
     module : NeuralODEModel or NeuralODEController
         What to save.
     path : str or pathlib.Path
-        Target without suffix (a ``.pt`` suffix is accepted and replaced).
+        Target without suffix (a ``.pt`` or ``.json`` suffix is dropped; other dots are kept).
     seed : int, optional
         Seed of the run that trained it.
     data_hash : str, optional
         Hash of the training data (:meth:`anodec.ProbingData.fingerprint`).
     extra : dict, optional
         Further JSON-serialisable metadata (training config, losses).
+    overwrite : bool
+        Replace an existing checkpoint of that name (default: refuse).
 
     Returns
     -------
     pathlib.Path
         The ``.pt`` file.
+
+    Raises
+    ------
+    FileExistsError
+        If ``<path>.pt`` or ``<path>.json`` exists and ``overwrite`` is false.
     """
     from . import __version__
 
     kind = type(module).__name__
     if kind not in _CLASSES:
         raise TypeError(f"can only save {sorted(_CLASSES)}, got {kind}")
-    base = Path(path).with_suffix("")
-    weights = base.with_suffix(".pt")
+    base = _base(path)
+    weights = _with(base, ".pt")
+    if not overwrite:
+        for p in (weights, _with(base, ".json")):
+            if p.exists():
+                raise FileExistsError(f"{p}: exists; refusing to overwrite a checkpoint (choose another name, "
+                                      "or pass overwrite=True)")
     sidecar = {
         "class": kind,
         "hyperparameters": module.hyperparameters(),
@@ -88,19 +114,22 @@ def save(module: NeuralODEModel | NeuralODEController, path, *, seed: int | None
     state = {k: v.detach().clone() for k, v in module.state_dict().items()}
     _atomic_write(weights, lambda fh: torch.save(state, fh))
     sidecar["weights_sha256"] = hashlib.sha256(weights.read_bytes()).hexdigest()
-    _atomic_write(base.with_suffix(".json"), lambda fh: fh.write(json.dumps(sidecar, indent=2, default=str).encode()))
+    _atomic_write(_with(base, ".json"), lambda fh: fh.write(json.dumps(sidecar, indent=2, default=str).encode()))
     return weights
 
 
 def read_sidecar(path) -> dict:
     """Read the JSON sidecar of a checkpoint (``path`` with or without suffix)."""
-    sidecar = Path(path).with_suffix(".json")
+    sidecar = _with(_base(path), ".json")
     if not sidecar.exists():
         raise CheckpointError(f"{sidecar}: sidecar missing; a checkpoint is a .pt file plus a .json file")
     try:
-        return json.loads(sidecar.read_text())
-    except json.JSONDecodeError as exc:
+        meta = json.loads(sidecar.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
         raise CheckpointError(f"{sidecar}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{sidecar}: expected a JSON object, got {type(meta).__name__}")
+    return meta
 
 
 def load(path) -> NeuralODEModel | NeuralODEController:
@@ -122,21 +151,52 @@ def load(path) -> NeuralODEModel | NeuralODEController:
         If a file is missing, the weights do not match the sidecar's hash or
         class, or the class is unknown.
     """
-    base = Path(path).with_suffix("")
-    weights = base.with_suffix(".pt")
+    base = _base(path)
+    weights = _with(base, ".pt")
+    side = _with(base, ".json")
     meta = read_sidecar(base)
     if not weights.exists():
         raise CheckpointError(f"{weights}: weights file missing")
-    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
-    if meta.get("weights_sha256") not in (None, digest):
-        raise CheckpointError(f"{weights}: sha256 {digest[:12]}… does not match the sidecar's {meta['weights_sha256'][:12]}…")
+    want = meta.get("weights_sha256")
+    if not isinstance(want, str) or len(want) != 64:
+        raise CheckpointError(f"{side}: field 'weights_sha256' missing or not a SHA-256 hex digest (got {want!r}); "
+                              "refusing to load unchecked weights")
+    data = weights.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != want:
+        raise CheckpointError(f"{weights}: sha256 {digest[:12]}… does not match the sidecar's {want[:12]}…")
     kind = meta.get("class")
     if kind not in _CLASSES:
-        raise CheckpointError(f"{base.with_suffix('.json')}: field 'class' must be one of {sorted(_CLASSES)}, got {kind!r}")
-    hp = dict(meta.get("hyperparameters", {}))
-    dtype = getattr(torch, hp.pop("dtype", "float64"))
-    module = _CLASSES[kind](**hp, dtype=dtype)
-    state = torch.load(weights, weights_only=True)
+        raise CheckpointError(f"{side}: field 'class' must be one of {sorted(_CLASSES)}, got {kind!r}")
+    hp = meta.get("hyperparameters", {})
+    if not isinstance(hp, dict):
+        raise CheckpointError(f"{side}: field 'hyperparameters' must be an object, got {hp!r}")
+    hp = dict(hp)
+    dtype_name = hp.pop("dtype", "float64")
+    if dtype_name not in ("float32", "float64"):
+        raise CheckpointError(f"{side}: hyperparameter 'dtype' must be 'float32' or 'float64', got {dtype_name!r}")
+    dtype = getattr(torch, dtype_name)
+    try:
+        module = _CLASSES[kind](**hp, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{side}: hyperparameters {hp} do not build a {kind}: {exc}") from None
+    try:
+        import io
+
+        state = torch.load(io.BytesIO(data), weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a damaged checkpoint
+        raise CheckpointError(f"{weights}: cannot read the weights ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{weights}: expected a state_dict of tensors, got {type(state).__name__}")
+    expected = module.state_dict()
+    for name, tensor in state.items():
+        ref = expected.get(name)
+        if ref is not None and tensor.dtype != ref.dtype:
+            raise CheckpointError(f"{weights}: tensor {name!r} has dtype {str(tensor.dtype).removeprefix('torch.')}, "
+                                  f"expected {str(ref.dtype).removeprefix('torch.')} (hyperparameter dtype={dtype_name})")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise CheckpointError(f"{weights}: tensor {name!r} has {bad} non-finite value(s) (NaN/inf)")
     try:
         module.load_state_dict(state)
     except RuntimeError as exc:

@@ -131,15 +131,66 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _int_at_least(low: int, high: int | None = None):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {'inf' if high is None else high}], "
+                                             f"got {value}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def check_output_folder(out: Path, names: Sequence[str], overwrite: bool = False) -> None:
+    """Fail now, before any training, if ``out`` cannot receive ``names`` (unwritable, or files exist).
+
+    Raises
+    ------
+    SystemExit
+        With a message naming the folder or file.
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        import tempfile
+
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
+            pass
+    except OSError as exc:
+        raise SystemExit(f"design: output folder {out} is not writable ({exc.strerror or exc}); nothing was trained")
+    if not overwrite:
+        taken = [str(out / n) for n in names if (out / n).exists()]
+        if taken:
+            raise SystemExit(f"design: {', '.join(taken)} exist(s); choose another --output or pass --overwrite "
+                             "(nothing was trained)")
+
+
 def _design(args: argparse.Namespace) -> int:
+    out = Path(args.output)
+    names = [f"{stem}{suffix}" for stem in ("model", "controller") for suffix in (".pt", ".json")]
+    check_output_folder(out, names, args.overwrite)
     from . import checkpoint, design
     from .twin import PneumaticArmTwin
 
     rig = PneumaticArmTwin(args.setup, seed=args.seed)
     result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps, trial_duration=args.trial_duration)
-    out = Path(args.output)
-    checkpoint.save(result.model, out / "model", seed=args.seed, data_hash=result.dataset.fingerprint(), extra=result.config)
-    checkpoint.save(result.controller, out / "controller", seed=args.seed, data_hash=result.dataset.fingerprint(), extra=result.config)
+    checkpoint.save(result.model, out / "model", seed=args.seed, data_hash=result.dataset.fingerprint(), extra=result.config, overwrite=args.overwrite)
+    checkpoint.save(result.controller, out / "controller", seed=args.seed, data_hash=result.dataset.fingerprint(), extra=result.config, overwrite=args.overwrite)
     _log(f"design: model and controller saved under {out} ({result.config['train_time_s']:.0f} s of training)")
     return 0
 
@@ -150,10 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="run every notebook with papermill and regenerate figures/")
     rep.add_argument("--setup", choices=("1", "2", "all"), default="all", help="which setup (default: all, then Table I)")
-    rep.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
-    rep.add_argument("--model-steps", type=int, default=50_000, help="Adam steps of model learning (paper: 50,000)")
-    rep.add_argument("--controller-steps", type=int, default=12_000, help="Adam steps of controller learning (paper: 12,000)")
-    rep.add_argument("--jobs", type=int, default=2, help="setups run in parallel, one core each (default 2)")
+    rep.add_argument("--seed", type=_int_at_least(0, 2**32 - 1), default=0, help="training seed (default 0)")
+    rep.add_argument("--model-steps", type=_int_at_least(1), default=50_000, help="Adam steps of model learning (paper: 50,000)")
+    rep.add_argument("--controller-steps", type=_int_at_least(1), default=12_000, help="Adam steps of controller learning (paper: 12,000)")
+    rep.add_argument("--jobs", type=_int_at_least(1), default=2, help="setups run in parallel, one core each (default 2)")
     rep.add_argument("--force", action="store_true", help="empty the training cache of the chosen setups first, so everything is retrained")
     rep.add_argument("--quick", action="store_true", help="few steps, outputs under build/quick (what CI checks)")
     rep.add_argument("--output", default=str(BUILD_DIR / "notebooks"), help="folder for executed notebooks (default build/notebooks)")
@@ -161,11 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_reproduce)
     des = sub.add_parser("design", help="probe the twin, learn model and controller, save them")
     des.add_argument("--setup", type=int, choices=(1, 2), default=1)
-    des.add_argument("--seed", type=int, default=0)
-    des.add_argument("--model-steps", type=int, default=50_000)
-    des.add_argument("--controller-steps", type=int, default=12_000)
-    des.add_argument("--trial-duration", type=float, default=5.0)
+    des.add_argument("--seed", type=_int_at_least(0, 2**32 - 1), default=0)
+    des.add_argument("--model-steps", type=_int_at_least(1), default=50_000)
+    des.add_argument("--controller-steps", type=_int_at_least(1), default=12_000)
+    des.add_argument("--trial-duration", type=_positive_float, default=5.0)
     des.add_argument("--output", default=str(BUILD_DIR / "design"))
+    des.add_argument("--overwrite", action="store_true", help="replace model.* / controller.* in --output")
     des.set_defaults(func=_design)
     return parser
 

@@ -15,7 +15,12 @@ A recording ``<stem>`` is two files:
 
 Both files are written to a temporary file in the same folder, fsynced and
 moved into place with :func:`os.replace`, CSV first, so a crash leaves either
-the old pair, or a new CSV whose checksum the old sidecar rejects.
+the old pair, or a new CSV whose checksum the old sidecar rejects. Nothing is
+overwritten unless asked (``overwrite=True``); a stem is kept whole
+(``run.v2`` -> ``run.v2.csv``). The ``t`` column is written with as many digits
+as it needs to keep every sample time to 1 ns or exactly (a trial at
+``t_0 = 1e9`` s keeps its 10 ms steps). ``format_version`` other than
+:data:`SUPPORTED_FORMAT_VERSIONS` is refused.
 :func:`load_recording` validates everything and raises :class:`RecordingError`
 naming the file, the line/row and the field. :class:`RecordingWriter` streams
 rows during a trial and always saves what it has, flagged ``interrupted``.
@@ -38,9 +43,11 @@ import numpy as np
 
 __all__ = [
     "FORMAT_VERSION",
+    "SUPPORTED_FORMAT_VERSIONS",
     "REQUIRED_META",
     "Recording",
     "RecordingError",
+    "RecordingExistsError",
     "RecordingWriter",
     "save_recording",
     "load_recording",
@@ -52,6 +59,8 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+#: versions :func:`load_recording` reads (anything else is refused, naming the version)
+SUPPORTED_FORMAT_VERSIONS = (1,)
 
 #: metadata keys every recording must have
 REQUIRED_META = (
@@ -70,6 +79,10 @@ DEFAULT_PHI_MARGIN = 0.1
 
 class RecordingError(ValueError):
     """A recording is malformed; the message names the file, the row/line and the field."""
+
+
+class RecordingExistsError(RecordingError, FileExistsError):
+    """Writing would replace an existing recording or a crash leftover (``overwrite=True`` to replace)."""
 
 
 def software_version() -> str:
@@ -282,7 +295,9 @@ def validate_recording(rec: Recording, where: str = "<recording>", *, from_file:
     if n > 1:
         expected = t[0] + np.arange(n) * dt
         dev = np.abs(t - expected)
-        tol = 1e-6 + 1e-9 * np.abs(expected)
+        # 1 us plus a few float64 ulps of the time itself: at t_0 = 1e9 s that is ~2 us, so collapsed or
+        # rounded sample times are refused (a relative tolerance would allow a whole second there)
+        tol = 1e-6 + 16 * np.spacing(np.abs(expected))
         if (dev > tol).any():
             i = int(np.argmax(dev > tol))
             step = t[i] - t[i - 1] if i > 0 else float("nan")
@@ -312,11 +327,22 @@ def _fmt(name: str) -> str:
     return f"%.{_DIGITS.get(name, _DEFAULT_DIGITS)}g"
 
 
+def _time_fmt(t: np.ndarray) -> str:
+    """Fewest significant digits (>= 9) that keep every sample time to 1 ns or exactly."""
+    t = np.asarray(t, float)
+    for digits in range(_DIGITS["t"], 18):
+        f = f"%.{digits}g"
+        back = np.array([float(f % v) for v in t])
+        if np.all((np.abs(back - t) <= 1e-9) | (back == t)):
+            return f
+    return "%.17g"
+
+
 def _csv_bytes(rec: Recording, order: Sequence[str]) -> bytes:
     buf = io.StringIO()
     buf.write(",".join(order) + "\n")
     arrays = [np.asarray(rec.columns[c], float) for c in order]
-    fmts = [_fmt(c) for c in order]
+    fmts = [_time_fmt(a) if c == "t" else _fmt(c) for c, a in zip(order, arrays)]
     for i in range(arrays[0].shape[0]):
         buf.write(",".join(f % a[i] for f, a in zip(fmts, arrays)) + "\n")
     return buf.getvalue().encode("ascii")
@@ -357,14 +383,16 @@ def rounded(values: np.ndarray, name: str = "u") -> np.ndarray:
     return np.array([float(f % v) for v in np.asarray(values, float).ravel()]).reshape(np.shape(values))
 
 
-def save_recording(path: str | os.PathLike, recording: Recording) -> pathlib.Path:
+def save_recording(path: str | os.PathLike, recording: Recording, *, overwrite: bool = False) -> pathlib.Path:
     """Validate and write ``<path>.csv`` and ``<path>.json`` atomically.
 
     Parameters
     ----------
     path : path-like
-        The stem (a ``.csv`` or ``.json`` suffix is dropped). The folder must exist.
+        The stem (a ``.csv`` or ``.json`` suffix is dropped; other dots are kept). The folder must exist.
     recording : Recording
+    overwrite : bool
+        Replace an existing recording of that stem (default: refuse).
 
     Returns
     -------
@@ -375,8 +403,15 @@ def save_recording(path: str | os.PathLike, recording: Recording) -> pathlib.Pat
     ------
     RecordingError
         If the recording is invalid (nothing is written).
+    RecordingExistsError
+        If ``<path>.csv`` or ``<path>.json`` exists and ``overwrite`` is false (nothing is written).
     """
     csv_path, json_path = recording_paths(path)
+    if not overwrite:
+        for p in (csv_path, json_path):
+            if p.exists():
+                raise RecordingExistsError(f"{p}: exists; refusing to overwrite a recording (choose another stem, "
+                                           "or pass overwrite=True)")
     validate_recording(recording, str(csv_path))
     order = _canonical_order(list(recording.columns))
     data = _csv_bytes(recording, order)
@@ -429,9 +464,13 @@ def load_recording(path: str | os.PathLike) -> Recording:
         raise RecordingError(f"{json_path}: not valid JSON ({exc})") from None
     if not isinstance(meta, dict):
         raise RecordingError(f"{json_path}: expected a JSON object, got {type(meta).__name__}")
-    for key in ("columns", "n_rows", "csv_sha256"):
+    for key in ("format_version", "columns", "n_rows", "csv_sha256"):
         if key not in meta:
             raise RecordingError(f"{json_path}: sidecar field {key!r} missing")
+    fv = meta["format_version"]
+    if isinstance(fv, bool) or fv not in SUPPORTED_FORMAT_VERSIONS:
+        raise RecordingError(f"{json_path}: sidecar field 'format_version' is {fv!r}; this anodec reads "
+                             f"{list(SUPPORTED_FORMAT_VERSIONS)} (a newer anodec wrote it, or the file is damaged)")
     _check_meta(meta, str(json_path))
     data = csv_path.read_bytes()
     digest = hashlib.sha256(data).hexdigest()
@@ -553,10 +592,18 @@ class RecordingWriter:
         self._result: pathlib.Path | None = None
         self.partial_path = self.stem.with_name(self.stem.name + ".partial.csv")
         self._partial_meta = self.stem.with_name(self.stem.name + ".partial.json")
-        self._partial_meta.write_text(json.dumps(self.meta, sort_keys=True) + "\n")
-        self._fh = open(self.partial_path, "w")
+        for p in (self.csv_path, self.json_path):
+            if p.exists():
+                raise RecordingExistsError(f"{p}: exists; a RecordingWriter never replaces a recording "
+                                           "(choose another stem)")
+        for p in (self.partial_path, self._partial_meta):
+            if p.exists():
+                raise RecordingExistsError(f"{p}: a crash leftover of an earlier writer; recover it first with "
+                                           f"RecordingWriter.recover({str(self.stem)!r}) (or move it away)")
+        with open(self._partial_meta, "x") as fh:
+            fh.write(json.dumps(self.meta, sort_keys=True) + "\n")
+        self._fh = open(self.partial_path, "x")
         self._fh.write(",".join(self.columns) + "\n")
-        self._fmts = [_fmt(c) for c in self.columns]
         m2 = self.meta
         margin = float(m2.get("phi_margin", DEFAULT_PHI_MARGIN))
         self._bounds = {"u": (m2["u_min"], m2["u_max"]), "phi": (m2["phi_min"] - margin, m2["phi_max"] + margin),
@@ -585,6 +632,9 @@ class RecordingWriter:
         if len(values) != len(self.columns):
             raise RecordingError(f"{self.csv_path}: row {len(self._rows)}: {len(values)} values, expected "
                                  f"{len(self.columns)} ({self.columns})")
+        for name, v in zip(self.columns, values):
+            if isinstance(v, (bool, np.bool_, str, bytes)):
+                raise RecordingError(f"{self.csv_path}: row {len(self._rows)}, field {name!r}: {v!r} is not a number")
         row = tuple(float(v) for v in values)
         for name, v in zip(self.columns, row):
             if not math.isfinite(v):
@@ -595,7 +645,7 @@ class RecordingWriter:
                     raise RecordingError(f"{self.csv_path}: row {len(self._rows)}, field {name!r}: {v!r} outside "
                                          f"[{lo}, {hi}]")
         self._rows.append(row)
-        self._fh.write(",".join(f % v for f, v in zip(self._fmts, row)) + "\n")
+        self._fh.write(",".join(repr(v) for v in row) + "\n")
         if len(self._rows) % self.flush_every == 0:
             self._fh.flush()
 

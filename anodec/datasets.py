@@ -262,9 +262,9 @@ def generate(out: str | pathlib.Path = "data", setups: Sequence[int] = (1, 2)) -
         folder = pathlib.Path(out) / f"setup{setup}"
         folder.mkdir(parents=True, exist_ok=True)
         for i, rec in enumerate(probing_recordings(setup)):
-            written.append(save_recording(folder / f"probe_{i:02d}", rec))
+            written.append(save_recording(folder / f"probe_{i:02d}", rec, overwrite=True))
         for stem, rec in reference_recordings(setup):
-            written.append(save_recording(folder / stem, rec))
+            written.append(save_recording(folder / stem, rec, overwrite=True))
     return written
 
 

@@ -6,6 +6,10 @@ Works with any object satisfying :class:`anodec.rig.Rig`.
 from __future__ import annotations
 
 import math
+import numbers
+import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -19,11 +23,48 @@ from .rig.base import check_rig
 from .signals import probing_inputs
 from .training import FitResult, fit_controller, fit_model
 
-__all__ = ["ProbingData", "Trial", "DesignResult", "RigError", "probe", "run_trial", "design", "evaluate"]
+__all__ = ["ProbingData", "Trial", "DesignResult", "RigError", "DesignInterrupted", "probe", "run_trial", "design",
+           "evaluate"]
 
 
 class RigError(RuntimeError):
-    """A rig returned something that is not a finite angle."""
+    """A rig returned something that is not a finite angle in a plausible range, or a controller asked for a
+    non-finite or non-numeric command (which is never sent; a rig with ``safe_stop()`` is stopped first)."""
+
+
+class DesignInterrupted(KeyboardInterrupt):
+    """:func:`design` was interrupted (Ctrl-C or SIGTERM); what was done so far is attached.
+
+    A subclass of :class:`KeyboardInterrupt`, so it ends a script like Ctrl-C does.
+
+    Attributes
+    ----------
+    stage : {"probing", "model", "controller"}
+        Where it was interrupted.
+    signal_name : str
+        ``"SIGINT"`` or ``"SIGTERM"``.
+    trials : list of Trial
+        Every probing trial completed before the interruption.
+    recordings : list of pathlib.Path
+        Their recordings, if ``record_to`` was given (written as each trial ended).
+    dataset : ProbingData or None
+        The probing data, once probing is complete.
+    model, model_fit : NeuralODEModel, FitResult or None
+        The model (best snapshot so far) and its fit, if model learning started.
+    controller, controller_fit : NeuralODEController, FitResult or None
+        Same for the controller.
+    """
+
+    def __init__(self, stage: str, signal_name: str, *, trials=(), recordings=(), dataset=None, model=None,
+                 model_fit=None, controller=None, controller_fit=None) -> None:
+        self.stage, self.signal_name = stage, signal_name
+        self.trials, self.recordings = list(trials), list(recordings)
+        self.dataset, self.model, self.model_fit = dataset, model, model_fit
+        self.controller, self.controller_fit = controller, controller_fit
+        kept = f"{len(self.trials)} probing trial(s) kept" + (f", recorded as {len(self.recordings)} file(s)"
+                                                              if self.recordings else "")
+        super().__init__(f"design() interrupted by {signal_name} during {stage}; {kept}"
+                         + ("; no controller was trained on the interrupted model" if stage == "model" else ""))
 
 
 @dataclass
@@ -143,14 +184,55 @@ class DesignResult:
     config: dict = field(default_factory=dict)
 
 
+def _abort(rig, message: str, nonfinite: bool = False) -> RigError:
+    """Stop a rig that can be stopped (``rig.safe_stop``, e.g. :class:`~anodec.rig.UdpRig`); return the error."""
+    stop = getattr(rig, "safe_stop", None)
+    if callable(stop):
+        try:
+            from .rig.protocol import StopReason
+
+            stop(StopReason.NONFINITE if nonfinite else StopReason.EXCEPTION, message)
+        except Exception as exc:  # noqa: BLE001 - the RigError below is what the caller must see
+            message += f" (and rig.safe_stop() failed: {exc!r})"
+    return RigError(message)
+
+
+def _number(value) -> float | None:
+    """``float(value)`` for a real number (numpy / torch scalars included); None for bools, strings, others."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return None
+    if isinstance(value, numbers.Real):
+        return float(value)
+    if isinstance(value, np.ndarray) and value.size == 1 and value.dtype.kind in "iuf":
+        return float(value.reshape(-1)[0])
+    if isinstance(value, torch.Tensor) and value.numel() == 1 and value.dtype != torch.bool and not value.is_complex():
+        return float(value.reshape(-1)[0])
+    return None
+
+
 def _measure(rig, value, k: int) -> float:
-    try:
-        phi = float(value)
-    except (TypeError, ValueError):
-        raise RigError(f"rig {type(rig).__name__} returned {value!r} at sample {k}; expected a float angle") from None
+    phi = _number(value)
+    if phi is None:
+        raise _abort(rig, f"rig {type(rig).__name__} returned {value!r} ({type(value).__name__}) at sample {k}; "
+                          "expected a float angle (rad)")
     if not math.isfinite(phi):
-        raise RigError(f"rig {type(rig).__name__} returned {phi!r} at sample {k}; expected a finite angle")
+        raise _abort(rig, f"rig {type(rig).__name__} returned {phi!r} at sample {k}; expected a finite angle",
+                     nonfinite=True)
+    lo, hi = float(rig.phi_min), float(rig.phi_max)
+    margin = hi - lo
+    if not lo - margin <= phi <= hi + margin:
+        raise _abort(rig, f"rig {type(rig).__name__} returned phi={phi!r} rad at sample {k}, far outside its range "
+                          f"[phi_min, phi_max]=[{lo}, {hi}] (more than phi_max - phi_min = {margin} beyond): "
+                          "wrong units (degrees?) or a broken sensor")
     return phi
+
+
+def _command(rig, value, k: int) -> float:
+    u = _number(value)
+    if u is None or not math.isfinite(u):
+        raise _abort(rig, f"controller output {value!r} at sample {k} is not a finite number (bar); it was not sent "
+                          "to the plant", nonfinite=True)
+    return u
 
 
 def run_trial(rig, u=None, *, controller=None, reference=None) -> Trial:
@@ -187,6 +269,13 @@ def run_trial(rig, u=None, *, controller=None, reference=None) -> Trial:
         raise ValueError(f"{name} must be a 1-D array of at least 2 samples at rig.dt, got shape {signal.shape}")
     if not np.isfinite(signal).all():
         raise ValueError(f"{name} contains NaN or inf (first at sample {int(np.argmax(~np.isfinite(signal)))})")
+    if controller is not None:
+        plo, phi_hi = float(rig.phi_min), float(rig.phi_max)
+        outside = (signal < plo - 1e-9) | (signal > phi_hi + 1e-9)
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ValueError(f"reference[{i}]={signal[i]!r} rad is outside the rig's range [phi_min, phi_max]="
+                             f"[{plo}, {phi_hi}]")
     n = signal.size
     lo, hi = float(rig.u_min), float(rig.u_max)
     runtime = None
@@ -199,8 +288,8 @@ def run_trial(rig, u=None, *, controller=None, reference=None) -> Trial:
     phi = _measure(rig, rig.reset(), 0)
     for k in range(n):
         phis[k] = phi
-        command = runtime.step(phi, signal[k]) if runtime is not None else signal[k]
-        us[k] = min(max(float(command), lo), hi)
+        command = _command(rig, runtime.step(phi, signal[k]), k) if runtime is not None else float(signal[k])
+        us[k] = min(max(command, lo), hi)
         if k < n - 1:
             phi = _measure(rig, rig.step(us[k]), k + 1)
     t = np.arange(n) * float(rig.dt)
@@ -250,6 +339,8 @@ def design(
     backend: str = "fast",
     dtype: torch.dtype = torch.float32,
     progress: bool = True,
+    record_to: str | os.PathLike | None = None,
+    on_interrupt: str = "raise",
 ) -> DesignResult:
     """Design a feedback controller for ``rig`` from input-output data alone (ANODEC).
 
@@ -281,35 +372,136 @@ def design(
         Training precision.
     progress : bool
         Show progress bars.
+    record_to : str or Path, optional
+        Folder (created; must not hold ``probe_NN`` recordings already) where each
+        probing trial is saved as an :mod:`anodec.data` recording as soon as it ends.
+    on_interrupt : {"raise", "continue"}
+        What an interrupted training (Ctrl-C or SIGTERM during model or controller
+        learning) does: ``"raise"`` (default) raises :class:`DesignInterrupted`;
+        ``"continue"`` keeps the best snapshot so far, goes on (a controller is then
+        trained on a model whose ``model_fit.stopped == "interrupted"``) and returns.
 
     Returns
     -------
     DesignResult
+
+    Raises
+    ------
+    DesignInterrupted
+        On Ctrl-C or SIGTERM (SIGTERM is handled while ``design`` runs in the main
+        thread): probing trials done so far (and their recordings), the dataset, the
+        partial model are attached. Interrupted during probing, the rig's own
+        safety applies first (:class:`~anodec.rig.UdpRig` stops the plant). No
+        controller is trained on an interrupted model unless ``on_interrupt="continue"``.
+    RigError
+        A rig value or controller output that must not be used (see :func:`run_trial`).
     """
     check_rig(rig)
+    for name, value, low in (("seed", seed, 0), ("model_steps", model_steps, 1), ("controller_steps", controller_steps, 1),
+                             ("n_trials", n_trials, 2)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < low or \
+                (name == "seed" and value >= 2**32):
+            raise ValueError(f"{name} must be an integer >= {low}" + (" and < 2**32" if name == "seed" else "")
+                             + f", got {value!r}")
+    for name, value in (("trial_duration", trial_duration), ("model_lr", model_lr), ("controller_lr", controller_lr)):
+        if _number(value) is None or not math.isfinite(float(value)) or not float(value) > 0:
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    if dataset is None and not trial_duration >= 2 * float(rig.dt):
+        raise ValueError(f"trial_duration={trial_duration} s is shorter than two samples (rig.dt={rig.dt} s)")
+    if on_interrupt not in ("raise", "continue"):
+        raise ValueError(f"on_interrupt must be 'raise' or 'continue', got {on_interrupt!r}")
+    seed = int(seed)
+    folder = None
+    if record_to is not None and dataset is None:
+        from pathlib import Path
+
+        folder = Path(record_to)
+        folder.mkdir(parents=True, exist_ok=True)
+        taken = sorted(p.name for p in folder.glob("probe_*") if p.suffix in (".csv", ".json"))
+        if taken:
+            raise FileExistsError(f"{folder}: already holds probing recordings {taken[:3]}...; give an empty folder "
+                                  "(nothing is overwritten)")
+    got = {"signal": "SIGINT"}
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        def _on_sigterm(signum, frame):  # noqa: ARG001
+            got["signal"] = "SIGTERM"
+            raise KeyboardInterrupt("SIGTERM")
+
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, model_lr, controller_lr,
+                       dataset, backend, dtype, progress, folder, on_interrupt, got)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _probing_recording(rig, trial: Trial, index: int, n_trials: int, seed: int):
+    from .data import Recording
+
+    span = float(rig.phi_max) - float(rig.phi_min)
+    return Recording.new({"t": trial.t, "u": trial.u, "phi": trial.phi}, setup=getattr(rig, "setup", None) or 0,
+                         source="rig" if type(rig).__name__ == "UdpRig" else type(rig).__name__, seed=seed,
+                         sample_rate_hz=1.0 / float(rig.dt), u_min=float(rig.u_min), u_max=float(rig.u_max),
+                         phi_min=float(rig.phi_min), phi_max=float(rig.phi_max), phi_margin=span,
+                         role="validation" if index == n_trials - 1 else "training", probe_index=index,
+                         written_by="anodec.design.design")
+
+
+def _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, model_lr, controller_lr, dataset,
+            backend, dtype, progress, folder, on_interrupt, got) -> DesignResult:
+    trials: list[Trial] = []
+    recordings: list = []
     if dataset is None:
         inputs = probing_inputs(n_trials, trial_duration, float(rig.dt), float(rig.u_min), float(rig.u_max), seed=seed)
-        dataset = probe(rig, inputs)
+        try:
+            for i, row in enumerate(inputs):
+                trial = run_trial(rig, row)
+                trials.append(trial)
+                if folder is not None:
+                    from .data import save_recording
+
+                    recordings.append(save_recording(folder / f"probe_{i:02d}",
+                                                     _probing_recording(rig, trial, i, n_trials, seed)))
+        except KeyboardInterrupt as exc:
+            raise DesignInterrupted("probing", got["signal"], trials=trials, recordings=recordings) from exc
+        dataset = ProbingData(
+            u=np.stack([tr.u for tr in trials]), phi=np.stack([tr.phi for tr in trials]), dt=float(rig.dt),
+            u_min=float(rig.u_min), u_max=float(rig.u_max), phi_min=float(rig.phi_min), phi_max=float(rig.phi_max),
+        )
     u_tr, y_tr = dataset.train
     u_va, y_va = dataset.val
     start = time.perf_counter()
-    model, model_fit = fit_model(
-        u_tr, y_tr, u_va, y_va, dt=dataset.dt, steps=model_steps, lr=model_lr, seed=seed, backend=backend, dtype=dtype, progress=progress
-    )
-    controller, controller_fit = fit_controller(
-        model,
-        phi_min=dataset.phi_min,
-        phi_max=dataset.phi_max,
-        u_min=dataset.u_min,
-        u_max=dataset.u_max,
-        duration=dataset.duration,
-        dt=dataset.dt,
-        steps=controller_steps,
-        lr=controller_lr,
-        seed=seed,
-        backend=backend,
-        progress=progress,
-    )
+    kept = dict(trials=trials, recordings=recordings, dataset=dataset)
+    try:
+        model, model_fit = fit_model(
+            u_tr, y_tr, u_va, y_va, dt=dataset.dt, steps=model_steps, lr=model_lr, seed=seed, backend=backend, dtype=dtype, progress=progress
+        )
+    except KeyboardInterrupt as exc:  # e.g. during the first validation, before the loop catches it
+        raise DesignInterrupted("model", got["signal"], **kept) from exc
+    if model_fit.stopped == "interrupted" and on_interrupt == "raise":
+        raise DesignInterrupted("model", got["signal"], model=model, model_fit=model_fit, **kept)
+    try:
+        controller, controller_fit = fit_controller(
+            model,
+            phi_min=dataset.phi_min,
+            phi_max=dataset.phi_max,
+            u_min=dataset.u_min,
+            u_max=dataset.u_max,
+            duration=dataset.duration,
+            dt=dataset.dt,
+            steps=controller_steps,
+            lr=controller_lr,
+            seed=seed,
+            backend=backend,
+            progress=progress,
+        )
+    except KeyboardInterrupt as exc:
+        raise DesignInterrupted("controller", got["signal"], model=model, model_fit=model_fit, **kept) from exc
+    if controller_fit.stopped == "interrupted" and on_interrupt == "raise":
+        raise DesignInterrupted("controller", got["signal"], model=model, model_fit=model_fit, controller=controller,
+                                controller_fit=controller_fit, **kept)
     config = {
         "seed": seed,
         "model_steps": model_steps,

@@ -117,7 +117,7 @@ def convert_pam_mat(mat_path: str | os.PathLike = SOURCE_MAT, out: str | os.Path
     )
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    return save_recording(out / REAL_STEM, rec)
+    return save_recording(out / REAL_STEM, rec, overwrite=True)
 
 
 def load_real_pam_recording(root: str | os.PathLike = REAL_DATA_DIR) -> Recording:

@@ -185,7 +185,7 @@ def _train_cached(key: dict, seed: int, data: ProbingData, train, force: bool):
     module, result = train()
     if result.stopped == "completed":
         _save_history(path, result)
-        checkpoint.save(module, path, seed=seed, data_hash=data.fingerprint(), extra={"key": key, "fit": _fit_meta(result)})
+        checkpoint.save(module, path, seed=seed, data_hash=data.fingerprint(), extra={"key": key, "fit": _fit_meta(result)}, overwrite=True)
     return module, result, False
 
 
@@ -304,7 +304,7 @@ def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None =
                 trials[(family, index, name)] = trial
                 rows.append({"setup": setup, "references": family, "index": index, "controller": name, "rmse_deg": trial.rmse_deg})
                 if save_to is not None:
-                    save_recording(Path(save_to) / f"{family}_{index:02d}_{name}", trial_recording(trial, rig, controller=name, reference_family=family, reference_index=index))
+                    save_recording(Path(save_to) / f"{family}_{index:02d}_{name}", trial_recording(trial, rig, controller=name, reference_family=family, reference_index=index), overwrite=True)
             trial_number += 1
     return pd.DataFrame(rows), trials
 
