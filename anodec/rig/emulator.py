@@ -275,6 +275,10 @@ class Emulator:
         """Armed for a session that this datagram is not part of."""
         return self.state == P.State.ARMED and not (session == self.session and addr == self.session_host)
 
+    def _outsider_code(self, session: int) -> P.ErrorCode:
+        """NOT_HOST for the session's nonce from another address, BAD_SESSION for any other session."""
+        return P.ErrorCode.NOT_HOST if self.session and session == self.session else P.ErrorCode.BAD_SESSION
+
     def _reject(self, code: P.ErrorCode, msg: P.Message, addr: tuple, detail: str) -> None:
         self.counters["rx_bad"] += 1
         self.counters["rejected"] = self.counters.get("rejected", 0) + 1
@@ -325,8 +329,7 @@ class Emulator:
             self._log("command", seq=msg.seq, mode=msg.mode, u=msg.u, p_d1=msg.p_d1, p_d2=msg.p_d2,
                       session=msg.session)
             if not in_session:
-                self._reject(P.ErrorCode.NOT_HOST if self.state == P.State.ARMED else P.ErrorCode.BAD_SESSION,
-                             msg, addr, "COMMAND outside the armed session")
+                self._reject(self._outsider_code(msg.session), msg, addr, "COMMAND outside the armed session")
                 return
             self.host = addr
             if self.state != P.State.ARMED:
@@ -385,7 +388,7 @@ class Emulator:
         elif isinstance(msg, P.DisarmCommand):
             self._log("disarm", seq=msg.seq, session=msg.session)
             if not in_session:
-                result = P.ErrorCode.NOT_HOST if self.state == P.State.ARMED else P.ErrorCode.BAD_SESSION
+                result = self._outsider_code(msg.session)
             else:
                 self.state, self.u_cmd = P.State.DISARMED, 0.0
                 self.flags &= ~P.StatusFlag.ARMED

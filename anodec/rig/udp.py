@@ -146,7 +146,8 @@ class UdpRig:
         Safe stop (LATENCY) when the newest measurement echoes (``cmd_seq``) a command
         sent more than this many seconds ago: an upper bound on the measurement's age
         that a constant delay of the stream cannot hide (arrival time does not show it).
-        Default ``stale_timeout + 3 dt`` (0.06 s); None disables.
+        Default ``stale_timeout + 5 dt`` (0.08 s; nominal echo ages are 10-20 ms);
+        ``False`` disables.
     key, key_file : bytes or str, path-like, optional
         The pre-shared lab key (see :func:`anodec.rig.protocol.load_key`: otherwise
         ``$ANODEC_RIG_KEY_FILE`` or ``$ANODEC_RIG_KEY``).
@@ -206,7 +207,7 @@ class UdpRig:
         connect_timeout: float = 2.0,
         ack_timeout: float = 0.1,
         meta: Mapping | None = None,
-        max_echo_age: float | None = None,
+        max_echo_age: float | bool | None = None,
         key: bytes | str | None = None,
         key_file: str | os.PathLike | None = None,
         insecure: bool = False,
@@ -251,7 +252,7 @@ class UdpRig:
         if why is not None:
             raise ValueError(f"unsafe ARM parameters: {why}")
         if max_echo_age is None:
-            max_echo_age = stale_timeout + 3 * self.dt
+            max_echo_age = stale_timeout + 5 * self.dt
         elif max_echo_age is not False and not max_echo_age > 0:
             raise ValueError(f"max_echo_age must be > 0 s or None, got {max_echo_age!r}")
         if frozen_timeout is not None and not frozen_timeout > 0:
@@ -445,14 +446,17 @@ class UdpRig:
 
     def _request(self, msg: P.Message, tries: int = 5, session: int | None = None) -> P.Ack | None:
         """Send ``msg`` until ACKed (``tries`` times, ``ack_timeout`` each); the ACK must carry its session."""
+        keys: list[tuple[int, int]] = []
         for _ in range(tries):
             sent = self._send(msg, session)
+            keys.append((sent.session, sent.seq))
             deadline = time.monotonic_ns() + int(self.ack_timeout * 1e9)
             while time.monotonic_ns() < deadline:
                 self._poll(max(0.0, (deadline - time.monotonic_ns()) / 1e9))
-                ack = self._acks.pop((sent.session, sent.seq), None)
-                if ack is not None:
-                    return ack
+                for key in keys:  # a late ACK to an earlier try counts too (a slow link)
+                    ack = self._acks.pop(key, None)
+                    if ack is not None:
+                        return ack
         return None
 
     _STOP_TRIES = 3

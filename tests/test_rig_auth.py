@@ -1,0 +1,235 @@
+"""Protocol v2 security: every attack of issue 12 against the emulator and the driver (loopback only).
+
+Raw attacks use :class:`anodec.rig.campaign.RawHost` (a second host, with or without the key);
+on-path attacks (forgery, replay) use :class:`anodec.rig.campaign.MitmProxy` through
+:func:`anodec.rig.campaign.run_scenario`. Each test starts its own emulator and kills it.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from anodec.rig import SafeStop, StopReason, UdpRig, query_status
+from anodec.rig import campaign as C
+from anodec.rig import protocol as P
+
+pytestmark = pytest.mark.rig
+
+
+@pytest.fixture
+def lab(tmp_path):
+    key_file = tmp_path / "lab.key"
+    key = P.write_key_file(key_file)
+    started: list[C.EmulatorProcess] = []
+
+    def start(*args: str, port: int = 0) -> C.EmulatorProcess:
+        e = C.EmulatorProcess(key_file, args, port=port, log=tmp_path / f"emu_{len(started)}.jsonl")
+        started.append(e)
+        return e
+
+    start.key, start.key_file, start.tmp = key, key_file, tmp_path
+    yield start
+    for e in started:
+        e.close()
+
+
+def status(lab, e) -> P.Status:
+    for _ in range(5):
+        st = query_status("127.0.0.1", e.port, timeout=0.3, key=lab.key)
+        if st is not None:
+            return st
+    raise AssertionError("no STATUS")
+
+
+def test_without_the_key_nothing_is_acted_on(lab):
+    e = lab()
+    raw = C.RawHost(e.port, b"a wrong key, but 32 bytes long!!")
+    try:
+        assert raw.arm() is None  # the replies cannot even be authenticated
+        raw.send(P.Command(0, 0, u=6.0))
+        raw.send(P.DisarmCommand(0, 0))
+        time.sleep(0.05)
+    finally:
+        raw.close()
+    st = status(lab, e)
+    assert st.state == P.State.DISARMED and st.commands == 0 and st.rx_bad >= 3
+    assert {ev["code"] for ev in e.events("bad")} == {"BAD_MAC"}
+
+
+def test_replayed_and_older_commands_are_not_applied(lab):
+    e = lab()
+    raw = C.RawHost(e.port, lab.key)
+    try:
+        assert raw.arm().result == P.ErrorCode.OK
+        good = raw.send(P.Command(0, 0, u=1.0))
+        raw.send(P.Command(0, 0, u=2.0))
+        time.sleep(0.03)
+        raw.sock.send(raw.sent[-2])  # the u=1.0 datagram again, byte for byte
+        err = raw.reply(good)
+        assert isinstance(err, P.ErrorReport) and err.code == P.ErrorCode.REPLAY
+        older = P.Command(raw.seq - 1, time.monotonic_ns(), raw.session, u=-3.0)  # a valid MAC, an older seq
+        raw.sock.send(P.encode(older, lab.key))
+        assert raw.reply(older).code == P.ErrorCode.REPLAY
+        st = status(lab, e)
+        assert st.state == P.State.ARMED and st.last_u == 2.0
+    finally:
+        raw.close()
+
+
+def test_datagrams_of_an_earlier_session_are_rejected(lab):
+    e = lab()
+    raw = C.RawHost(e.port, lab.key)
+    try:
+        assert raw.arm().result == P.ErrorCode.OK
+        raw.send(P.Command(0, 0, u=5.0))
+        old_command, old_arm = raw.sent[-1], raw.sent[-2]
+        raw.send(P.DisarmCommand(0, 0))
+        assert raw.arm().result == P.ErrorCode.OK  # session 2
+        raw.send(P.Command(0, 0, u=1.0))
+        time.sleep(0.03)
+        raw.sock.send(old_command)
+        assert raw.reply(P.decode(old_command, lab.key)).code == P.ErrorCode.BAD_SESSION
+        raw.sock.send(old_arm)  # its device nonce was spent when session 1 started
+        assert raw.reply(P.decode(old_arm, lab.key)).result == P.ErrorCode.BAD_SESSION
+        assert status(lab, e).last_u == 1.0
+    finally:
+        raw.close()
+
+
+def test_only_the_armed_host_commands_until_it_lets_go(lab):
+    e = lab()
+    a, b = C.RawHost(e.port, lab.key), C.RawHost(e.port, lab.key)
+    try:
+        assert a.arm().result == P.ErrorCode.OK
+        a.send(P.Command(0, 0, u=1.0))
+        assert b.arm().result == P.ErrorCode.NOT_HOST
+        b.session = a.session  # even with the session nonce: another address
+        assert b.reply(b.send(P.Command(0, 0, u=-6.0))).code == P.ErrorCode.NOT_HOST
+        assert b.reply(b.send(P.DisarmCommand(0, 0))).result == P.ErrorCode.NOT_HOST
+        assert status(lab, e).last_u == 1.0
+        # an authenticated SAFE_STOP is obeyed from anyone (fail safe) and frees the arm
+        assert b.reply(b.send(P.SafeStopCommand(0, 0, reason=P.StopReason.USER))).result == P.ErrorCode.OK
+        assert status(lab, e).state == P.State.SAFE_STOP
+        assert b.arm().result == P.ErrorCode.OK
+        assert a.reply(a.send(P.Command(0, 0, u=3.0))).code == P.ErrorCode.BAD_SESSION  # a's session is over
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize("limits", [dict(watchdog_ms=0xFFFFFFFF), dict(watchdog_ms=0), dict(watchdog_ms=5000),
+                                    dict(u_min=-1e6, u_max=1e6), dict(u_max=500.0), dict(p_mean=0.0),
+                                    dict(p_mean=50.0)], ids=str)
+def test_unsafe_arm_parameters_are_refused(lab, limits):
+    e = lab()
+    raw = C.RawHost(e.port, lab.key)
+    try:
+        assert raw.arm(**limits).result == P.ErrorCode.OUT_OF_RANGE
+        raw.send(P.Command(0, 0, u=500.0))
+        st = status(lab, e)
+        assert st.state == P.State.DISARMED and st.last_u == 0.0
+        assert "outside" in e.events("rejected")[-1]["detail"]
+    finally:
+        raw.close()
+
+
+def test_driver_and_emulator_refuse_to_run_without_a_key(lab, monkeypatch):
+    monkeypatch.delenv(P.KEY_ENV, raising=False)
+    monkeypatch.delenv(P.KEY_FILE_ENV, raising=False)
+    with pytest.raises(P.RigKeyError, match="no lab key"):
+        UdpRig("127.0.0.1", 9)
+    with pytest.raises(P.RigKeyError, match="loopback"):
+        UdpRig("192.0.2.1", 9, insecure=True)
+    boot = C._LEAN
+    for extra in ([], ["--insecure", "--host", "0.0.0.0"]):
+        p = subprocess.run([sys.executable, "-c", boot, "--port", "0", "--plant", "toy", *extra],
+                           capture_output=True, text=True, timeout=30, env={"PATH": "/usr/bin:/bin"})
+        assert p.returncode == 2 and ("no lab key" in p.stderr or "loopback" in p.stderr), p.stderr
+
+
+def test_insecure_mode_on_loopback(tmp_path):
+    e = subprocess.Popen([sys.executable, "-c", C._LEAN, "--port", "0", "--plant", "toy", "--insecure",
+                          "--max-runtime", "30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = e.stdout.readline()
+        assert "auth=insecure" in line
+        port = int(line.split("port=")[1].split()[0])
+        with UdpRig("127.0.0.1", port, insecure=True, saturation_time=0.1) as rig:
+            rig.arm()
+            rig.reset()
+            for _ in range(10):
+                rig.step(0.5)
+        with pytest.raises(ConnectionError):  # the lab key cannot talk to an insecure emulator
+            UdpRig("127.0.0.1", port, key=bytes(32), connect_timeout=0.3)
+    finally:
+        e.kill()
+        e.wait()
+        e.stdout.close()
+        e.stderr.close()
+
+
+def test_arm_fails_when_nobody_answers(lab):
+    e = lab()
+    rig = UdpRig("127.0.0.1", e.port, key=lab.key, ack_timeout=0.05, connect_timeout=5.0)
+    try:
+        e.close()
+        with pytest.raises(ConnectionError, match="no ACK"):
+            rig.arm()
+        assert not rig.armed
+    finally:
+        rig.close()
+
+
+def test_unacknowledged_safe_stop_is_reported(lab):
+    e = lab("--die-after", "0.3")
+    with UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.1, connect_timeout=5.0) as rig:
+        rig.arm()
+        rig.reset()
+        with pytest.raises(SafeStop) as info:
+            for _ in range(100):
+                rig.step(0.0)
+    assert info.value.reason == StopReason.STALE and info.value.acknowledged is False
+    assert "NOT acknowledged" in str(info.value) and rig.last_stop_acknowledged is False
+
+
+def test_constant_delay_is_noticed_from_the_command_echo(lab):
+    e = lab("--delay", "90")
+    with UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.3, connect_timeout=5.0) as rig:
+        rig.arm()
+        with pytest.raises(SafeStop, match="echoes a command sent") as info:
+            rig.reset()
+            for _ in range(50):
+                rig.step(0.0)
+    assert info.value.reason == StopReason.LATENCY
+    assert info.value.acknowledged is True  # the (90 ms late) ACK to an earlier try counts
+    assert status(lab, e).last_stop_reason == StopReason.LATENCY
+
+
+ON_PATH = ["attack: forged MEASUREMENT seq+1", "attack: replayed MEASUREMENTs (this session)",
+           "attack: replayed MEASUREMENTs (earlier session)", "attack: replayed ARM + COMMANDs (earlier session)",
+           "embedded side restarts"]
+
+
+@pytest.mark.parametrize("name", ON_PATH)
+def test_campaign_scenario(name, lab):
+    scenario = next(s for s in C.SCENARIOS if s.name == name)
+    work = lab.tmp / "work"
+    work.mkdir()
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    try:
+        out = C.run_scenario(scenario, work, lab.key_file, lab.key)
+    finally:
+        sys.setswitchinterval(switch)
+    assert out.ok, out
+
+
+def test_short_campaign_runs_and_prints_the_table(capsys):
+    assert C.main(["--short"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n| ") == len(C.SHORT) + 1 and "constant delay 90 ms | LATENCY" in out
+    assert f"{len(C.SHORT)} as expected" in out
