@@ -274,7 +274,7 @@ def run_trial(rig, u=None, *, controller=None, reference=None) -> Trial:
         outside = (signal < plo - 1e-9) | (signal > phi_hi + 1e-9)
         if outside.any():
             i = int(np.argmax(outside))
-            raise ValueError(f"reference[{i}]={signal[i]!r} rad is outside the rig's range [phi_min, phi_max]="
+            raise ValueError(f"reference[{i}]={float(signal[i])!r} rad is outside the rig's range [phi_min, phi_max]="
                              f"[{plo}, {phi_hi}]")
     n = signal.size
     lo, hi = float(rig.u_min), float(rig.u_max)
