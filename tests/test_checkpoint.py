@@ -38,3 +38,70 @@ def test_missing_sidecar_and_unknown_class(tmp_path):
     sidecar.unlink()
     with pytest.raises(CheckpointError, match="sidecar missing"):
         load(path)
+
+
+# -- issue 12: nothing overwritten, every failure a CheckpointError --------------------------------------------
+def _resign(path, state=None, **meta_changes):
+    """Rewrite the weights (optionally) and fix the sidecar's hash, so only the targeted check fires."""
+    import hashlib
+
+    if state is not None:
+        torch.save(state, path)
+    sidecar = path.with_suffix(".json")
+    meta = json.loads(sidecar.read_text())
+    meta["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    meta.update(meta_changes)
+    sidecar.write_text(json.dumps(meta))
+
+
+def test_dotted_names_kept_and_nothing_overwritten(tmp_path):
+    path = save(NeuralODEModel(seed=1), tmp_path / "run.v2")
+    assert path.name == "run.v2.pt" and (tmp_path / "run.v2.json").exists()
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError, match="refusing to overwrite"):
+        save(NeuralODEModel(seed=2), tmp_path / "run.v2")
+    assert path.read_bytes() == before
+    save(NeuralODEModel(seed=2), tmp_path / "run.v2.pt", overwrite=True)
+    assert not torch.equal(next(load(tmp_path / "run.v2").parameters()), next(NeuralODEModel(seed=1).parameters()))
+
+
+def test_missing_hash_is_refused(tmp_path):
+    path = save(NeuralODEModel(), tmp_path / "m")
+    meta = json.loads(path.with_suffix(".json").read_text())
+    del meta["weights_sha256"]
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="weights_sha256"):
+        load(path)
+
+
+def test_wrong_dtype_and_nonfinite_weights_are_refused(tmp_path):
+    path = save(NeuralODEModel(), tmp_path / "m")
+    state = torch.load(path, weights_only=True)
+    name = next(iter(state))
+    _resign(path, {k: v.half() if k == name else v for k, v in state.items()})
+    with pytest.raises(CheckpointError, match="dtype float16"):
+        load(path)
+    bad = {k: v.clone() for k, v in state.items()}
+    bad[name].view(-1)[0] = float("nan")
+    _resign(path, bad)
+    with pytest.raises(CheckpointError, match="non-finite"):
+        load(path)
+    _resign(path, state, hyperparameters={"dtype": "float16"})
+    with pytest.raises(CheckpointError, match="dtype"):
+        load(path)
+
+
+@pytest.mark.parametrize("damage", ["garbage", "not a dict", "bad hyperparameters", "sidecar list"])
+def test_every_failure_is_a_checkpoint_error(tmp_path, damage):
+    path = save(NeuralODEModel(), tmp_path / "m")
+    if damage == "garbage":
+        path.write_bytes(b"\x80\x04 not a torch file")
+        _resign(path)
+    elif damage == "not a dict":
+        _resign(path, [torch.zeros(3)])
+    elif damage == "bad hyperparameters":
+        _resign(path, hyperparameters={"no_such_argument": 3})
+    else:
+        path.with_suffix(".json").write_text("[1, 2]")
+    with pytest.raises(CheckpointError):
+        load(path)

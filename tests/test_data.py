@@ -262,3 +262,101 @@ def test_writer_recover_after_crash(tmp_path):
     RecordingWriter.recover(tmp_path / "w")
     rec = load_recording(tmp_path / "w")
     assert rec.n_samples == 4 and rec.meta["interrupted"] is True
+
+
+# -- nothing overwritten, full precision, format version (issue 12) ---------------------------------------------
+def test_save_refuses_to_overwrite_and_keeps_dotted_stems(tmp_path):
+    from anodec.data import RecordingExistsError
+
+    first = save_recording(tmp_path / "run.v2", _rec(50))
+    assert first.name == "run.v2.csv" and (tmp_path / "run.v2.json").exists()
+    before = first.read_bytes()
+    with pytest.raises(RecordingExistsError, match="refusing to overwrite"):
+        save_recording(tmp_path / "run.v2", _rec(20))
+    assert first.read_bytes() == before
+    save_recording(tmp_path / "run.v2", _rec(20), overwrite=True)
+    assert load_recording(tmp_path / "run.v2").n_samples == 20
+    assert load_recording(tmp_path / "run.v2.csv").n_samples == 20
+
+
+def test_writer_refuses_an_existing_stem_and_never_truncates_a_crash_leftover(tmp_path):
+    from anodec.data import RecordingExistsError
+
+    meta = {"setup": 1, "source": "rig"}
+    save_recording(tmp_path / "done", _rec(10))
+    with pytest.raises(RecordingExistsError, match="never replaces"):
+        RecordingWriter(tmp_path / "done", ["t", "u", "phi"], meta)
+    w = RecordingWriter(tmp_path / "crash", ["t", "u", "phi"], meta, flush_every=1)
+    for k in range(30):
+        w.append(k * 0.01, 1.0, 0.5)
+    w._fh.close()  # the process dies here: the partial file is all that is left
+    leftover = (tmp_path / "crash.partial.csv").read_bytes()
+    with pytest.raises(RecordingExistsError, match="recover it first"):
+        RecordingWriter(tmp_path / "crash", ["t", "u", "phi"], meta)
+    assert (tmp_path / "crash.partial.csv").read_bytes() == leftover  # not truncated
+    rec = load_recording(RecordingWriter.recover(tmp_path / "crash"))
+    assert rec.n_samples == 30 and rec.meta["interrupted"]
+
+
+def test_writer_rejects_non_numeric_values(tmp_path):
+    w = RecordingWriter(tmp_path / "w", ["t", "u", "phi"], {"setup": 1, "source": "rig"})
+    for bad in ("0.5", True):
+        with pytest.raises(RecordingError, match="not a number"):
+            w.append(0.0, 0.0, bad)
+    w.close()
+
+
+def test_large_time_offsets_keep_full_precision(tmp_path):
+    n = 20
+    rec = Recording.new({"t": 1e9 + np.arange(n) * 0.01, "u": np.zeros(n), "phi": np.zeros(n)}, setup=1, source="rig")
+    path = save_recording(tmp_path / "late", rec)
+    back = load_recording(path)
+    assert np.unique(back.t).size == n
+    np.testing.assert_allclose(np.diff(back.t), 0.01, atol=1e-6)
+    # a file whose times collapsed (as version-1 writers produced at t0 = 1e9 s) is refused
+    csv, js = recording_paths(tmp_path / "late")
+    lines = csv.read_text().splitlines()
+    collapsed = [lines[0]] + ["1e+09," + ",".join(x.split(",")[1:]) for x in lines[1:]]
+    _rewrite(csv, js, "\n".join(collapsed) + "\n")
+    with pytest.raises(RecordingError, match="field 't'"):
+        load_recording(csv)
+
+
+@pytest.mark.parametrize("version", [99, 0, "1", None, True])
+def test_unknown_format_version_is_refused(tmp_path, version):
+    stem, csv, js = _saved(tmp_path)
+    meta = json.loads(js.read_text())
+    if version is None:
+        del meta["format_version"]
+    else:
+        meta["format_version"] = version
+    js.write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match="format_version"):
+        load_recording(stem)
+
+
+def test_committed_data_files_still_load():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "data"
+    csvs = sorted(p for p in root.rglob("*.csv"))
+    assert len(csvs) > 10
+    for p in csvs:
+        assert load_recording(p).n_samples > 0
+
+
+def test_recorder_sessions_go_to_new_folders(tmp_path):
+    from anodec.rig import TrialRecorder
+    from anodec.rig.realtime import RECORD_COLUMNS
+
+    row = {c: 0.0 for c in RECORD_COLUMNS}
+    paths = []
+    for n in (201, 21):  # the issue: a second session on the same folder turned 201 rows into 21
+        r = TrialRecorder(tmp_path / "rec")
+        r.begin({"kind": "trial", "setup": 1, "source": "rig"})
+        for k in range(n):
+            r.append({**row, "t": k * 0.01, "k": k})
+        paths.append(r.finish())
+    assert paths[0].parent != paths[1].parent and paths[0].name == paths[1].name == "trial_000.csv"
+    assert [load_recording(p).n_samples for p in paths] == [201, 21]
+    np.testing.assert_array_equal(load_recording(paths[0])["k"], np.arange(201))
