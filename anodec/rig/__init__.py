@@ -4,11 +4,12 @@
 ``udp``: :class:`UdpRig`, the host-side driver with its safety layer;
 ``realtime``: deadline loop, jitter statistics, trial recorder;
 ``emulator``: the embedded side in software (``python -m anodec.rig.emulator``);
+``campaign``: every emulator fault and protocol attack against the driver (``python -m anodec.rig.campaign``);
 ``ros2``: optional ROS 2 adapter (needs ``rclpy``). See ``docs/rig.md``.
 """
 
 from .base import Rig, check_rig
-from .protocol import ProtocolError, StopReason
+from .protocol import ProtocolError, RigKeyError, StopReason
 from .realtime import JitterStats, TrialRecorder, jitter_stats
 from .udp import SETUPS, RigNotArmed, SafeStop, UdpRig, query_status
 
@@ -20,6 +21,7 @@ __all__ = [
     "RigNotArmed",
     "StopReason",
     "ProtocolError",
+    "RigKeyError",
     "SETUPS",
     "query_status",
     "TrialRecorder",

@@ -2,8 +2,13 @@
 
 Run it in its own process::
 
-    python -m anodec.rig.emulator --port 9870 --setup 1            # digital twin
-    python -m anodec.rig.emulator --port 0 --plant toy --loss 5     # toy plant, 5 % loss
+    python -m anodec.rig.emulator --port 9870 --setup 1 --key-file lab.key   # digital twin
+    python -m anodec.rig.emulator --port 0 --plant toy --loss 5 --insecure    # toy plant, 5 % loss, no key
+
+Like the embedded side it authenticates every datagram with the lab key
+(``--key-file``, ``$ANODEC_RIG_KEY_FILE`` or ``$ANODEC_RIG_KEY``; ``--insecure`` runs
+without one on a loopback address only) and implements the sessions, the
+armed-host lock and the ARM bounds of ``docs/protocol.md``.
 
 Timing model
 ------------
@@ -11,10 +16,10 @@ Like the real embedded computer, the emulator runs the plant **on its own
 clock at 100 Hz** (absolute deadlines ``t0 + k*dt``), independent of the host:
 at each tick it applies the latest accepted command (zero-order hold over the
 tick), advances the plant by one period and streams one ``MEASUREMENT`` to the
-host. The host is the source address of the latest ARM, COMMAND, HEARTBEAT,
-DISARM, SAFE_STOP or VENT datagram (``STATUS_REQUEST`` only gets a reply, so a
-monitor can query without stealing the stream). Before the first such datagram
-nothing is streamed.
+host. The host is the source address of the latest accepted HELLO, HEARTBEAT,
+ARM or COMMAND datagram (while a session holds the arm ARMED, only that
+session's address; ``STATUS_REQUEST`` only gets a reply, so a monitor can query
+without stealing the stream). Before the first such datagram nothing is streamed.
 
 While DISARMED, SAFE_STOP, VENTED or FAULT the plant keeps running with u = 0
 (vent is emulated as u = 0, since the plant model exposes only u). While ARMED,
