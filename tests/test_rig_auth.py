@@ -231,5 +231,6 @@ def test_campaign_scenario(name, lab):
 def test_short_campaign_runs_and_prints_the_table(capsys):
     assert C.main(["--short"]) == 0
     out = capsys.readouterr().out
-    assert out.count("\n| ") == len(C.SHORT) + 1 and "constant delay 90 ms | LATENCY" in out
+    rows = [line for line in out.splitlines() if line.startswith("| ")]
+    assert len(rows) == len(C.SHORT) + 1 and "| constant delay 90 ms | LATENCY |" in out
     assert f"{len(C.SHORT)} as expected" in out
