@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import os
 import select
 import signal
 import socket
@@ -277,6 +276,7 @@ class _Ctx:
         self.proxy: MitmProxy | None = None
         self.rig = None
         self.t_reset = 0.0
+        self.t_arm: float | None = None
         self.t_trial0: float | None = None
         self.onset_t: float | None = None
         self.stop = None
@@ -313,7 +313,7 @@ class _Ctx:
                 phi = self.rig.step(controller(phi, ref))
                 self.phis.append(phi)
         except SafeStop as exc:
-            self.stop, self.stop_t = exc, time.monotonic()
+            self.stop, self.stop_t = exc, exc.t_detected
 
     def close(self) -> None:
         for closer in (lambda: self.rig and self.rig.close(), lambda: self.proxy and self.proxy.close(),
@@ -328,13 +328,19 @@ def _restart(ctx: _Ctx):
     port = emu.port
     rig = ctx.make_rig()
     rig.arm()
-    def restart(k):
+    def _do_restart():
+        emu.close()
+        ctx.start_emulator(port)
+
+    worker = threading.Thread(target=_do_restart)
+
+    def restart(k):  # kill and restart in the background: the host loop goes on meanwhile
         if k == 30:
             ctx.onset_t = time.monotonic()
-            emu.close()
-            ctx.start_emulator(port)
+            worker.start()
 
     ctx.trial(n=N_STEPS, before_step=restart)
+    worker.join(timeout=30)
     first, first_t = ctx.stop, ctx.stop_t
     rig.arm()  # the restarted side: a new session, not locked out
     ctx.stop = None
@@ -371,8 +377,8 @@ def _sigint(ctx: _Ctx):
     try:
         ctx.trial()
     except KeyboardInterrupt:
-        ctx.stop_t = time.monotonic()
         ctx.stop = rig.last_stop
+        ctx.stop_t = ctx.stop.t_detected if ctx.stop is not None else time.monotonic()
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
@@ -573,6 +579,9 @@ def _attack_replayed_arm(ctx: _Ctx, _):
         raw.close()
 
 
+_PROXIED = dict(stale_timeout=0.06, max_missed_deadlines=50)
+"""Driver settings behind the proxy: its thread shares the GIL with the host loop and adds delay."""
+
 SCENARIOS: list[Scenario] = [
     Scenario("nominal"),
     Scenario("loss 10 %", ("--loss", "10", "--seed", "3"), rig=dict(stale_timeout=0.05)),
@@ -592,12 +601,12 @@ SCENARIOS: list[Scenario] = [
     Scenario("NaN controller output", expect="NONFINITE", run=_nan_command),
     Scenario("angle limit", expect="ANGLE_LIMIT", rig=dict(angle_limits=(-1.1, 0.5), saturation_u=0.0)),
     Scenario("missed deadlines", expect="DEADLINES", rig=dict(max_missed_deadlines=3)),
-    Scenario("attack: forged MEASUREMENT seq+1", run=_forge(1)),
-    Scenario("attack: forged MEASUREMENT seq+2^31-1", run=_forge(2**31 - 1)),
-    Scenario("attack: replayed MEASUREMENTs (this session)", run=_replay_measurements_in_session),
-    Scenario("attack: replayed MEASUREMENTs (earlier session)", run=_replay_measurements_old_session),
-    Scenario("attack: replayed COMMANDs (this session)", run=_replay_commands),
-    Scenario("attack: replayed ARM + COMMANDs (earlier session)", run=_replay_old_session),
+    Scenario("attack: forged MEASUREMENT seq+1", run=_forge(1), rig=_PROXIED),
+    Scenario("attack: forged MEASUREMENT seq+2^31-1", run=_forge(2**31 - 1), rig=_PROXIED),
+    Scenario("attack: replayed MEASUREMENTs (this session)", run=_replay_measurements_in_session, rig=_PROXIED),
+    Scenario("attack: replayed MEASUREMENTs (earlier session)", run=_replay_measurements_old_session, rig=_PROXIED),
+    Scenario("attack: replayed COMMANDs (this session)", run=_replay_commands, rig=_PROXIED),
+    Scenario("attack: replayed ARM + COMMANDs (earlier session)", run=_replay_old_session, rig=_PROXIED),
     Scenario("attack: ARM/COMMAND without the key", expect="refused:BAD_MAC", run=_raw_attack(_attack_wrong_key)),
     Scenario("attack: second host with the key", expect="refused:NOT_HOST",
              run=_raw_attack(_attack_second_host, with_host=True)),
@@ -625,6 +634,7 @@ def run_scenario(scenario: Scenario, work: Path, key_file: Path, key: bytes) -> 
         else:
             ctx.start_emulator()
             rig = ctx.make_rig()
+            ctx.t_arm = time.monotonic()
             rig.arm()
             if scenario.name == "missed deadlines":
                 ctx.trial(before_step=lambda k: time.sleep(0.02) if k >= 20 else None)
@@ -647,8 +657,8 @@ def run_scenario(scenario: Scenario, work: Path, key_file: Path, key: bytes) -> 
     if stop is not None and ctx.stop_t is not None:
         if ctx.onset_t is not None:
             t0 = ctx.onset_t
-        elif scenario.onset is not None:
-            t0 = ctx.t_reset + scenario.onset  # ARM is sent at the start of reset()
+        elif scenario.onset is not None:  # the emulator's faults start this long after the first ARM
+            t0 = (ctx.t_arm if ctx.t_arm is not None else ctx.t_reset) + scenario.onset
         else:
             t0 = ctx.t_trial0 if ctx.t_trial0 is not None else ctx.t_reset
         t = ctx.stop_t - t0
@@ -705,7 +715,7 @@ def format_table(outcomes: Sequence[Outcome]) -> str:
         t = "-" if o.time_to_stop is None else f"{o.time_to_stop:.3f}"
         rows = "-" if o.rows_kept is None else str(o.rows_kept)
         intr = "-" if o.interrupted is None else str(o.interrupted).lower()
-        lines.append(f"| {o.fault} | {o.stop_reason} | {t} | {rows} | {intr} | {o.expected} | "
+        lines.append(f"| {o.fault} | {o.stop_reason} | {t} | {rows} | {intr} | {o.expected.replace('|', ' or ')} | "
                      f"{'yes' if o.ok else '**NO**'} | {o.detail.replace('|', '/')} |")
     return "\n".join(lines)
 
@@ -738,13 +748,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 _REPORT_HEAD = """# Rig fault campaign
 
-Output of `python -m anodec.rig.campaign --out docs/rig-faults.md` (every emulator fault and every
-protocol attack against `UdpRig`; toy plant, loopback, a fresh random lab key, 100-sample trials
-after 0.2 s saturation, PI controller, faults with an onset start 0.5 s after ARM). *time to stop*
-counts from the fault's onset where it has one, else from the start of `reset()`; *rows kept* and
-*interrupted* are those of the trial's recording (the one of the stop, else the last one).
+Output of `python -m anodec.rig.campaign --out docs/rig-faults.md --overwrite` (every emulator fault
+and every protocol attack against `UdpRig`; toy plant, loopback, a fresh random lab key, 100-sample
+trials after 0.2 s saturation, PI controller, faults with an onset start 0.5 s after ARM).
+*time to stop* is from the fault's onset to the driver's decision to stop (its SAFE_STOP goes
+out at once; waiting for the ACK is not counted); it counts from the fault's onset where it has one (the `--*-after` time, the restart,
+the hang, the signal, the NaN), else from the trial's first sample, or from the start of `reset()`
+when the stop came during the saturation phase (rows kept 0: the trial had not started). *rows
+kept* and *interrupted* are those of the trial's recording (the one of the stop, else the last one).
 Attacks marked *refused* are answered by the embedded side with that code; the others go
-through an on-path proxy without the key (`MitmProxy`). Timings are from a shared 2-core
+through an on-path proxy without the key (`MitmProxy`, in a thread of the campaign process; the
+driver then runs with `stale_timeout=0.06`, `max_missed_deadlines=50`). Timings are from a shared 2-core
 development machine and vary from run to run.
 
 """

@@ -50,6 +50,8 @@ class SafeStop(RuntimeError):
     acknowledged : bool or None
         Whether the embedded side acknowledged the SAFE_STOP / VENT (None: not sent yet).
         False means the arm may still be pressurised: the message says so.
+    t_detected : float
+        ``time.monotonic()`` when the stop was decided (the SAFE_STOP is sent at once).
     """
 
     def __init__(self, reason: P.StopReason, detail: str) -> None:
@@ -57,6 +59,7 @@ class SafeStop(RuntimeError):
         self.detail = detail
         self.recording: Path | None = None
         self.acknowledged: bool | None = None
+        self.t_detected = time.monotonic()  # when the driver decided to stop (the SAFE_STOP goes out right after)
         super().__init__(f"safe stop ({self.reason.name.lower()}): {detail}")
 
     def _set_acknowledged(self, acked: bool, tries: int) -> None:
