@@ -391,7 +391,8 @@ for k in range({n}):
 
 
 @pytest.mark.rig
-@pytest.mark.parametrize("mode, reason", [("sigint", StopReason.KEYBOARD_INTERRUPT), ("raise", StopReason.EXCEPTION),
+@pytest.mark.parametrize("mode, reason", [("sigint", StopReason.KEYBOARD_INTERRUPT),
+                                          ("sigterm", StopReason.KEYBOARD_INTERRUPT), ("raise", StopReason.EXCEPTION),
                                           ("exit", StopReason.EXIT), ("sigkill", StopReason.WATCHDOG)])
 def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
     e = emu()
@@ -405,7 +406,7 @@ def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
         assert ready and p.stdout.readline().startswith("RUNNING")
         if mode.startswith("sig"):
             time.sleep(0.3)
-            p.send_signal(signal.SIGINT if mode == "sigint" else signal.SIGKILL)
+            p.send_signal({"sigint": signal.SIGINT, "sigterm": signal.SIGTERM, "sigkill": signal.SIGKILL}[mode])
         _, err = p.communicate(timeout=20)
     finally:
         if p.poll() is None:
@@ -431,6 +432,8 @@ def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
     else:
         assert rec.meta["interrupted"] is True
         assert rec.meta["interrupt_reason"].startswith(reason.name.lower())
+        if mode == "sigterm":  # handled like Ctrl-C, and named
+            assert "SIGTERM" in rec.meta["interrupt_reason"]
 
 
 @pytest.mark.rig

@@ -12,8 +12,10 @@ import atexit
 import math
 import os
 import select
+import signal
 import socket
 import sys
+import threading
 import time
 import weakref
 from pathlib import Path
@@ -95,6 +97,17 @@ def _close_all_at_exit() -> None:
 
 atexit.register(_close_all_at_exit)
 
+_SIGTERM = {"users": 0, "previous": None}
+
+
+def _sigterm_as_interrupt(signum, frame) -> None:  # noqa: ARG001
+    """SIGTERM raises KeyboardInterrupt("SIGTERM"): the driver then stops the plant as on Ctrl-C."""
+    raise KeyboardInterrupt("SIGTERM")
+
+
+def _interrupt_name(exc: BaseException) -> str:
+    return "SIGTERM" if exc.args[:1] == ("SIGTERM",) else "Ctrl-C"
+
 
 class UdpRig:
     """The real rig behind the UDP protocol, as a :class:`~anodec.rig.Rig`.
@@ -156,6 +169,10 @@ class UdpRig:
         ``$ANODEC_RIG_KEY_FILE`` or ``$ANODEC_RIG_KEY``).
     insecure : bool
         Allow running without a key, on a loopback ``host`` only (a local emulator).
+    handle_sigterm : bool
+        While a driver is open (constructed in the main thread, SIGTERM at its default
+        action), SIGTERM raises ``KeyboardInterrupt("SIGTERM")``, so ``kill`` or a batch
+        system ending the job stops the plant and saves the trial as on Ctrl-C (True).
 
     Attributes
     ----------
@@ -214,6 +231,7 @@ class UdpRig:
         key: bytes | str | None = None,
         key_file: str | os.PathLike | None = None,
         insecure: bool = False,
+        handle_sigterm: bool = True,
     ) -> None:
         if setup is not None and setup not in SETUPS:
             raise ValueError(f"setup must be one of {sorted(SETUPS)}, got {setup!r}")
@@ -339,6 +357,15 @@ class UdpRig:
             self._closed = True
             raise
         _OPEN_RIGS.add(self)
+        self._sigterm = False
+        if handle_sigterm and threading.current_thread() is threading.main_thread():
+            current = signal.getsignal(signal.SIGTERM)
+            if current is _sigterm_as_interrupt or current in (signal.SIG_DFL, None):
+                if _SIGTERM["users"] == 0:
+                    _SIGTERM["previous"] = current
+                    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+                _SIGTERM["users"] += 1
+                self._sigterm = True
 
     # -- context manager / lifecycle -----------------------------------------------------------
     def __enter__(self) -> "UdpRig":
@@ -348,7 +375,8 @@ class UdpRig:
         if exc_type is None:
             self.close()
         elif issubclass(exc_type, KeyboardInterrupt):
-            self._shutdown(P.StopReason.KEYBOARD_INTERRUPT, "Ctrl-C (KeyboardInterrupt) in user code", interrupted=True)
+            self._shutdown(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} (KeyboardInterrupt) in user code",
+                           interrupted=True)
         elif isinstance(exc, SafeStop):
             self._shutdown(exc.reason, exc.detail, interrupted=True)
         else:
@@ -365,6 +393,10 @@ class UdpRig:
                 pass
             try:
                 self.sock.close()
+            except Exception:  # noqa: BLE001
+                pass
+            try:
+                self._release_sigterm()
             except Exception:  # noqa: BLE001
                 pass
 
@@ -385,6 +417,16 @@ class UdpRig:
             self._closed = True
             self.sock.close()
             _OPEN_RIGS.discard(self)
+            self._release_sigterm()
+
+    def _release_sigterm(self) -> None:
+        if not getattr(self, "_sigterm", False):
+            return
+        self._sigterm = False
+        _SIGTERM["users"] -= 1
+        if _SIGTERM["users"] == 0 and threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGTERM) is _sigterm_as_interrupt:
+            signal.signal(signal.SIGTERM, _SIGTERM["previous"] or signal.SIG_DFL)
 
     # -- low level -------------------------------------------------------------------------------
     def _next_seq(self) -> int:
@@ -705,8 +747,8 @@ class UdpRig:
             return float(m.phi)
         except SafeStop:
             raise
-        except KeyboardInterrupt:
-            self._stop(P.StopReason.KEYBOARD_INTERRUPT, "Ctrl-C during reset()")
+        except KeyboardInterrupt as exc:
+            self._stop(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} during reset()")
             raise
         except BaseException as exc:
             if self._armed:
@@ -770,8 +812,8 @@ class UdpRig:
             return float(m.phi)
         except SafeStop:
             raise
-        except KeyboardInterrupt:
-            self._stop(P.StopReason.KEYBOARD_INTERRUPT, "Ctrl-C during step()")
+        except KeyboardInterrupt as exc:
+            self._stop(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} during step()")
             raise
         except BaseException as exc:
             self._stop(P.StopReason.EXCEPTION, f"exception during step(): {exc!r}")
