@@ -64,10 +64,10 @@ class SafeStop(RuntimeError):
         self.t_detected = time.monotonic()  # when the driver decided to stop (the SAFE_STOP goes out right after)
         super().__init__(f"safe stop ({self.reason.name.lower()}): {detail}")
 
-    def _set_acknowledged(self, acked: bool, tries: int) -> None:
+    def _set_acknowledged(self, acked: bool, tries: int, what: str = "SAFE_STOP") -> None:
         self.acknowledged = bool(acked)
         if not acked:
-            self.detail += (f"; the {'SAFE_STOP/VENT'} was NOT acknowledged by the embedded side after {tries} tries: "
+            self.detail += (f"; the {what} was NOT acknowledged by the embedded side after {tries} tries: "
                             "the arm may still hold its last command until the embedded watchdog trips; check the rig")
             self.args = (f"safe stop ({self.reason.name.lower()}): {self.detail}",)
 
@@ -529,7 +529,8 @@ class UdpRig:
         try:
             self._armed = False
             try:
-                err._set_acknowledged(self._send_stop(reason), self._STOP_TRIES)
+                err._set_acknowledged(self._send_stop(reason), self._STOP_TRIES,
+                                      "VENT" if self.stop_action == "vent" else "SAFE_STOP")
             finally:
                 if self._trial:
                     err.recording = self._finish_trial(True, f"{err.reason.name.lower()}: {err.detail}")
