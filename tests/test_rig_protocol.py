@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from anodec.rig import protocol as P
 
 KEY = bytes(range(32))
+DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 OTHER_KEY = bytes(range(1, 33))
 
 EXAMPLES = [
@@ -62,6 +63,9 @@ def test_little_endian_layout_by_hand():
     mode, u, p1, p2 = struct.unpack_from("<B3xfff", data, 28)
     assert (mode, u) == (0, 1.5)
     assert data[-32:] == hmac.new(KEY, data[:-32], hashlib.sha256).digest()
+    assert data == P.encode(P.Command(0x01020304, 5, 0x1122334455667788, mode=0, u=1.5), bytes(range(32)))
+    vector = re.search(r"the 76 bytes\n\n```\n(.*?)```", DOC.read_text(), re.S).group(1).replace("\n", "")
+    assert data.hex() == vector  # the test vector printed in docs/protocol.md
 
 
 def _corrupt(data: bytes, offset: int, value: int) -> bytes:
