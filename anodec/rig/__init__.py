@@ -9,7 +9,7 @@
 """
 
 from .base import Rig, check_rig
-from .protocol import ProtocolError, RigKeyError, StopReason
+from .protocol import ProtocolError, StopReason
 from .realtime import JitterStats, TrialRecorder, jitter_stats
 from .udp import SETUPS, RigNotArmed, SafeStop, UdpRig, query_status
 
@@ -21,7 +21,6 @@ __all__ = [
     "RigNotArmed",
     "StopReason",
     "ProtocolError",
-    "RigKeyError",
     "SETUPS",
     "query_status",
     "TrialRecorder",
