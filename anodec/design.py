@@ -248,11 +248,22 @@ def run_trial(rig, u=None, *, controller=None, reference=None) -> Trial:
         A controller with ``runtime(dt)`` or a runtime with ``reset()`` and
         ``step(phi, reference) -> u``.
     reference : array_like, optional
-        Reference angles (rad), one per sample; required with ``controller``.
+        Reference angles (rad), one per sample, within ``[phi_min, phi_max]``; required
+        with ``controller``.
 
     Returns
     -------
     Trial
+
+    Raises
+    ------
+    RigError
+        The controller returned NaN, inf or something that is not a number (it is
+        never sent: a rig with ``safe_stop()``, e.g. :class:`~anodec.rig.UdpRig`, is
+        stopped first), or the rig returned a non-number (``"0.5"``, ``True``), a
+        non-finite angle, or one more than ``phi_max - phi_min`` outside its range.
+    ValueError
+        A reference outside the rig's range, or a malformed ``u``/``reference``.
     """
     check_rig(rig)
     if (u is None) == (controller is None):
@@ -533,6 +544,11 @@ def evaluate(rig, controller, reference) -> Trial:
     -------
     Trial
         With ``u``, ``phi``, ``reference`` and ``rmse_deg``.
+    Raises
+    ------
+    RigError
+        As :func:`run_trial`: a non-finite or non-numeric controller output (never sent
+        to the plant) or an implausible rig value.
     """
     return run_trial(rig, controller=controller, reference=reference)
 
