@@ -544,6 +544,7 @@ def evaluate(rig, controller, reference) -> Trial:
     -------
     Trial
         With ``u``, ``phi``, ``reference`` and ``rmse_deg``.
+
     Raises
     ------
     RigError
