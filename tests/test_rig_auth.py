@@ -234,3 +234,63 @@ def test_short_campaign_runs_and_prints_the_table(capsys):
     rows = [line for line in out.splitlines() if line.startswith("| ")]
     assert len(rows) == len(C.SHORT) + 1 and "| constant delay 90 ms | LATENCY |" in out
     assert f"{len(C.SHORT)} as expected" in out
+
+
+class _LyingDevice:
+    """ACKs HELLO and ARM but streams measurements that do not show the arm armed in that session."""
+
+    def __init__(self, key: bytes, stream_session: str) -> None:
+        import socket
+        import threading
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.005)
+        self.port, self.key, self.mode = self.sock.getsockname()[1], key, stream_session
+        self.peer, self.session, self.seq = None, 0, 0
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def send(self, msg):
+        self.seq += 1
+        self.sock.sendto(P.encode(type(msg)(self.seq, time.monotonic_ns(), msg.session, *msg.payload()), self.key),
+                         self.peer)
+
+    def run(self):
+        next_tick = time.monotonic()
+        while not self.done.is_set():
+            try:
+                data, self.peer = self.sock.recvfrom(P.MAX_DATAGRAM)
+                msg = P.decode(data, self.key)
+                if isinstance(msg, (P.Hello, P.ArmCommand, P.SafeStopCommand, P.DisarmCommand)):
+                    if isinstance(msg, P.ArmCommand):
+                        self.session = msg.session
+                    self.send(P.Ack(0, 0, msg.session, acked_type=msg.TYPE, acked_seq=msg.seq, nonce=7))
+            except (OSError, P.ProtocolError):
+                pass
+            if self.peer is not None and time.monotonic() >= next_tick:
+                next_tick += 0.01
+                session = self.session if self.mode == "same" else 0
+                self.send(P.Measurement(0, 0, session, phi=0.1, state=P.State.DISARMED))
+
+    def close(self):
+        self.done.set()
+        self.thread.join(timeout=2)
+        self.sock.close()
+
+
+@pytest.mark.parametrize("stream_session, match", [("same", "shows state 0"), ("zero", "no measurement of the new")])
+def test_arm_reflects_what_the_stream_shows(stream_session, match):
+    key = bytes(range(50, 82))
+    dev = _LyingDevice(key, stream_session)
+    try:
+        rig = UdpRig("127.0.0.1", dev.port, key=key, ack_timeout=0.05, connect_timeout=2.0)
+        try:
+            with pytest.raises(ConnectionError, match=match):
+                rig.arm()
+            assert not rig.armed
+        finally:
+            rig.close()
+    finally:
+        dev.close()
