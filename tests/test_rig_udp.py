@@ -379,7 +379,8 @@ import signal, sys, time
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from anodec.rig import UdpRig
 mode, port, rec = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-rig = UdpRig("127.0.0.1", port, recorder=rec, saturation_time=0.2, connect_timeout=5.0, key=bytes.fromhex(sys.argv[4]))
+rig = UdpRig("127.0.0.1", port, recorder=rec, saturation_time=0.2, connect_timeout=5.0, key=bytes.fromhex(sys.argv[4]),
+             stale_timeout=0.06, max_missed_deadlines=50)  # exit paths under test, not timing on a loaded machine
 rig.arm()
 rig.reset()
 print("RUNNING", flush=True)
@@ -403,7 +404,9 @@ def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         ready, _, _ = select.select([p.stdout], [], [], 20)
-        assert ready and p.stdout.readline().startswith("RUNNING")
+        if not (ready and p.stdout.readline().startswith("RUNNING")):
+            p.kill()
+            pytest.fail(f"driver script did not start: {p.communicate(timeout=10)[1][-3000:]}")
         if mode.startswith("sig"):
             time.sleep(0.3)
             p.send_signal({"sigint": signal.SIGINT, "sigterm": signal.SIGTERM, "sigkill": signal.SIGKILL}[mode])
