@@ -198,7 +198,8 @@ def test_unacknowledged_safe_stop_is_reported(lab):
 
 def test_constant_delay_is_noticed_from_the_command_echo(lab):
     e = lab("--delay", "90")
-    with UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.3, connect_timeout=5.0) as rig:
+    with UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.3, connect_timeout=5.0, stale_timeout=0.06,
+                max_echo_age=0.06) as rig:  # arrival-based staleness relaxed: the delay must be seen from the echo
         rig.arm()
         with pytest.raises(SafeStop, match="echoes a command sent") as info:
             rig.reset()
