@@ -31,9 +31,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence, TypeVar
 
 from . import protocol as P
+
+if TYPE_CHECKING:
+    from .udp import SafeStop, UdpRig
 
 __all__ = ["Outcome", "Scenario", "MitmProxy", "RawHost", "EmulatorProcess", "SCENARIOS", "SHORT", "run_scenario",
            "run_campaign", "format_table", "main"]
@@ -42,6 +45,7 @@ _ROOT = Path(__file__).resolve().parents[2]
 # the emulator process imports anodec.rig without anodec/__init__.py (torch): a stub parent package
 _LEAN = (f"import sys, types; m = types.ModuleType('anodec'); m.__path__ = [{str(Path(__file__).resolve().parents[1])!r}]; sys.modules['anodec'] = m; "
          "from anodec.rig.emulator import main; sys.exit(main(sys.argv[1:]))")
+_M = TypeVar("_M", bound=P.Message)
 
 
 class EmulatorProcess:
@@ -64,6 +68,7 @@ class EmulatorProcess:
             cmd += ["--log", str(log)]
         self.log = log
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None and self.proc.stderr is not None  # both are PIPEs
         ready, _, _ = select.select([self.proc.stdout], [], [], 30)
         line = self.proc.stdout.readline() if ready else ""
         if not line.startswith("READY"):
@@ -71,7 +76,7 @@ class EmulatorProcess:
             raise RuntimeError(f"emulator did not start: {line!r}")
         self.port = int(line.split("port=")[1].split()[0])
 
-    def events(self, kind: str | None = None) -> list[dict]:
+    def events(self, kind: str | None = None) -> list[dict[str, Any]]:
         """Events of its ``--log`` (JSON lines)."""
         import json
 
@@ -85,8 +90,9 @@ class EmulatorProcess:
         if self.proc.poll() is None:
             self.proc.kill()
         rc = self.proc.wait(timeout=10)
-        self.proc.stdout.close()
-        self.proc.stderr.close()
+        for pipe in (self.proc.stdout, self.proc.stderr):
+            if pipe is not None:
+                pipe.close()
         return rc
 
 
@@ -169,7 +175,7 @@ class RawHost:
         self.key, self.seq, self.session = key, 0, 0
         self.sent: list[bytes] = []
 
-    def send(self, msg: P.Message) -> P.Message:
+    def send(self, msg: _M) -> _M:
         """Send ``msg`` with this host's next seq and current session (unless ``msg.session`` is set)."""
         self.seq += 1
         msg = type(msg)(self.seq, time.monotonic_ns(), msg.session or self.session, *msg.payload())
@@ -178,7 +184,7 @@ class RawHost:
         self.sock.send(data)
         return msg
 
-    def reply(self, sent: P.Message, timeout: float = 0.3) -> P.Message | None:
+    def reply(self, sent: P.Message, timeout: float = 0.3) -> P.Ack | P.ErrorReport | None:
         """The ACK or ERROR that answers ``sent`` (None on timeout or if it cannot be authenticated)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -195,7 +201,7 @@ class RawHost:
                 return msg
         return None
 
-    def arm(self, **limits) -> P.Message | None:
+    def arm(self, **limits: float) -> P.Ack | P.ErrorReport | None:
         """HELLO then ARM in a new session of this host; returns the reply to the ARM."""
         self.session = P.new_nonce()
         hello = self.send(P.Hello(0, 0))
@@ -246,11 +252,11 @@ class Scenario:
     """
 
     name: str
-    emulator_args: tuple = ()
+    emulator_args: tuple[str, ...] = ()
     expect: str = "-"
     onset: float | None = None
-    rig: dict = field(default_factory=dict)
-    run: Callable | None = None
+    rig: dict[str, Any] = field(default_factory=dict)
+    run: Callable[[_Ctx], tuple[str, bool]] | None = None
 
 
 ONSET = 0.5
@@ -271,32 +277,59 @@ def _pi(kp=2.0, ki=30.0, dt=0.01):
 class _Ctx:
     def __init__(self, work: Path, key_file: Path, key: bytes, scenario: Scenario) -> None:
         self.work, self.key_file, self.key, self.scenario = work, key_file, key, scenario
-        self.emu: EmulatorProcess | None = None
-        self.proxy: MitmProxy | None = None
-        self.rig = None
+        self._emu: EmulatorProcess | None = None
+        self._proxy: MitmProxy | None = None
+        self._rig: UdpRig | None = None
         self.t_reset = 0.0
         self.t_arm: float | None = None
         self.t_trial0: float | None = None
         self.onset_t: float | None = None
-        self.stop = None
+        self.stop: SafeStop | None = None
         self.stop_t: float | None = None
         self.phis: list[float] = []
 
-    def start_emulator(self, port: int = 0) -> EmulatorProcess:
-        self.emu = EmulatorProcess(self.key_file, self.scenario.emulator_args, port=port,
-                                   log=self.work / f"emu_{time.monotonic_ns()}.jsonl")
-        return self.emu
+    @property
+    def emu(self) -> EmulatorProcess:
+        """The latest emulator of :meth:`start_emulator`."""
+        if self._emu is None:
+            raise RuntimeError("no emulator: call start_emulator() first")
+        return self._emu
 
-    def make_rig(self, port: int | None = None, **kw):
+    @property
+    def proxy(self) -> MitmProxy:
+        """The proxy of :meth:`start_proxy`."""
+        if self._proxy is None:
+            raise RuntimeError("no proxy: call start_proxy() first")
+        return self._proxy
+
+    @property
+    def rig(self) -> UdpRig:
+        """The latest rig of :meth:`make_rig`."""
+        if self._rig is None:
+            raise RuntimeError("no rig: call make_rig() first")
+        return self._rig
+
+    def start_emulator(self, port: int = 0) -> EmulatorProcess:
+        self._emu = EmulatorProcess(self.key_file, self.scenario.emulator_args, port=port,
+                                    log=self.work / f"emu_{time.monotonic_ns()}.jsonl")
+        return self._emu
+
+    def start_proxy(self) -> MitmProxy:
+        """A :class:`MitmProxy` in front of the emulator."""
+        self._proxy = MitmProxy(self.emu.port)
+        return self._proxy
+
+    def make_rig(self, port: int | None = None, **kw: Any) -> UdpRig:
         from .udp import UdpRig
 
-        cfg = dict(saturation_time=0.2, connect_timeout=5.0, key=self.key, recorder=self.work / "rec")
+        cfg: dict[str, Any] = dict(saturation_time=0.2, connect_timeout=5.0, key=self.key, recorder=self.work / "rec")
         cfg.update(self.scenario.rig)
         cfg.update(kw)
-        self.rig = UdpRig("127.0.0.1", self.emu.port if port is None else port, **cfg)
-        return self.rig
+        self._rig = UdpRig("127.0.0.1", self.emu.port if port is None else port, **cfg)
+        return self._rig
 
-    def trial(self, n: int = N_STEPS, controller=None, before_step=None, ref: float = 0.3) -> None:
+    def trial(self, n: int = N_STEPS, controller: Callable[[float, float], float] | None = None,
+              before_step: Callable[[int], object] | None = None, ref: float = 0.3) -> None:
         """One trial from reset(); a SafeStop is kept in ``self.stop``."""
         from .udp import SafeStop
 
@@ -315,8 +348,8 @@ class _Ctx:
             self.stop, self.stop_t = exc, exc.t_detected
 
     def close(self) -> None:
-        for closer in (lambda: self.rig and self.rig.close(), lambda: self.proxy and self.proxy.close(),
-                       lambda: self.emu and self.emu.close()):
+        for closer in (lambda: self._rig and self._rig.close(), lambda: self._proxy and self._proxy.close(),
+                       lambda: self._emu and self._emu.close()):
             with contextlib.suppress(Exception):
                 closer()
 
@@ -402,10 +435,9 @@ def _nan_command(ctx: _Ctx):
     return f"controller returns NaN at sample 51; {len(sent)} commands reached the plant, all finite: {ok}", ok
 
 
-def _with_proxy(ctx: _Ctx):
+def _with_proxy(ctx: _Ctx) -> UdpRig:
     ctx.start_emulator()
-    ctx.proxy = MitmProxy(ctx.emu.port)
-    return ctx.make_rig(port=ctx.proxy.port)
+    return ctx.make_rig(port=ctx.start_proxy().port)
 
 
 def _forge(seq_offset: int):
@@ -497,8 +529,8 @@ def _replay_old_session(ctx: _Ctx):
     return f"first trial's {len(recorded)} datagrams (ARM, COMMANDs) replayed in the second: refused {codes}", ok
 
 
-def _raw_attack(make: Callable[[RawHost, _Ctx], tuple[str, bool]], with_host: bool = False):
-    def body(ctx: _Ctx):
+def _raw_attack(make: Callable[[_Ctx, bool], tuple[str, bool]], with_host: bool = False):
+    def body(ctx: _Ctx) -> tuple[str, bool]:
         ctx.start_emulator()
         if with_host:
             rig = ctx.make_rig()
@@ -508,26 +540,36 @@ def _raw_attack(make: Callable[[RawHost, _Ctx], tuple[str, bool]], with_host: bo
     return body
 
 
-def _attack_wrong_key(ctx: _Ctx, _):
+def _code_name(reply: P.Ack | P.ErrorReport | None) -> str | None:
+    """The :class:`~anodec.rig.protocol.ErrorCode` name of a reply (an ACK's result, an ERROR's code)."""
+    if reply is None:
+        return None
+    return P.ErrorCode(reply.result if isinstance(reply, P.Ack) else reply.code).name
+
+
+def _attack_wrong_key(ctx: _Ctx, _: bool) -> tuple[str, bool]:
     raw = RawHost(ctx.emu.port, b"not the lab key, 32 bytes long!!")
     try:
         raw.arm()  # cannot even read the replies
         raw.send(P.Command(0, 0, u=6.0))
         time.sleep(0.05)
         st = _status(ctx)
-        ok = st is not None and st.state == P.State.DISARMED and st.commands == 0
+        ok = st.state == P.State.DISARMED and st.commands == 0
         return f"ARM + COMMAND signed with a wrong key: emulator {P.State(st.state).name}, rx_bad {st.rx_bad}", ok
     finally:
         raw.close()
 
 
-def _status(ctx: _Ctx):
+def _status(ctx: _Ctx) -> P.Status:
     from .udp import query_status
 
-    return query_status("127.0.0.1", ctx.emu.port, timeout=0.3, key=ctx.key)
+    st = query_status("127.0.0.1", ctx.emu.port, timeout=0.3, key=ctx.key)
+    if st is None:
+        raise RuntimeError(f"the emulator on port {ctx.emu.port} did not answer STATUS within 0.3 s")
+    return st
 
 
-def _attack_second_host(ctx: _Ctx, _):
+def _attack_second_host(ctx: _Ctx, _: bool) -> tuple[str, bool]:
     raw = RawHost(ctx.emu.port, ctx.key)
     try:
         arm = raw.arm()
@@ -537,13 +579,12 @@ def _attack_second_host(ctx: _Ctx, _):
         st = _status(ctx)
         ok = isinstance(arm, P.Ack) and arm.result == P.ErrorCode.NOT_HOST and isinstance(err, P.ErrorReport) \
             and err.code == P.ErrorCode.NOT_HOST and st.last_u != -6.0
-        return (f"second host with the key: ARM -> {P.ErrorCode(arm.result).name if arm else None}, COMMAND -> "
-                f"{P.ErrorCode(err.code).name if err else None}"), ok
+        return f"second host with the key: ARM -> {_code_name(arm)}, COMMAND -> {_code_name(err)}", ok
     finally:
         raw.close()
 
 
-def _attack_bounds(ctx: _Ctx, _):
+def _attack_bounds(ctx: _Ctx, _: bool) -> tuple[str, bool]:
     raw = RawHost(ctx.emu.port, ctx.key)
     try:
         a = raw.arm(watchdog_ms=0xFFFFFFFF)
@@ -553,13 +594,13 @@ def _attack_bounds(ctx: _Ctx, _):
         st = _status(ctx)
         ok = all(isinstance(x, P.Ack) and x.result == P.ErrorCode.OUT_OF_RANGE for x in (a, b)) \
             and st.state == P.State.DISARMED and st.last_u == 0.0
-        return (f"ARM watchdog_ms=0xFFFFFFFF -> {P.ErrorCode(a.result).name}, ARM u in +-1e6 -> "
-                f"{P.ErrorCode(b.result).name}; then u=500: state {P.State(st.state).name}, last_u {st.last_u}"), ok
+        return (f"ARM watchdog_ms=0xFFFFFFFF -> {_code_name(a)}, ARM u in +-1e6 -> "
+                f"{_code_name(b)}; then u=500: state {P.State(st.state).name}, last_u {st.last_u}"), ok
     finally:
         raw.close()
 
 
-def _attack_replayed_arm(ctx: _Ctx, _):
+def _attack_replayed_arm(ctx: _Ctx, _: bool) -> tuple[str, bool]:
     raw = RawHost(ctx.emu.port, ctx.key)
     try:
         first = raw.arm()
@@ -572,7 +613,7 @@ def _attack_replayed_arm(ctx: _Ctx, _):
         st = _status(ctx)
         ok = all(isinstance(x, P.Ack) and x.result == P.ErrorCode.OK for x in (first, second)) and \
             isinstance(r, P.Ack) and r.result == P.ErrorCode.BAD_SESSION and st.state == P.State.DISARMED
-        return f"a recorded ARM replayed later -> {P.ErrorCode(r.result).name if r else None}, state " \
+        return f"a recorded ARM replayed later -> {_code_name(r)}, state " \
                f"{P.State(st.state).name}", ok
     finally:
         raw.close()
@@ -721,7 +762,7 @@ def format_table(outcomes: Sequence[Outcome]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m anodec.rig.campaign [--short] [--out FILE]``; exit status 1 if any outcome is unexpected."""
-    ap = argparse.ArgumentParser(prog="python -m anodec.rig.campaign", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m anodec.rig.campaign", description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--short", action="store_true", help=f"only {len(SHORT)} scenarios")
     ap.add_argument("--out", default=None, help="also write the Markdown report to this file (refuses to overwrite "
                                                 "unless --overwrite)")

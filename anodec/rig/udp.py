@@ -19,10 +19,12 @@ import threading
 import time
 import weakref
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, TypeVar
 
 from . import protocol as P
 from .realtime import JitterStats, TrialRecorder, jitter_stats, wait_until
+
+_M = TypeVar("_M", bound=P.Message)
 
 __all__ = ["DEFAULT_LIMITS", "SafeStop", "RigNotArmed", "UdpRig", "query_status"]
 
@@ -438,7 +440,7 @@ class UdpRig:
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         return self._seq
 
-    def _send(self, msg: P.Message, session: int | None = None) -> P.Message:
+    def _send(self, msg: _M, session: int | None = None) -> _M:
         msg = type(msg)(self._next_seq(), time.monotonic_ns(), self._session if session is None else session,
                         *msg.payload())
         try:
@@ -685,10 +687,11 @@ class UdpRig:
         if not lo <= m.phi <= hi:
             raise self._stop(P.StopReason.ANGLE_LIMIT, f"measured angle phi={m.phi:.4f} rad outside "
                                                        f"angle_limits=[{lo}, {hi}] rad")
-        echo = self._echo_age(m, now) if self.max_echo_age is not None else None
-        if echo is not None and echo > self.max_echo_age:
+        max_echo = self.max_echo_age
+        echo = self._echo_age(m, now) if max_echo is not None else None
+        if echo is not None and max_echo is not None and echo > max_echo:
             raise self._stop(P.StopReason.LATENCY, f"the newest measurement echoes a command sent {echo * 1e3:.1f} ms "
-                                                   f"ago (max_echo_age={self.max_echo_age * 1e3:.1f} ms): the stream "
+                                                   f"ago (max_echo_age={max_echo * 1e3:.1f} ms): the stream "
                                                    "is delayed")
         if in_trial and self.frozen_timeout is not None:
             frozen = (now - max(self._phi_changed_ns, self._t0)) / 1e9
