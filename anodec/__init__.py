@@ -18,7 +18,7 @@ from .controllers import PID, NeuralODEController
 from .export import export
 from .metrics import mean_std, rmse_deg
 from .models import NeuralODEModel
-from .pipeline import DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
+from .pipeline import DesignInterrupted, DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
 from .protocols import Controller, ControllerRuntime, Rig, check_rig
 from .training import FitResult, fit_controller, fit_model
 
@@ -40,6 +40,7 @@ __all__ = [
     "DesignResult",
     "ModelRig",
     "RigError",
+    "DesignInterrupted",
     "FitResult",
     "design",
     "export",
