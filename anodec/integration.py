@@ -32,6 +32,8 @@ __all__ = [
     "linear_interpolant",
     "simulate_model",
     "simulate_closed_loop",
+    "model_rollout_torchdiffeq",
+    "closed_loop_rollout_torchdiffeq",
 ]
 
 BACKENDS = ("fast", "torch", "torchdiffeq")
@@ -115,6 +117,89 @@ def _check_backend(backend: str) -> None:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
 
 
+
+def _odeint(f, x0: torch.Tensor, n: int, dt: float, method: str, **odeint_kwargs) -> torch.Tensor:
+    """:func:`torchdiffeq.odeint` on the grid ``t_k = k dt`` (times built in float64, cast to the state dtype)."""
+    from torchdiffeq import odeint
+
+    t = (torch.arange(n, dtype=torch.float64) * dt).to(x0.dtype)
+    return odeint(f, x0, t, method=method, **odeint_kwargs)
+
+
+def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torch.Tensor, u: torch.Tensor,
+                              dt: float, *, method: str = "rk4", **odeint_kwargs) -> torch.Tensor:
+    """The model rollout by :func:`torchdiffeq.odeint`: the reference for :func:`anodec.kernels.model_rollout`.
+
+    ``dxi/dt = tanh(A1 [xi; u(t)] + b1)``, ``phi_hat = A2 xi + b2``, ``xi(0) = 0``,
+    ``u`` linearly interpolated (:func:`linear_interpolant`). Plain autograd
+    through torchdiffeq.
+
+    Parameters
+    ----------
+    A1, b1, A2, b2 : torch.Tensor
+        ``(L, L+1), (L,), (1, L), (1,)``.
+    u : torch.Tensor
+        ``(B, N)`` input samples at ``t_k = k dt``.
+    dt : float
+        Sample period (and RK4 step for ``method="rk4"``).
+    method : str
+        torchdiffeq solver.
+    **odeint_kwargs
+        Extra arguments to :func:`torchdiffeq.odeint`.
+
+    Returns
+    -------
+    torch.Tensor
+        ``(B, N)`` outputs at the sample times.
+    """
+    batch, n = u.shape
+    u_of_t = linear_interpolant(u, dt)
+
+    def f(t, xi):  # the same expression as NeuralODEModel.rhs
+        return torch.tanh(xi @ A1[:, :-1].T + u_of_t(t)[:, None] * A1[:, -1] + b1)
+
+    xs = _odeint(f, torch.zeros(batch, A1.shape[0], dtype=A1.dtype), n, dt, method, **odeint_kwargs)
+    return (xs @ A2.reshape(-1)).T + b2.reshape(-1)[0]
+
+
+def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
+                                    u_min: float, u_max: float, *, method: str = "rk4",
+                                    **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
+    """The closed loop by :func:`torchdiffeq.odeint`: the reference for :func:`anodec.kernels.closed_loop_rollout`.
+
+    Joint state ``[xi_m; xi_c]`` from zero, ``phi_hat = mA2 xi_m + mb2``,
+    ``u = (u_max-u_min)(0.5 tanh(cA2 xi_c + cb2) + 0.5) + u_min`` (clamped to
+    the range against rounding), ``dxi_m/dt = tanh(mA1 [xi_m; u] + mb1)``,
+    ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``, ref linearly interpolated.
+
+    Returns
+    -------
+    phi_hat, u : torch.Tensor
+        ``(B, N)`` at the sample times.
+    """
+    batch, n = ref.shape
+    lm = mA1.shape[0]
+    lc = cA1.shape[0]
+    r_of_t = linear_interpolant(ref, dt)
+
+    def outputs(x):
+        phi = x[:, :lm] @ mA2[0] + mb2[0]
+        u_bar = torch.tanh(x[:, lm:] @ cA2[0] + cb2[0])
+        u = torch.clamp((u_max - u_min) * (0.5 * u_bar + 0.5) + u_min, u_min, u_max)
+        return phi, u
+
+    def f(t, x):
+        phi, u = outputs(x)
+        dm = torch.tanh(x[:, :lm] @ mA1[:, :lm].T + u[:, None] * mA1[:, lm] + mb1)
+        xc = x[:, lm:]
+        dc = xc @ cA1[:, :lc].T + phi[:, None] * cA1[:, lc] + r_of_t(t)[:, None] * cA1[:, lc + 1] + cb1
+        return torch.cat([dm, dc], dim=1)
+
+    xs = _odeint(f, torch.zeros(batch, lm + lc, dtype=mA1.dtype), n, dt, method, **odeint_kwargs)
+    phi, u = outputs(xs.reshape(-1, xs.shape[-1]))
+    return phi.reshape(n, batch).T, u.reshape(n, batch).T
+
+
 def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4", **odeint_kwargs) -> torch.Tensor:
     """Simulate a :class:`~anodec.models.NeuralODEModel` driven by sampled inputs.
 
@@ -150,14 +235,9 @@ def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "
     def f(t, xi):
         return model.rhs(xi, u_of_t(t))
 
-    xi0 = torch.zeros(batch, model.latent_size, dtype=u.dtype)
-    if backend == "torch":
-        xs = rk4_solve(f, xi0, n - 1, dt)
-    else:
-        from torchdiffeq import odeint
-
-        t = torch.arange(n, dtype=u.dtype) * dt
-        xs = odeint(f, xi0, t, method=method, **odeint_kwargs)
+    if backend == "torchdiffeq":
+        return model_rollout_torchdiffeq(model.A1, model.b1, model.A2, model.b2, u, dt, method=method, **odeint_kwargs)
+    xs = rk4_solve(f, torch.zeros(batch, model.latent_size, dtype=u.dtype), n - 1, dt)
     return model.output(xs.reshape(-1, model.latent_size)).reshape(n, batch).T
 
 
@@ -212,14 +292,13 @@ def simulate_closed_loop(
         phi = model.output(xi_m)
         return torch.cat([model.rhs(xi_m, u), controller.rhs(xi_c, phi, ref_of_t(t))], dim=1)
 
-    x0 = torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype)
-    if backend == "torch":
-        xs = rk4_solve(f, x0, n - 1, dt)
-    else:
-        from torchdiffeq import odeint
-
-        t = torch.arange(n, dtype=reference.dtype) * dt
-        xs = odeint(f, x0, t, method=method, **odeint_kwargs)
+    if backend == "torchdiffeq":
+        return closed_loop_rollout_torchdiffeq(
+            model.A1, model.b1, model.A2, model.b2,
+            controller.A1, controller.b1, controller.A2, controller.b2,
+            reference, dt, controller.u_min, controller.u_max, method=method, **odeint_kwargs,
+        )
+    xs = rk4_solve(f, torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype), n - 1, dt)
     flat = xs.reshape(-1, xs.shape[-1])
     phi = model.output(flat[:, :lm]).reshape(n, batch).T
     u = controller.output(flat[:, lm:]).reshape(n, batch).T

@@ -5,7 +5,9 @@ closed loop of model and controller) are written here as single numba kernels
 with a discrete adjoint through the four RK4 stages, wrapped as
 :class:`torch.autograd.Function` objects. Gradients are those of the discrete
 RK4 solution (what backprop through torchdiffeq's fixed-grid ``rk4`` gives),
-not of a continuous adjoint.
+not of a continuous adjoint. The torchdiffeq reference they are tested
+against is :func:`anodec.integration.model_rollout_torchdiffeq` /
+:func:`anodec.integration.closed_loop_rollout_torchdiffeq`.
 
 Conventions (binding, ``docs/architecture.md``):
 
@@ -18,54 +20,92 @@ Implementation notes
 --------------------
 * Layout is ``[chunk, ..., variable, lane]``: trajectories are the innermost,
   unit-stride dimension, so every inner loop is a SIMD loop over trajectories.
-  One chunk per thread; lanes are zero-padded to a multiple of 8 (<= 8
-  trajectories) or 32 (more), which keeps LLVM's vector loops free of scalar
-  remainders. Padded lanes get zero output cotangents, so they add exactly
+  A batch is cut into chunks of a fixed lane width that depends only on the
+  batch size (:func:`_layout`), never on the number of threads; lanes are
+  zero-padded. Padded lanes get zero output cotangents, so they add exactly
   nothing to the gradients.
-* The kernels are compiled with ``noalias`` array arguments and without
+* **One self-contained machine-code function per entry point.** Every helper
+  is inlined at numba-IR level (``inline="always"``) into the four entry
+  points (model forward/backward, closed loop forward/backward), which are
+  built per lane width by a factory (the width is a closure constant, so the
+  lane loops have a compile-time trip count and are fully unrolled and
+  SLP-vectorised). The compiled code calls no other numba function. This is
+  what makes results independent of the compile state: with helpers compiled
+  as separate numba functions, each caller's object code carried its own
+  (``linkonce_odr``) copy of every non-inlined helper, re-optimised in the
+  caller's module, while the JIT linker resolves calls to the first
+  definition of a symbol it has loaded. A process that compiled the kernels
+  ran the helpers' stand-alone compilations, a process that loaded them from
+  numba's cache ran the copies inside the cached entry object, and under
+  ``fastmath`` the two are not bit-identical (issue 12, item 7).
+* The entry points are compiled with ``noalias`` array arguments (scratch
+  rows are separate arguments, allocated by the Python wrappers) and without
   numba's reference counting (they allocate nothing): with either missing,
   LLVM leaves the loops scalar or atomic incref/decref pairs dominate
-  (measured 3-4x slower). Scratch rows are allocated by thin wrappers.
+  (measured 3-4x slower).
 * ``tanh`` is a branch-free ``expm1`` by argument halving and squaring
   (:func:`_tanh`, specialised per dtype). numba's ``math.tanh`` is a scalar
   libm call that blocks vectorisation unless Intel SVML is installed; this one
   vectorises and is accurate to <= 7 ulp in float64 and float32.
 * Work buffers are pooled per shape and dtype, so a training loop allocates
   nothing large after its first step.
-* The lane count is a compile-time constant for the training widths (model
-  8 lanes, closed loop 64; see :func:`_lanes_arg`), so the lane loops are
-  fully unrolled and SLP-vectorised. Passed as a runtime value, LLVM's loop
-  vectoriser (VF 8 x interleave 4) skips the vector body for 8 lanes and
-  runs the scalar remainder: the model step was 2x slower. Other widths use
-  the runtime-width entry points (same code, ``fixed = 0``).
+* Compilation is lazy: an entry point is built and compiled the first time a
+  rollout needs its (kind, lane width, dtype); numba's on-disk cache keeps
+  it (``cache=True``). When the package folder is not writable, the cache
+  goes to a user cache folder (see :func:`_ensure_cache_dir`).
 * Weight gradients are accumulated per lane and reduced once at the end (in
-  float64).
+  float64, over chunks and lanes in a fixed order).
 * Chunks can be split over threads (:func:`set_num_threads`, default 1); the
-  kernels release the GIL.
+  kernels release the GIL. Since the chunking does not depend on the number
+  of threads, results are bit-identical for any thread count.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
-import torch
-from numba import literally, njit, types
-from numba.core.compiler import Compiler
-from numba.extending import overload
 
-from .controllers import fold_linear_rk4  # re-exported: the deployed controller step lives there
+def _ensure_cache_dir() -> None:
+    """Point numba's cache at a user-writable folder if the package folder is read-only.
+
+    numba writes its cache next to the source file (``__pycache__``); in a
+    read-only install (system site-packages, a read-only image) it would
+    fall back to its own per-user locator, but only for some install
+    layouts. Unless ``NUMBA_CACHE_DIR`` is already set, it is set here to
+    ``$XDG_CACHE_HOME/anodec/numba`` (default ``~/.cache/anodec/numba``)
+    whenever the package folder is not writable. Must run before numba is
+    imported.
+    """
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    here = os.path.dirname(os.path.abspath(__file__))
+    pycache = os.path.join(here, "__pycache__")
+    target = pycache if os.path.isdir(pycache) else here
+    if os.access(target, os.W_OK):
+        return
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, "anodec", "numba")
+
+
+_ensure_cache_dir()
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from numba import njit, types  # noqa: E402
+from numba.core import lowering as _lowering  # noqa: E402
+from numba.core.compiler import Compiler, DefaultPassBuilder  # noqa: E402
+from numba.core.compiler_machinery import register_pass  # noqa: E402
+from numba.core.typed_passes import NativeLowering  # noqa: E402
+from numba.extending import overload  # noqa: E402
+
+from .controllers import fold_linear_rk4  # noqa: E402,F401  (re-exported for compatibility)
 
 __all__ = [
     "model_rollout",
     "closed_loop_rollout",
-    "model_rollout_reference",
-    "closed_loop_rollout_reference",
-    "fold_linear_rk4",
-    "controller_step_matrix",
-    "controller_deploy_step",
     "set_num_threads",
     "get_num_threads",
     "warmup",
@@ -73,13 +113,12 @@ __all__ = [
 ]
 
 
-
 class _NoAliasCompiler(Compiler):
     """numba's default pipeline with ``noalias`` on array arguments.
 
     Without it LLVM must assume any two arrays may overlap and the SLP
-    vectoriser leaves the fixed 8-lane loops scalar (about 4x slower). Every
-    kernel below is only ever called with distinct (or disjoint, or
+    vectoriser leaves the fixed-width lane loops scalar (about 4x slower).
+    Every kernel below is only ever called with distinct (or disjoint, or
     read-only) arrays, which is what ``noalias`` promises.
     """
 
@@ -88,13 +127,50 @@ class _NoAliasCompiler(Compiler):
         self.state.flags.noalias = True
 
 
+class _AlwaysInlineLower(_lowering.Lower):
+    """Lowering that marks the function ``alwaysinline`` for LLVM."""
+
+    def post_lower(self):
+        super().post_lower()
+        self.function.attributes.add("alwaysinline")
+
+
+@register_pass(mutates_CFG=True, analysis_only=False)
+class _AlwaysInlineNativeLowering(NativeLowering):
+    _name = "anodec_alwaysinline_native_lowering"
+
+    @property
+    def lowering_class(self):
+        return _AlwaysInlineLower
+
+
+class _HelperCompiler(_NoAliasCompiler):
+    """The ``noalias`` pipeline, and the function is marked ``alwaysinline`` for LLVM.
+
+    The helpers are compiled on their own (with ``noalias`` arguments and a
+    runtime lane count, so LLVM vectorises them in isolation) and LLVM then
+    inlines them into every entry point that links them, without exception:
+    the entry point's machine code calls no other numba function, so what it
+    computes cannot depend on which copy of a helper the JIT linker binds a
+    call to (see the module notes).
+    """
+
+    def define_pipelines(self):
+        pm = DefaultPassBuilder.define_nopython_pipeline(self.state)
+        pm.passes = [(_AlwaysInlineNativeLowering, d) if p is NativeLowering else (p, d) for p, d in pm.passes]
+        pm.finalize()
+        return [pm]
+
+
+# Entry points: compiled, cached, GIL released, no reference counting (they
+# allocate nothing; otherwise every array view costs an atomic incref/decref
+# pair inside the stage loop: measured ~45% of the time).
 _JIT = dict(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False,
-            pipeline_class=_NoAliasCompiler)
-# The cores and their helpers allocate nothing, so they run without numba's
-# reference counting: otherwise every array handed to an inlined helper costs
-# an atomic incref/decref pair inside the stage loop (measured: ~45% of the
-# time went to NRT_incref/decref).
-_JIT_NONRT = dict(_JIT, _nrt=False)
+            pipeline_class=_NoAliasCompiler, _nrt=False)
+# Helpers: inlined into the entry points at numba-IR level, never compiled on
+# their own (see the module notes: self-contained entry points).
+_INLINE = dict(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False,
+               pipeline_class=_HelperCompiler, _nrt=False)
 
 #: Lane padding quantum (one AVX register of float32).
 LANES = 8
@@ -131,7 +207,7 @@ def _make_tanh(T, m: int, n: int, clamp: float):
     one, two, cl, sc = T(1.0), T(2.0), T(clamp), T(2.0 / 2.0**m)
     c = [T(1.0 / (j + 2)) for j in range(n - 1)]
     # Straight-line code (no tuple loop) so LLVM vectorises it.
-    src = ["def impl(x):", "    a = abs(x)", "    a = a if a < cl else cl", "    r = a * sc", "    p = one"]
+    src = ["def impl(x):", "    a = min(abs(x), cl)", "    r = a * sc", "    p = one"]
     src += [f"    p = one + r * c{j} * p" for j in range(n - 2, -1, -1)]
     src += ["    e = r * p"] + ["    e = e * (e + two)"] * m
     src += ["    return math.copysign(e / (e + two), x)"]
@@ -144,7 +220,7 @@ _TANH32 = _make_tanh(np.float32, 6, 7, 9.0)  # r <= 0.28, truncation 3e-9 (rel.)
 _TANH64 = _make_tanh(np.float64, 9, 9, 20.0)  # r <= 0.078, truncation 3e-17 (rel.)
 
 
-@overload(_tanh, jit_options=dict(fastmath=True))
+@overload(_tanh, inline="always", jit_options=dict(fastmath=True))
 def _tanh_impl(x):
     """tanh(x) = e / (e + 2) with e = expm1(2|x|), by halving and squaring.
 
@@ -160,7 +236,7 @@ def _tanh_impl(x):
     return None
 
 
-@njit(**_JIT)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def tanh_kernel(x, out):
     """Elementwise :func:`_tanh` (for tests)."""
     for i in range(x.shape[0]):
@@ -170,7 +246,7 @@ def tanh_kernel(x, out):
 # --------------------------------------------------------------------------
 # shared stage helpers (one chunk; nl lanes)
 # --------------------------------------------------------------------------
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _stage_input(Xc, Kc, k, s, y, nx, cs, nl):
     """Stage-s input of the 3/8 rule from x_k = Xc[k] and the slopes Kc[k] (4, nx, W)."""
     h = cs[_H]
@@ -193,7 +269,7 @@ def _stage_input(Xc, Kc, k, s, y, nx, cs, nl):
                 y[i, b] = Xc[k, i, b] + h * (Kc[k, 0, i, b] - Kc[k, 1, i, b] + Kc[k, 2, i, b])
 
 
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _interp(sT, k, s, out, cs, nl):
     """Signal at t_k + f_s dt, linear between samples k and k+1; sT (N, W)."""
     f = cs[_F0 + s]
@@ -202,7 +278,7 @@ def _interp(sT, k, s, out, cs, nl):
         out[b] = g * sT[k, b] + f * sT[k + 1, b]
 
 
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _interp_adj(gT, k, s, g, cs, nl):
     """Adjoint of :func:`_interp`: scatter g into gT rows k, k+1."""
     f = cs[_F0 + s]
@@ -212,7 +288,7 @@ def _interp_adj(gT, k, s, g, cs, nl):
         gT[k + 1, b] += f * g[b]
 
 
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _rk4_combine(Xc, Kc, k, nx, cs, nl):
     """x_{k+1} = x_k + dt/8 (k1 + 3 k2 + 3 k3 + k4)."""
     h8 = cs[_H8]
@@ -222,7 +298,7 @@ def _rk4_combine(Xc, Kc, k, nx, cs, nl):
             Xc[k + 1, i, b] = Xc[k, i, b] + (h8 * (Kc[k, 0, i, b] + Kc[k, 3, i, b]) + h38 * (Kc[k, 1, i, b] + Kc[k, 2, i, b]))
 
 
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _seed_slopes(lam, gx, gk, nx, cs, nl):
     """Cotangents of x_k and of the four slopes from that of x_{k+1}."""
     h8 = cs[_H8]
@@ -237,7 +313,7 @@ def _seed_slopes(lam, gx, gk, nx, cs, nl):
             gk[3, i, b] = h8 * g
 
 
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _push(gx, gk, j, s, v, cs, nl):
     """Add a stage-input cotangent v (row j) to x and to the slopes it was built from."""
     h = cs[_H]
@@ -262,7 +338,7 @@ def _push(gx, gk, j, s, v, cs, nl):
             gx[j, b] += v[b]
 
 
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _tanh_layer(W, bias, y, us, Kc, k, s, L, z, nl):
     """Kc[k, s, i] = tanh(bias[i] + W[i, :L] y + W[i, L] us) for one chunk; z (L*W) scratch."""
     for i in range(L):
@@ -289,192 +365,9 @@ def _tanh_layer(W, bias, y, us, Kc, k, s, L, z, nl):
 # --------------------------------------------------------------------------
 # model rollout: dxi/dt = tanh(W [xi; u] + b1), phi = a2 . xi + b2
 # --------------------------------------------------------------------------
-@njit(**_JIT_NONRT)
-def _model_fwd_core(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
-        y, us, z, nl):
-    """Forward model rollout of chunks [c_lo, c_hi).
-
-    uT (C, N, W) inputs; fills X (C, N, L, W) grid states,
-    K (C, N-1, 4, L, W) stage slopes and phiT (C, N, W) outputs. ``nl``
-    is the lane count W (a compile-time constant for the widths in
-    :func:`_lanes_arg`).
-    """
-    N = uT.shape[1]
-    L = W.shape[0]
-    dt = X.dtype
-    for c in range(c_lo, c_hi):
-        Xc = X[c]
-        Kc = K[c]
-        uc = uT[c]
-        for i in range(L):
-            for b in range(nl):
-                Xc[0, i, b] = cs[_ZERO]
-        for k in range(N - 1):
-            for s in range(4):
-                _stage_input(Xc, Kc, k, s, y, L, cs, nl)
-                _interp(uc, k, s, us, cs, nl)
-                _tanh_layer(W, b1, y, us, Kc, k, s, L, z, nl)
-            _rk4_combine(Xc, Kc, k, L, cs, nl)
-        ph = phiT[c]
-        for k in range(N):
-            for b in range(nl):
-                ph[k, b] = b2[0]
-            for i in range(L):
-                ai = a2[i]
-                for b in range(nl):
-                    ph[k, b] += ai * Xc[k, i, b]
 
 
-@njit(**_JIT)
-def _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi, fixed):
-    """Allocate the scratch rows and run :func:`_model_fwd_core`.
-
-    Scratch arrays are separate (noalias) arguments of the core, so LLVM
-    may keep them apart from the big buffers when vectorising. ``fixed``
-    (see :func:`_lanes_arg`) makes the lane count a compile-time constant.
-    """
-    literally(fixed)
-    if fixed == 0:
-        nl = X.shape[3]
-    else:
-        nl = fixed
-    L = W.shape[0]
-    dt = X.dtype
-    _model_fwd_core(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
-        np.empty((L, nl), dtype=dt), np.empty(nl, dtype=dt), np.empty(L * nl, dtype=dt), nl)
-
-
-@njit(**_JIT_NONRT)
-def _model_bwd_core(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi,
-        lam, gx, gk, y, dz, v, us, gu, nl):
-    """Discrete adjoint of :func:`_model_fwd` for chunks [c_lo, c_hi).
-
-    Per-lane gradients (zeroed here): gW (C, L, L+1, W), gb1 (C, L, W),
-    ga2 (C, L, W), gb2 (C, W); if ``want_u`` also guT (C, N, W).
-    """
-    N = uT.shape[1]
-    L = W.shape[0]
-    one = cs[_ONE]
-    zero = cs[_ZERO]
-    dt = X.dtype
-    for c in range(c_lo, c_hi):
-        Xc = X[c]
-        Kc = K[c]
-        uc = uT[c]
-        gp = gphiT[c]
-        gWc = gW[c]
-        gb1c = gb1[c]
-        ga2c = ga2[c]
-        gb2c = gb2[c]
-        gWc[...] = zero
-        gb1c[...] = zero
-        ga2c[...] = zero
-        gb2c[...] = zero
-        if want_u:
-            guc = guT[c]
-            guc[...] = zero
-        else:
-            guc = guT[0]
-        for i in range(L):
-            for b in range(nl):
-                lam[i, b] = zero
-        for k in range(N - 1, -1, -1):
-            if k < N - 1:
-                _seed_slopes(lam, gx, gk, L, cs, nl)
-                for s in range(3, -1, -1):
-                    _stage_input(Xc, Kc, k, s, y, L, cs, nl)
-                    _interp(uc, k, s, us, cs, nl)
-                    for i in range(L):
-                        for b in range(nl):
-                            kk = Kc[k, s, i, b]
-                            dz[i, b] = gk[s, i, b] * (one - kk * kk)
-                    for i in range(L):
-                        for j in range(L):
-                            for b in range(nl):
-                                gWc[i, j, b] += dz[i, b] * y[j, b]
-                        for b in range(nl):
-                            gWc[i, L, b] += dz[i, b] * us[b]
-                            gb1c[i, b] += dz[i, b]
-                    if want_u:
-                        for b in range(nl):
-                            gu[b] = zero
-                        for i in range(L):
-                            wu = W[i, L]
-                            for b in range(nl):
-                                gu[b] += wu * dz[i, b]
-                        _interp_adj(guc, k, s, gu, cs, nl)
-                    for j in range(L):
-                        for b in range(nl):
-                            v[b] = zero
-                        for i in range(L):
-                            wij = W[i, j]
-                            for b in range(nl):
-                                v[b] += wij * dz[i, b]
-                        _push(gx, gk, j, s, v, cs, nl)
-            else:
-                for i in range(L):
-                    for b in range(nl):
-                        gx[i, b] = zero
-            # output phi_k = a2 . x_k + b2
-            for b in range(nl):
-                gb2c[b] += gp[k, b]
-            for i in range(L):
-                ai = a2[i]
-                for b in range(nl):
-                    g = gp[k, b]
-                    lam[i, b] = gx[i, b] + ai * g
-                    ga2c[i, b] += g * Xc[k, i, b]
-
-
-@njit(**_JIT)
-def _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi, fixed):
-    """Allocate the scratch rows and run :func:`_model_bwd_core`.
-
-    Scratch arrays are separate (noalias) arguments of the core, so LLVM
-    may keep them apart from the big buffers when vectorising.
-    """
-    literally(fixed)
-    if fixed == 0:
-        nl = X.shape[3]
-    else:
-        nl = fixed
-    L = W.shape[0]
-    dt = X.dtype
-    _model_bwd_core(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi,
-        np.empty((L, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty((4, L, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), nl)
-
-
-# Entry points called from Python: ``fixed`` must reach :func:`literally` as
-# a literal at compile time (from Python it would be an int64 and trigger
-# numba's literal re-dispatch, costing milliseconds, on every call).
-@njit(**_JIT)
-def _model_fwd_w0(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi):
-    _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi, 0)
-
-
-@njit(**_JIT)
-def _model_fwd_w8(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi):
-    _model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi, 8)
-
-
-@njit(**_JIT)
-def _model_bwd_w0(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi):
-    _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi, 0)
-
-
-@njit(**_JIT)
-def _model_bwd_w8(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi):
-    _model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi, 8)
-
-
-_MODEL_FWD = {0: _model_fwd_w0, 8: _model_fwd_w8}
-_MODEL_BWD = {0: _model_bwd_w0, 8: _model_bwd_w8}
-
-
-# --------------------------------------------------------------------------
-# closed loop: joint state [xi_m (L); xi_c (Lc)]
-# --------------------------------------------------------------------------
-@njit(**_JIT_NONRT)
+@njit(**_INLINE)
 def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl):
     """phi, tanh(controller pre-activation) and u at a stage input y (one chunk)."""
     c0 = cs[_C0]
@@ -496,474 +389,424 @@ def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl):
         us[b] = c0 + c1 * tn[b]
 
 
-@njit(**_JIT_NONRT)
-def _cl_fwd_core(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
-        y, z, rs, ph, tn, us, nl):
-    """Forward closed-loop rollout of chunks [c_lo, c_hi).
+def _make_model_fwd(fixed: int):
+    """Build the forward model rollout entry point for lane width ``fixed`` (0: runtime width)."""
 
-    rT (C, N, W) references; fills X (C, N, L+Lc, W) grid states,
-    K (C, N-1, 4, L+Lc, W) stage slopes, TN/PH (C, N-1, 4, W) stage tanh and
-    phi, phiT/uoT (C, N, W) outputs and TG (C, N, W) the controller tanh at
-    the grid points.
-    """
-    N = rT.shape[1]
-    L = mW.shape[0]
-    Lc = cW.shape[0]
-    nx = L + Lc
-    c0 = cs[_C0]
-    c1 = cs[_C1]
-    dt = X.dtype
-    for c in range(c_lo, c_hi):
-        Xc = X[c]
-        Kc = K[c]
-        rc = rT[c]
-        TNc = TN[c]
-        PHc = PH[c]
-        for i in range(nx):
-            for b in range(nl):
-                Xc[0, i, b] = cs[_ZERO]
-        for k in range(N - 1):
-            for s in range(4):
-                _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
-                _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
-                _interp(rc, k, s, rs, cs, nl)
+    def model_fwd(W, b1, a2, b2, uT, cs, X, K, phiT, c_lo, c_hi,
+            y, us, z):
+        """Forward model rollout of chunks [c_lo, c_hi).
+
+        uT (C, N, W) inputs; fills X (C, N, L, W) grid states,
+        K (C, N-1, 4, L, W) stage slopes and phiT (C, N, W) outputs. ``nl``
+        is the lane count W (a compile-time constant unless ``fixed`` is 0,
+        see :func:`_layout`).
+        """
+        if fixed == 0:
+            nl = X.shape[3]
+        else:  # an int64, not a literal: the helpers compile once, for a runtime width
+            nl = fixed + 0 * X.shape[3]
+        N = uT.shape[1]
+        L = W.shape[0]
+        for c in range(c_lo, c_hi):
+            Xc = X[c]
+            Kc = K[c]
+            uc = uT[c]
+            for i in range(L):
                 for b in range(nl):
-                    TNc[k, s, b] = tn[b]
-                    PHc[k, s, b] = ph[b]
-                _tanh_layer(mW, mb1, y, us, Kc, k, s, L, z, nl)
-                # controller slopes (linear in [xi_c; phi; ref])
-                for i in range(Lc):
-                    wp = cW[i, Lc]
-                    wr = cW[i, Lc + 1]
-                    bi = cb1[i]
+                    Xc[0, i, b] = cs[_ZERO]
+            for k in range(N - 1):
+                for s in range(4):
+                    _stage_input(Xc, Kc, k, s, y, L, cs, nl)
+                    _interp(uc, k, s, us, cs, nl)
+                    _tanh_layer(W, b1, y, us, Kc, k, s, L, z, nl)
+                _rk4_combine(Xc, Kc, k, L, cs, nl)
+            ph = phiT[c]
+            for k in range(N):
+                for b in range(nl):
+                    ph[k, b] = b2[0]
+                for i in range(L):
+                    ai = a2[i]
                     for b in range(nl):
-                        z[b] = bi + wp * ph[b] + wr * rs[b]
-                    for j in range(Lc):
-                        wij = cW[i, j]
-                        for b in range(nl):
-                            z[b] += wij * y[L + j, b]
-                    for b in range(nl):
-                        Kc[k, s, L + i, b] = z[b]
-            _rk4_combine(Xc, Kc, k, nx, cs, nl)
-        # outputs at the grid points: stage 0 of step k sits at x_k
-        pc = phiT[c]
-        uc = uoT[c]
-        tg = TG[c]
-        for k in range(N - 1):
-            for b in range(nl):
-                pc[k, b] = PHc[k, 0, b]
-                tg[k, b] = TNc[k, 0, b]
-                uc[k, b] = c0 + c1 * TNc[k, 0, b]
-        Xl = Xc[N - 1]
-        for i in range(nx):
-            for b in range(nl):
-                y[i, b] = Xl[i, b]
-        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
-        for b in range(nl):
-            pc[N - 1, b] = ph[b]
-            tg[N - 1, b] = tn[b]
-            uc[N - 1, b] = us[b]
+                        ph[k, b] += ai * Xc[k, i, b]
+
+    return njit(**_JIT)(model_fwd)
 
 
-@njit(**_JIT)
-def _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi, fixed):
-    """Allocate the scratch rows and run :func:`_cl_fwd_core`.
+def _make_model_bwd(fixed: int):
+    """Build the discrete adjoint of the model rollout entry point for lane width ``fixed`` (0: runtime width)."""
 
-    Scratch arrays are separate (noalias) arguments of the core, so LLVM
-    may keep them apart from the big buffers when vectorising.
-    """
-    literally(fixed)
-    if fixed == 0:
-        nl = X.shape[3]
-    else:
-        nl = fixed
-    L = mW.shape[0]
-    nx = L + cW.shape[0]
-    dt = X.dtype
-    _cl_fwd_core(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
-        np.empty((nx, nl), dtype=dt), np.empty(L * nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), nl)
+    def model_bwd(W, a2, uT, cs, X, K, gphiT, want_u, gW, gb1, ga2, gb2, guT, c_lo, c_hi,
+            lam, gx, gk, y, dz, v, us, gu):
+        """Discrete adjoint of :func:`_model_fwd` for chunks [c_lo, c_hi).
 
-
-@njit(**_JIT_NONRT)
-def _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
-        lam, gx, gk, y, dz, v, gu, gp, gr, gs, rs, nl):
-    """Discrete adjoint of :func:`_cl_fwd` for chunks [c_lo, c_hi).
-
-    Per-lane gradients (zeroed here): controller gcW (C, Lc, Lc+2, W),
-    gcb1, gca2 (C, Lc, W), gcb2 (C, W); model (if ``want_m``)
-    gmW (C, L, L+1, W), gmb1, gma2 (C, L, W), gmb2 (C, W); reference
-    (if ``want_r``) grT (C, N, W).
-    """
-    N = rT.shape[1]
-    L = mW.shape[0]
-    Lc = cW.shape[0]
-    nx = L + Lc
-    one = cs[_ONE]
-    zero = cs[_ZERO]
-    c0 = cs[_C0]
-    c1 = cs[_C1]
-    dt = X.dtype
-    for c in range(c_lo, c_hi):
-        Xc = X[c]
-        Kc = K[c]
-        rc = rT[c]
-        TNc = TN[c]
-        PHc = PH[c]
-        tg = TG[c]
-        gpo = gphiT[c]
-        guo = guoT[c]
-        gcWc = gcW[c]
-        gcb1c = gcb1[c]
-        gca2c = gca2[c]
-        gcb2c = gcb2[c]
-        gcWc[...] = zero
-        gcb1c[...] = zero
-        gca2c[...] = zero
-        gcb2c[...] = zero
-        if want_m:
-            gmWc = gmW[c]
-            gmb1c = gmb1[c]
-            gma2c = gma2[c]
-            gmb2c = gmb2[c]
-            gmWc[...] = zero
-            gmb1c[...] = zero
-            gma2c[...] = zero
-            gmb2c[...] = zero
-        else:
-            gmWc = gmW[0]
-            gmb1c = gmb1[0]
-            gma2c = gma2[0]
-            gmb2c = gmb2[0]
-        if want_r:
-            grc = grT[c]
-            grc[...] = zero
-        else:
-            grc = grT[0]
-        for i in range(nx):
-            for b in range(nl):
-                lam[i, b] = zero
-        for k in range(N - 1, -1, -1):
-            if k < N - 1:
-                _seed_slopes(lam, gx, gk, nx, cs, nl)
-                for s in range(3, -1, -1):
-                    _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
-                    _interp(rc, k, s, rs, cs, nl)
-                    # model part: dz = gk_m (1 - k^2); gu = wu . dz
-                    for b in range(nl):
-                        gu[b] = zero
-                    for i in range(L):
-                        wu = mW[i, L]
-                        for b in range(nl):
-                            kk = Kc[k, s, i, b]
-                            d = gk[s, i, b] * (one - kk * kk)
-                            dz[i, b] = d
-                            gu[b] += wu * d
-                    if want_m:
+        Per-lane gradients (zeroed here): gW (C, L, L+1, W), gb1 (C, L, W),
+        ga2 (C, L, W), gb2 (C, W); if ``want_u`` also guT (C, N, W).
+        """
+        if fixed == 0:
+            nl = X.shape[3]
+        else:  # an int64, not a literal: the helpers compile once, for a runtime width
+            nl = fixed + 0 * X.shape[3]
+        N = uT.shape[1]
+        L = W.shape[0]
+        one = cs[_ONE]
+        zero = cs[_ZERO]
+        for c in range(c_lo, c_hi):
+            Xc = X[c]
+            Kc = K[c]
+            uc = uT[c]
+            gp = gphiT[c]
+            gWc = gW[c]
+            gb1c = gb1[c]
+            ga2c = ga2[c]
+            gb2c = gb2[c]
+            gWc[...] = zero
+            gb1c[...] = zero
+            ga2c[...] = zero
+            gb2c[...] = zero
+            if want_u:
+                guc = guT[c]
+                guc[...] = zero
+            else:
+                guc = guT[0]
+            for i in range(L):
+                for b in range(nl):
+                    lam[i, b] = zero
+            for k in range(N - 1, -1, -1):
+                if k < N - 1:
+                    _seed_slopes(lam, gx, gk, L, cs, nl)
+                    for s in range(3, -1, -1):
+                        _stage_input(Xc, Kc, k, s, y, L, cs, nl)
+                        _interp(uc, k, s, us, cs, nl)
+                        for i in range(L):
+                            for b in range(nl):
+                                kk = Kc[k, s, i, b]
+                                dz[i, b] = gk[s, i, b] * (one - kk * kk)
                         for i in range(L):
                             for j in range(L):
                                 for b in range(nl):
-                                    gmWc[i, j, b] += dz[i, b] * y[j, b]
+                                    gWc[i, j, b] += dz[i, b] * y[j, b]
                             for b in range(nl):
-                                gmWc[i, L, b] += dz[i, b] * (c0 + c1 * TNc[k, s, b])
-                                gmb1c[i, b] += dz[i, b]
-                    # controller part: slopes are linear in [xi_c; phi; r]
+                                gWc[i, L, b] += dz[i, b] * us[b]
+                                gb1c[i, b] += dz[i, b]
+                        if want_u:
+                            for b in range(nl):
+                                gu[b] = zero
+                            for i in range(L):
+                                wu = W[i, L]
+                                for b in range(nl):
+                                    gu[b] += wu * dz[i, b]
+                            _interp_adj(guc, k, s, gu, cs, nl)
+                        for j in range(L):
+                            for b in range(nl):
+                                v[b] = zero
+                            for i in range(L):
+                                wij = W[i, j]
+                                for b in range(nl):
+                                    v[b] += wij * dz[i, b]
+                            _push(gx, gk, j, s, v, cs, nl)
+                else:
+                    for i in range(L):
+                        for b in range(nl):
+                            gx[i, b] = zero
+                # output phi_k = a2 . x_k + b2
+                for b in range(nl):
+                    gb2c[b] += gp[k, b]
+                for i in range(L):
+                    ai = a2[i]
                     for b in range(nl):
-                        gp[b] = zero
-                        gr[b] = zero
+                        g = gp[k, b]
+                        lam[i, b] = gx[i, b] + ai * g
+                        ga2c[i, b] += g * Xc[k, i, b]
+
+    return njit(**_JIT)(model_bwd)
+
+
+def _make_cl_fwd(fixed: int):
+    """Build the forward closed-loop rollout entry point for lane width ``fixed`` (0: runtime width)."""
+
+    def cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
+            y, z, rs, ph, tn, us):
+        """Forward closed-loop rollout of chunks [c_lo, c_hi).
+
+        rT (C, N, W) references; fills X (C, N, L+Lc, W) grid states,
+        K (C, N-1, 4, L+Lc, W) stage slopes, TN/PH (C, N-1, 4, W) stage tanh and
+        phi, phiT/uoT (C, N, W) outputs and TG (C, N, W) the controller tanh at
+        the grid points.
+        """
+        if fixed == 0:
+            nl = X.shape[3]
+        else:  # an int64, not a literal: the helpers compile once, for a runtime width
+            nl = fixed + 0 * X.shape[3]
+        N = rT.shape[1]
+        L = mW.shape[0]
+        Lc = cW.shape[0]
+        nx = L + Lc
+        c0 = cs[_C0]
+        c1 = cs[_C1]
+        for c in range(c_lo, c_hi):
+            Xc = X[c]
+            Kc = K[c]
+            rc = rT[c]
+            TNc = TN[c]
+            PHc = PH[c]
+            for i in range(nx):
+                for b in range(nl):
+                    Xc[0, i, b] = cs[_ZERO]
+            for k in range(N - 1):
+                for s in range(4):
+                    _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
+                    _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
+                    _interp(rc, k, s, rs, cs, nl)
+                    for b in range(nl):
+                        TNc[k, s, b] = tn[b]
+                        PHc[k, s, b] = ph[b]
+                    _tanh_layer(mW, mb1, y, us, Kc, k, s, L, z, nl)
+                    # controller slopes (linear in [xi_c; phi; ref])
                     for i in range(Lc):
                         wp = cW[i, Lc]
                         wr = cW[i, Lc + 1]
+                        bi = cb1[i]
                         for b in range(nl):
-                            g = gk[s, L + i, b]
-                            gp[b] += wp * g
-                            gr[b] += wr * g
-                            gcWc[i, Lc, b] += g * PHc[k, s, b]
-                            gcWc[i, Lc + 1, b] += g * rs[b]
-                            gcb1c[i, b] += g
+                            z[b] = bi + wp * ph[b] + wr * rs[b]
                         for j in range(Lc):
-                            for b in range(nl):
-                                gcWc[i, j, b] += gk[s, L + i, b] * y[L + j, b]
-                    if want_r:
-                        _interp_adj(grc, k, s, gr, cs, nl)
-                    if want_m:
-                        for b in range(nl):
-                            gmb2c[b] += gp[b]
-                        for i in range(L):
-                            for b in range(nl):
-                                gma2c[i, b] += gp[b] * y[i, b]
-                    # u = c0 + c1 tanh(a2 . xi_c + b2)
-                    for b in range(nl):
-                        t = TNc[k, s, b]
-                        gs[b] = gu[b] * c1 * (one - t * t)
-                        gcb2c[b] += gs[b]
-                    for i in range(Lc):
-                        for b in range(nl):
-                            gca2c[i, b] += gs[b] * y[L + i, b]
-                    # stage-input cotangent, model rows then controller rows
-                    for j in range(L):
-                        aj = ma2[j]
-                        for b in range(nl):
-                            v[b] = aj * gp[b]
-                        for i in range(L):
-                            wij = mW[i, j]
-                            for b in range(nl):
-                                v[b] += wij * dz[i, b]
-                        _push(gx, gk, j, s, v, cs, nl)
-                    for j in range(Lc):
-                        aj = ca2[j]
-                        for b in range(nl):
-                            v[b] = aj * gs[b]
-                        for i in range(Lc):
                             wij = cW[i, j]
                             for b in range(nl):
-                                v[b] += wij * gk[s, L + i, b]
-                        _push(gx, gk, L + j, s, v, cs, nl)
-            else:
-                for i in range(nx):
-                    for b in range(nl):
-                        gx[i, b] = zero
-            # outputs at grid point k
+                                z[b] += wij * y[L + j, b]
+                        for b in range(nl):
+                            Kc[k, s, L + i, b] = z[b]
+                _rk4_combine(Xc, Kc, k, nx, cs, nl)
+            # outputs at the grid points: stage 0 of step k sits at x_k
+            pc = phiT[c]
+            uc = uoT[c]
+            tg = TG[c]
+            for k in range(N - 1):
+                for b in range(nl):
+                    pc[k, b] = PHc[k, 0, b]
+                    tg[k, b] = TNc[k, 0, b]
+                    uc[k, b] = c0 + c1 * TNc[k, 0, b]
+            Xl = Xc[N - 1]
+            for i in range(nx):
+                for b in range(nl):
+                    y[i, b] = Xl[i, b]
+            _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
             for b in range(nl):
-                t = tg[k, b]
-                gs[b] = guo[k, b] * c1 * (one - t * t)
-                gcb2c[b] += gs[b]
-            for i in range(L):
-                ai = ma2[i]
-                for b in range(nl):
-                    lam[i, b] = gx[i, b] + ai * gpo[k, b]
+                pc[N - 1, b] = ph[b]
+                tg[N - 1, b] = tn[b]
+                uc[N - 1, b] = us[b]
+
+    return njit(**_JIT)(cl_fwd)
+
+
+def _make_cl_bwd(fixed: int):
+    """Build the discrete adjoint of the closed loop entry point for lane width ``fixed`` (0: runtime width)."""
+
+    def cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
+                gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
+            lam, gx, gk, y, dz, v, gu, gp, gr, gs, rs):
+        """Discrete adjoint of :func:`_cl_fwd` for chunks [c_lo, c_hi).
+
+        Per-lane gradients (zeroed here): controller gcW (C, Lc, Lc+2, W),
+        gcb1, gca2 (C, Lc, W), gcb2 (C, W); model (if ``want_m``)
+        gmW (C, L, L+1, W), gmb1, gma2 (C, L, W), gmb2 (C, W); reference
+        (if ``want_r``) grT (C, N, W).
+        """
+        if fixed == 0:
+            nl = X.shape[3]
+        else:  # an int64, not a literal: the helpers compile once, for a runtime width
+            nl = fixed + 0 * X.shape[3]
+        N = rT.shape[1]
+        L = mW.shape[0]
+        Lc = cW.shape[0]
+        nx = L + Lc
+        one = cs[_ONE]
+        zero = cs[_ZERO]
+        c0 = cs[_C0]
+        c1 = cs[_C1]
+        for c in range(c_lo, c_hi):
+            Xc = X[c]
+            Kc = K[c]
+            rc = rT[c]
+            TNc = TN[c]
+            PHc = PH[c]
+            tg = TG[c]
+            gpo = gphiT[c]
+            guo = guoT[c]
+            gcWc = gcW[c]
+            gcb1c = gcb1[c]
+            gca2c = gca2[c]
+            gcb2c = gcb2[c]
+            gcWc[...] = zero
+            gcb1c[...] = zero
+            gca2c[...] = zero
+            gcb2c[...] = zero
             if want_m:
+                gmWc = gmW[c]
+                gmb1c = gmb1[c]
+                gma2c = gma2[c]
+                gmb2c = gmb2[c]
+                gmWc[...] = zero
+                gmb1c[...] = zero
+                gma2c[...] = zero
+                gmb2c[...] = zero
+            else:
+                gmWc = gmW[0]
+                gmb1c = gmb1[0]
+                gma2c = gma2[0]
+                gmb2c = gmb2[0]
+            if want_r:
+                grc = grT[c]
+                grc[...] = zero
+            else:
+                grc = grT[0]
+            for i in range(nx):
                 for b in range(nl):
-                    gmb2c[b] += gpo[k, b]
+                    lam[i, b] = zero
+            for k in range(N - 1, -1, -1):
+                if k < N - 1:
+                    _seed_slopes(lam, gx, gk, nx, cs, nl)
+                    for s in range(3, -1, -1):
+                        _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
+                        _interp(rc, k, s, rs, cs, nl)
+                        # model part: dz = gk_m (1 - k^2); gu = wu . dz
+                        for b in range(nl):
+                            gu[b] = zero
+                        for i in range(L):
+                            wu = mW[i, L]
+                            for b in range(nl):
+                                kk = Kc[k, s, i, b]
+                                d = gk[s, i, b] * (one - kk * kk)
+                                dz[i, b] = d
+                                gu[b] += wu * d
+                        if want_m:
+                            for i in range(L):
+                                for j in range(L):
+                                    for b in range(nl):
+                                        gmWc[i, j, b] += dz[i, b] * y[j, b]
+                                for b in range(nl):
+                                    gmWc[i, L, b] += dz[i, b] * (c0 + c1 * TNc[k, s, b])
+                                    gmb1c[i, b] += dz[i, b]
+                        # controller part: slopes are linear in [xi_c; phi; r]
+                        for b in range(nl):
+                            gp[b] = zero
+                            gr[b] = zero
+                        for i in range(Lc):
+                            wp = cW[i, Lc]
+                            wr = cW[i, Lc + 1]
+                            for b in range(nl):
+                                g = gk[s, L + i, b]
+                                gp[b] += wp * g
+                                gr[b] += wr * g
+                                gcWc[i, Lc, b] += g * PHc[k, s, b]
+                                gcWc[i, Lc + 1, b] += g * rs[b]
+                                gcb1c[i, b] += g
+                            for j in range(Lc):
+                                for b in range(nl):
+                                    gcWc[i, j, b] += gk[s, L + i, b] * y[L + j, b]
+                        if want_r:
+                            _interp_adj(grc, k, s, gr, cs, nl)
+                        if want_m:
+                            for b in range(nl):
+                                gmb2c[b] += gp[b]
+                            for i in range(L):
+                                for b in range(nl):
+                                    gma2c[i, b] += gp[b] * y[i, b]
+                        # u = c0 + c1 tanh(a2 . xi_c + b2)
+                        for b in range(nl):
+                            t = TNc[k, s, b]
+                            gs[b] = gu[b] * c1 * (one - t * t)
+                            gcb2c[b] += gs[b]
+                        for i in range(Lc):
+                            for b in range(nl):
+                                gca2c[i, b] += gs[b] * y[L + i, b]
+                        # stage-input cotangent, model rows then controller rows
+                        for j in range(L):
+                            aj = ma2[j]
+                            for b in range(nl):
+                                v[b] = aj * gp[b]
+                            for i in range(L):
+                                wij = mW[i, j]
+                                for b in range(nl):
+                                    v[b] += wij * dz[i, b]
+                            _push(gx, gk, j, s, v, cs, nl)
+                        for j in range(Lc):
+                            aj = ca2[j]
+                            for b in range(nl):
+                                v[b] = aj * gs[b]
+                            for i in range(Lc):
+                                wij = cW[i, j]
+                                for b in range(nl):
+                                    v[b] += wij * gk[s, L + i, b]
+                            _push(gx, gk, L + j, s, v, cs, nl)
+                else:
+                    for i in range(nx):
+                        for b in range(nl):
+                            gx[i, b] = zero
+                # outputs at grid point k
+                for b in range(nl):
+                    t = tg[k, b]
+                    gs[b] = guo[k, b] * c1 * (one - t * t)
+                    gcb2c[b] += gs[b]
                 for i in range(L):
+                    ai = ma2[i]
                     for b in range(nl):
-                        gma2c[i, b] += gpo[k, b] * Xc[k, i, b]
-            for i in range(Lc):
-                ai = ca2[i]
-                for b in range(nl):
-                    lam[L + i, b] = gx[L + i, b] + ai * gs[b]
-                    gca2c[i, b] += gs[b] * Xc[k, L + i, b]
+                        lam[i, b] = gx[i, b] + ai * gpo[k, b]
+                if want_m:
+                    for b in range(nl):
+                        gmb2c[b] += gpo[k, b]
+                    for i in range(L):
+                        for b in range(nl):
+                            gma2c[i, b] += gpo[k, b] * Xc[k, i, b]
+                for i in range(Lc):
+                    ai = ca2[i]
+                    for b in range(nl):
+                        lam[L + i, b] = gx[L + i, b] + ai * gs[b]
+                        gca2c[i, b] += gs[b] * Xc[k, L + i, b]
+
+    return njit(**_JIT)(cl_bwd)
 
 
-@njit(**_JIT)
-def _cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi, fixed):
-    """Allocate the scratch rows and run :func:`_cl_bwd_core`.
+_MAKERS = {"mf": _make_model_fwd, "mb": _make_model_bwd, "cf": _make_cl_fwd, "cb": _make_cl_bwd}
+_ENTRIES: dict = {}
+_ENTRIES_LOCK = threading.Lock()
 
-    Scratch arrays are separate (noalias) arguments of the core, so LLVM
-    may keep them apart from the big buffers when vectorising.
+
+def _entry(kind: str, width: int):
+    """The compiled entry point ``kind`` (``"mf"``, ``"mb"``, ``"cf"``, ``"cb"``) for a lane width.
+
+    Built on first use; numba compiles it on its first call per dtype (or
+    loads it from its cache).
     """
-    literally(fixed)
-    if fixed == 0:
-        nl = X.shape[3]
-    else:
-        nl = fixed
-    L = mW.shape[0]
-    nx = L + cW.shape[0]
-    dt = X.dtype
-    _cl_bwd_core(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r, gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
-        np.empty((nx, nl), dtype=dt), np.empty((nx, nl), dtype=dt), np.empty((4, nx, nl), dtype=dt), np.empty((nx, nl), dtype=dt), np.empty((L, nl), dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), np.empty(nl, dtype=dt), nl)
+    key = (kind, width)
+    fn = _ENTRIES.get(key)
+    if fn is None:
+        with _ENTRIES_LOCK:
+            fn = _ENTRIES.get(key)
+            if fn is None:
+                fn = _ENTRIES[key] = _MAKERS[kind](width if width in _FIXED_WIDTHS else 0)
+    return fn
 
 
-@njit(**_JIT)
-def _cl_fwd_w0(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi):
-    _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi, 0)
+#: Lane widths with a compiled-in trip count; any other width uses the runtime-width entry.
+_FIXED_WIDTHS = (8, 32)
+#: Chunk width for batches of more than 8 trajectories (model, closed loop).
+_CHUNK = {"m": 8, "c": 32}
 
 
-@njit(**_JIT)
-def _cl_fwd_w64(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi):
-    _cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi, 64)
+def _layout(batch: int, kind: str) -> tuple[int, int]:
+    """Chunks and lanes per chunk for a batch (``kind``: ``"m"`` model, ``"c"`` closed loop).
 
-
-@njit(**_JIT)
-def _cl_bwd_w0(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-               gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi):
-    _cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi, 0)
-
-
-@njit(**_JIT)
-def _cl_bwd_w64(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-                gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi):
-    _cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-            gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi, 64)
-
-
-_CL_FWD = {0: _cl_fwd_w0, 64: _cl_fwd_w64}
-_CL_BWD = {0: _cl_bwd_w0, 64: _cl_bwd_w64}
-
-
-# --------------------------------------------------------------------------
-# deployment: the controller ODE is linear, so one RK4 step is one matrix
-# --------------------------------------------------------------------------
-def controller_step_matrix(cA1, cb1, dt: float) -> np.ndarray:
-    """One deployed RK4 step of the controller ODE as one matrix.
-
-    Parameters
-    ----------
-    cA1 : array_like
-        ``(Lc, Lc+2)`` controller matrix acting on ``[xi_c; phi; ref]``.
-    cb1 : array_like
-        ``(Lc,)`` bias.
-    dt : float
-        Sample period.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``G`` of shape ``(Lc, Lc+3)`` with
-        ``xi_c(t_{k+1}) = G @ [xi_c(t_k); phi_k; ref_k; 1]`` (phi, ref held).
+    Batches of up to 8 trajectories are one 8-lane chunk (one AVX register
+    of float32); larger ones are cut into chunks of ``_CHUNK[kind]`` lanes.
+    The layout depends on the batch size only, not on the number of threads,
+    so the arithmetic (and the order of the gradient reductions) is the same
+    for any thread count.
     """
-    cA1 = np.asarray(torch.as_tensor(cA1).detach().double())
-    cb1 = np.asarray(torch.as_tensor(cb1).detach().double()).reshape(-1, 1)
-    lc = cA1.shape[0]
-    M, N = fold_linear_rk4(cA1[:, :lc], np.hstack([cA1[:, lc:], cb1]), dt)
-    return np.hstack([M, N])
-
-
-@njit(cache=True, fastmath=True, nogil=True)
-def controller_deploy_step(G, a2, b2, c0, c1, x, phi, ref):
-    """Output ``u_k`` from ``xi_c(t_k)``, then advance ``x`` in place by one step.
-
-    Parameters
-    ----------
-    G : numpy.ndarray
-        ``(Lc, Lc+3)`` matrix from :func:`controller_step_matrix`.
-    a2 : numpy.ndarray
-        ``(Lc,)`` output weights; ``b2`` the output bias (float).
-    c0, c1 : float
-        ``u = c0 + c1 tanh(a2 . x + b2)``: ``c0 = (u_max+u_min)/2``,
-        ``c1 = (u_max-u_min)/2``.
-    x : numpy.ndarray
-        ``(Lc,)`` controller state, updated in place.
-    phi, ref : float
-        Measured angle and reference at ``t_k`` (held over the step).
-
-    Returns
-    -------
-    float
-        The command ``u_k``.
-    """
-    n = x.shape[0]
-    s = b2
-    for i in range(n):
-        s += a2[i] * x[i]
-    u = c0 + c1 * math.tanh(s)
-    xn = np.empty(n)
-    for i in range(n):
-        acc = G[i, n] * phi + G[i, n + 1] * ref + G[i, n + 2]
-        for j in range(n):
-            acc += G[i, j] * x[j]
-        xn[i] = acc
-    for i in range(n):
-        x[i] = xn[i]
-    return u
-
-
-# --------------------------------------------------------------------------
-# threads and work-buffer pool
-# --------------------------------------------------------------------------
-_THREADS = 1
-_EXECUTOR: ThreadPoolExecutor | None = None
-_POOL: dict = {}
-_POOL_LOCK = threading.Lock()
-_POOL_DEPTH = 4
-
-
-def set_num_threads(n: int) -> None:
-    """Split the lane chunks of each rollout over ``n`` threads (default 1).
-
-    Parameters
-    ----------
-    n : int
-        Number of threads. The kernels release the GIL. Keep 1 when two
-        training processes share two cores.
-    """
-    global _THREADS, _EXECUTOR
-    n = int(n)
-    if n < 1:
-        raise ValueError("n must be >= 1")
-    _THREADS = n
-    if _EXECUTOR is not None:
-        _EXECUTOR.shutdown(wait=True)
-        _EXECUTOR = None
-    if n > 1:
-        _EXECUTOR = ThreadPoolExecutor(max_workers=n, thread_name_prefix="anodec-kernels")
-
-
-def get_num_threads() -> int:
-    """Number of threads a rollout uses (see :func:`set_num_threads`)."""
-    return _THREADS
-
-
-def _run_chunks(fn, nchunks: int) -> None:
-    """Call ``fn(c_lo, c_hi)`` over a split of the chunks across the threads."""
-    n = max(1, min(_THREADS, nchunks))
-    if n == 1 or _EXECUTOR is None:
-        fn(0, nchunks)
-        return
-    edges = np.linspace(0, nchunks, n + 1).round().astype(int)
-    futs = [_EXECUTOR.submit(fn, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
-    for f in futs:
-        f.result()
-
-
-class _Lease:
-    """Pooled work buffers of one rollout, returned to the pool when collected.
-
-    The autograd context keeps the lease alive until its graph is freed, so a
-    second forward before the first backward never reuses live buffers.
-    """
-
-    __slots__ = ("key", "bufs")
-
-    def __init__(self, key: tuple, make):
-        self.key = key
-        with _POOL_LOCK:
-            free = _POOL.get(key)
-            self.bufs = free.pop() if free else None
-        if self.bufs is None:
-            self.bufs = make()
-
-    def __del__(self):
-        try:
-            with _POOL_LOCK:
-                free = _POOL.setdefault(self.key, [])
-                if len(free) < _POOL_DEPTH:
-                    free.append(self.bufs)
-        except Exception:  # interpreter shutdown: module globals already gone
-            pass
-
-
-def _lanes_arg(w: int, entries: dict) -> int:
-    """Key of the kernel entry point for lane width ``w``: ``w`` if specialised, else 0.
-
-    The model kernels have an entry with the lane width fixed at 8 (the
-    training batch of 5), the closed-loop kernels one at 64 (batch 50); the
-    lane loops of those are fully unrolled and SLP-vectorised. With a
-    runtime width of 8, LLVM's loop vectoriser (VF 8 x interleave 4) skips
-    the vector body and runs the scalar remainder (measured 2x slower).
-    Other widths use the runtime-width entry (key 0).
-    """
-    return w if w in entries else 0
+    w = LANES if batch <= LANES else _CHUNK[kind]
+    return -(-batch // w), w
 
 
 def _np(t: torch.Tensor) -> np.ndarray:
     return t.detach().contiguous().numpy()
-
-
-def _layout(batch: int) -> tuple[int, int]:
-    """Chunks and lanes per chunk for a batch: one chunk per thread.
-
-    Lanes are padded to a multiple of 8 (one AVX register of float32) up to
-    8 lanes and of 32 above, which keeps LLVM's vector loops free of scalar
-    remainders (measured: 64 lanes run 1.4x faster per lane than 56).
-    """
-    n = max(1, min(_THREADS, batch))
-    per = -(-batch // n)
-    q = LANES if per <= LANES else 4 * LANES
-    w = -(-per // q) * q
-    return -(-batch // w), w
 
 
 def _to_lanes(x: np.ndarray, nch: int, w: int) -> np.ndarray:
@@ -981,7 +824,11 @@ def _from_lanes(a: np.ndarray, B: int) -> torch.Tensor:
 
 
 def _lane_sum(a: np.ndarray) -> np.ndarray:
-    """Sum per-lane accumulators (C, ..., W) over chunks and lanes, in float64."""
+    """Sum per-lane accumulators (C, ..., W) over chunks and lanes, in float64.
+
+    The order of the additions is fixed by the array shape, which depends on
+    the batch size only (:func:`_layout`), not on the number of threads.
+    """
     return np.asarray(a.sum(axis=(0, a.ndim - 1), dtype=np.float64))
 
 
@@ -997,6 +844,10 @@ def _check_dtype(*ts: torch.Tensor) -> torch.dtype:
     return dt
 
 
+def _scratch(npd, *shapes):
+    return [np.empty(s, npd) for s in shapes]
+
+
 # --------------------------------------------------------------------------
 # autograd functions
 # --------------------------------------------------------------------------
@@ -1007,14 +858,16 @@ class _ModelRollout(torch.autograd.Function):
         L = A1.shape[0]
         W, bb1, a2, bb2 = _np(A1), _np(b1), _np(A2).reshape(-1), _np(b2).reshape(-1)
         npd = W.dtype
-        nch, w = _layout(B)
+        nch, w = _layout(B, "m")
         cs = _consts(dt, npd)
         uL = _to_lanes(u.detach().numpy(), nch, w)
         lease = _Lease(("m", L, N, nch, w, npd.str), lambda: (
             np.empty((nch, N, L, w), npd), np.empty((nch, max(N - 1, 0), 4, L, w), npd)))
         X, K = lease.bufs
         phiL = np.empty((nch, N, w), npd)
-        _run_chunks(lambda lo, hi: _MODEL_FWD[_lanes_arg(w, _MODEL_FWD)](W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi), nch)
+        fn = _entry("mf", w)
+        _run_chunks(lambda lo, hi: fn(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi,
+                                      *_scratch(npd, (L, w), w, L * w)), nch)
         ctx.save_for_backward(A1, b1, A2, b2)
         ctx.state = (lease, uL, cs, B, N, L, nch)
         return _from_lanes(phiL, B)
@@ -1036,7 +889,9 @@ class _ModelRollout(torch.autograd.Function):
         ga2 = np.empty((nch, L, w), npd)
         gb2 = np.empty((nch, w), npd)
         gu = np.empty((nch, N, w), npd) if want_u else np.empty((1, 1, w), npd)
-        _run_chunks(lambda lo, hi: _MODEL_BWD[_lanes_arg(w, _MODEL_BWD)](W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi), nch)
+        fn = _entry("mb", w)
+        _run_chunks(lambda lo, hi: fn(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi,
+                                      *_scratch(npd, (L, w), (L, w), (4, L, w), (L, w), (L, w), w, w, w)), nch)
 
         def out(i, g, shape):
             return torch.from_numpy(_lane_sum(g)).to(dtp).reshape(shape) if ni[i] else None
@@ -1054,7 +909,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         mW, mbb1, ma2, mbb2 = _np(mA1), _np(mb1), _np(mA2).reshape(-1), _np(mb2).reshape(-1)
         cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
         npd = mW.dtype
-        nch, w = _layout(B)
+        nch, w = _layout(B, "c")
         cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min))
         rL = _to_lanes(ref.detach().numpy(), nch, w)
         n1 = max(N - 1, 0)
@@ -1064,8 +919,9 @@ class _ClosedLoopRollout(torch.autograd.Function):
         X, K, TN, PH, TG = lease.bufs
         phiL = np.empty((nch, N, w), npd)
         uL = np.empty((nch, N, w), npd)
-        _run_chunks(lambda lo, hi: _CL_FWD[_lanes_arg(w, _CL_FWD)](mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, rL, cs,
-                                           X, K, TN, PH, phiL, uL, TG, lo, hi), nch)
+        fn = _entry("cf", w)
+        _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, rL, cs, X, K, TN, PH, phiL, uL, TG,
+                                      lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w)), nch)
         ctx.save_for_backward(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2)
         ctx.state = (lease, rL, cs, B, N, L, Lc, nch)
         return _from_lanes(phiL, B), _from_lanes(uL, B)
@@ -1076,6 +932,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         lease, rL, cs, B, N, L, Lc, nch = ctx.state
         X, K, TN, PH, TG = lease.bufs
         w = X.shape[3]
+        nx = L + Lc
         mW, ma2 = _np(mA1), _np(mA2).reshape(-1)
         cW, ca2 = _np(cA1), _np(cA2).reshape(-1)
         npd = mW.dtype
@@ -1095,8 +952,11 @@ class _ClosedLoopRollout(torch.autograd.Function):
         gma2 = np.empty((mc, L, w), npd)
         gmb2 = np.empty((mc, w), npd)
         gr = np.empty((nch if want_r else 1, N, w), npd)
-        _run_chunks(lambda lo, hi: _CL_BWD[_lanes_arg(w, _CL_BWD)](mW, ma2, cW, ca2, rL, cs, X, K, TN, PH, TG, gpL, guL, want_m, want_r,
-                                           gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gr, lo, hi), nch)
+        fn = _entry("cb", w)
+        _run_chunks(lambda lo, hi: fn(mW, ma2, cW, ca2, rL, cs, X, K, TN, PH, TG, gpL, guL, want_m, want_r,
+                                      gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gr, lo, hi,
+                                      *_scratch(npd, (nx, w), (nx, w), (4, nx, w), (nx, w), (L, w),
+                                                w, w, w, w, w, w)), nch)
         accs = (gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2)
         shapes = (mA1.shape, mb1.shape, mA2.shape, mb2.shape, cA1.shape, cb1.shape, cA2.shape, cb2.shape)
         grads = [torch.from_numpy(np.asarray(_lane_sum(a))).to(dtp).reshape(s) if ni[i] else None
@@ -1185,87 +1045,103 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
                                     float(u_min), float(u_max))
 
 
-# --------------------------------------------------------------------------
-# reference: torchdiffeq fixed-grid rk4 (3/8 rule) with linear interpolation
-# --------------------------------------------------------------------------
-def _interp_ref(sig: torch.Tensor, dt: float):
-    """Linear interpolant of (B, N) samples at t_k = k dt (index from float64 time)."""
-    n = sig.shape[1]
+def warmup(dtypes=(np.float32,), batches=(5, 1, 50, 10)) -> None:
+    """Compile (or load from numba's cache) the kernels a training run uses.
 
-    def at(t: torch.Tensor) -> torch.Tensor:
-        s = float(t) / dt
-        k = min(max(int(math.floor(s)), 0), max(n - 2, 0))
-        if n == 1:
-            return sig[:, 0]
-        w = s - k
-        return sig[:, k] * (1.0 - w) + sig[:, k + 1] * w
-
-    return at
-
-
-def model_rollout_reference(A1, b1, A2, b2, u: torch.Tensor, dt: float) -> torch.Tensor:
-    """:func:`model_rollout` by :func:`torchdiffeq.odeint` (``method='rk4'``), for tests.
-
-    Same arguments and result; plain autograd through torchdiffeq.
+    Parameters
+    ----------
+    dtypes : sequence of numpy dtypes
+        Floating-point types (``design()`` trains in float32).
+    batches : sequence of int
+        Batch sizes to prepare; each selects a lane layout (:func:`_layout`),
+        and only the entry points of those layouts are compiled. The default
+        covers ``design()`` with the paper's settings (5 training trials,
+        1 validation trial, 50 references per step, 10 validation references).
     """
-    from torchdiffeq import odeint
-
-    B, N = u.shape
-    u_of_t = _interp_ref(u, dt)
-
-    def f(t, xi):
-        return torch.tanh(torch.cat([xi, u_of_t(t)[:, None]], dim=1) @ A1.T + b1)
-
-    t = torch.arange(N, dtype=torch.float64) * dt
-    xs = odeint(f, torch.zeros(B, A1.shape[0], dtype=A1.dtype), t.to(A1.dtype), method="rk4")
-    return (xs @ A2.reshape(-1, 1))[..., 0].T + b2
-
-
-def closed_loop_rollout_reference(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
-                                  u_min: float, u_max: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`closed_loop_rollout` by :func:`torchdiffeq.odeint` (``method='rk4'``), for tests."""
-    from torchdiffeq import odeint
-
-    B, N = ref.shape
-    L = mA1.shape[0]
-    r_of_t = _interp_ref(ref, dt)
-
-    def outputs(x):
-        phi = x[:, :L] @ mA2.reshape(-1, 1) + mb2
-        u = (u_max - u_min) * (0.5 * torch.tanh(x[:, L:] @ cA2.reshape(-1, 1) + cb2) + 0.5) + u_min
-        return phi, u
-
-    def f(t, x):
-        phi, u = outputs(x)
-        dm = torch.tanh(torch.cat([x[:, :L], u], dim=1) @ mA1.T + mb1)
-        dc = torch.cat([x[:, L:], phi, r_of_t(t)[:, None]], dim=1) @ cA1.T + cb1
-        return torch.cat([dm, dc], dim=1)
-
-    t = torch.arange(N, dtype=torch.float64) * dt
-    x0 = torch.zeros(B, L + cA1.shape[0], dtype=mA1.dtype)
-    xs = odeint(f, x0, t.to(mA1.dtype), method="rk4")
-    phi, u = outputs(xs.reshape(-1, xs.shape[-1]))
-    return phi.reshape(N, B).T, u.reshape(N, B).T
-
-
-def warmup(dtypes=(np.float32, np.float64)) -> None:
-    """Compile (or load from numba's cache) every kernel for the given dtypes."""
     for d in dtypes:
         td = torch.float32 if np.dtype(d) == np.float32 else torch.float64
         g = torch.Generator().manual_seed(0)
         A1 = torch.randn(2, 3, dtype=td, generator=g, requires_grad=True)
         b1, A2, b2 = (torch.zeros(s, dtype=td, requires_grad=True) for s in ((2,), (1, 2), (1,)))
         cA1 = torch.randn(2, 4, dtype=td, generator=g, requires_grad=True)
-        u = torch.randn(2, 4, dtype=td, generator=g, requires_grad=True)
-        model_rollout(A1, b1, A2, b2, u, 0.01).sum().backward()
-        p, uu = closed_loop_rollout(A1, b1, A2, b2, cA1, b1, A2, b2, u, 0.01, -1.0, 1.0)
-        (p.sum() + uu.sum()).backward()
-        # the runtime-width entries (batch 9 -> 32 lanes) and the 64-lane closed loop
-        u9 = torch.randn(9, 4, dtype=td, generator=g, requires_grad=True)
-        model_rollout(A1, b1, A2, b2, u9, 0.01).sum().backward()
-        for nb in (9, 50):
-            r = torch.randn(nb, 4, dtype=td, generator=g, requires_grad=True)
-            p, uu = closed_loop_rollout(A1, b1, A2, b2, cA1, b1, A2, b2, r, 0.01, -1.0, 1.0)
+        for nb in batches:
+            u = torch.randn(nb, 4, dtype=td, generator=g, requires_grad=True)
+            model_rollout(A1, b1, A2, b2, u, 0.01).sum().backward()
+            p, uu = closed_loop_rollout(A1.detach(), b1.detach(), A2.detach(), b2.detach(), cA1, b1, A2, b2,
+                                        u, 0.01, -1.0, 1.0)
             (p.sum() + uu.sum()).backward()
-    x = np.zeros(2)
-    controller_deploy_step(np.zeros((2, 5)), np.zeros(2), 0.0, 0.0, 1.0, x, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------
+# threads and work-buffer pool
+# --------------------------------------------------------------------------
+_THREADS = 1
+_EXECUTOR: ThreadPoolExecutor | None = None
+_POOL: dict = {}
+_POOL_LOCK = threading.Lock()
+_POOL_DEPTH = 4
+
+
+def set_num_threads(n: int) -> None:
+    """Split the lane chunks of each rollout over ``n`` threads (default 1).
+
+    Parameters
+    ----------
+    n : int
+        Number of threads. The kernels release the GIL. Keep 1 when two
+        training processes share two cores.
+    """
+    global _THREADS, _EXECUTOR
+    n = int(n)
+    if n < 1:
+        raise ValueError("n must be >= 1")
+    _THREADS = n
+    if _EXECUTOR is not None:
+        _EXECUTOR.shutdown(wait=True)
+        _EXECUTOR = None
+    if n > 1:
+        _EXECUTOR = ThreadPoolExecutor(max_workers=n, thread_name_prefix="anodec-kernels")
+
+
+def get_num_threads() -> int:
+    """Number of threads a rollout uses (see :func:`set_num_threads`)."""
+    return _THREADS
+
+
+def _run_chunks(fn, nchunks: int) -> None:
+    """Call ``fn(c_lo, c_hi)`` over a split of the chunks across the threads."""
+    n = max(1, min(_THREADS, nchunks))
+    if n == 1 or _EXECUTOR is None:
+        fn(0, nchunks)
+        return
+    edges = np.linspace(0, nchunks, n + 1).round().astype(int)
+    futs = [_EXECUTOR.submit(fn, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    for f in futs:
+        f.result()
+
+
+class _Lease:
+    """Pooled work buffers of one rollout, returned to the pool when collected.
+
+    The autograd context keeps the lease alive until its graph is freed, so a
+    second forward before the first backward never reuses live buffers.
+    """
+
+    __slots__ = ("key", "bufs")
+
+    def __init__(self, key: tuple, make):
+        self.key = key
+        with _POOL_LOCK:
+            free = _POOL.get(key)
+            self.bufs = free.pop() if free else None
+        if self.bufs is None:
+            self.bufs = make()
+
+    def __del__(self):
+        try:
+            with _POOL_LOCK:
+                free = _POOL.setdefault(self.key, [])
+                if len(free) < _POOL_DEPTH:
+                    free.append(self.bufs)
+        except Exception:  # interpreter shutdown: module globals already gone
+            pass

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from anodec import kernels as K
+from anodec.integration import closed_loop_rollout_torchdiffeq, model_rollout_torchdiffeq
 
 DT = 0.01
 # relative tolerance on each gradient tensor (norm-wise) and on the outputs
@@ -49,7 +50,7 @@ def _model_case(dtype, L=9, B=5, N=60, seed=0):
     u = _smooth(B, N, dtype, g).requires_grad_()
     y = _smooth(B, N, dtype, g, 0.3)
     out = []
-    for f in (K.model_rollout, K.model_rollout_reference):
+    for f in (K.model_rollout, model_rollout_torchdiffeq):
         phi = f(*ps, u, DT)
         loss = ((phi - y) ** 2).mean()
         out.append((phi.detach(), torch.autograd.grad(loss, [*ps, u])))
@@ -68,7 +69,7 @@ def _cl_case(dtype, L=9, Lc=5, B=11, N=60, seed=1, model_grad=True, ramp=True):
     ref.requires_grad_()
     wrt = ([*mp] if model_grad else []) + [*cp, ref]
     out = []
-    for f in (K.closed_loop_rollout, K.closed_loop_rollout_reference):
+    for f in (K.closed_loop_rollout, closed_loop_rollout_torchdiffeq):
         phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0)
         loss = ((phi - ref) ** 2).mean() + 1e-3 * (u ** 2).mean()
         out.append((phi.detach(), u.detach(), torch.autograd.grad(loss, wrt)))
@@ -108,10 +109,11 @@ def test_paper_shapes_f64():
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_fixed_width_entries_match_runtime_width(dtype, monkeypatch):
-    """The lane-width-specialised entries (model 8, closed loop 64 lanes) match the generic ones."""
+    """The lane-width-specialised entries (8 and 32 lanes) match the runtime-width ones."""
+    assert K._layout(5, "m") == (1, 8) and K._layout(50, "c") == (2, 32)
     fixed = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
-    assert K._lanes_arg(8, K._MODEL_FWD) == 8 and K._lanes_arg(64, K._CL_FWD) == 64
-    monkeypatch.setattr(K, "_lanes_arg", lambda w, entries: 0)
+    monkeypatch.setattr(K, "_FIXED_WIDTHS", ())
+    monkeypatch.setattr(K, "_ENTRIES", {})
     generic = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
     tol = {torch.float32: 1e-6, torch.float64: 1e-13}[dtype]
     (pf, gf), _ = fixed[0]
@@ -143,17 +145,21 @@ def test_gradients_none_without_requires_grad():
     assert u.min() >= -1.0 and u.max() <= 2.0
 
 
-def test_threads_match_single_thread():
-    (pf, gf), _ = _model_case(torch.float64, B=13, N=40)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_threads_bit_identical_to_single_thread(dtype):
+    """The chunking does not depend on the thread count, so 2 threads give the same bits as 1."""
+    one = (_model_case(dtype, B=13, N=40), _cl_case(dtype, B=50, N=40), _cl_case(dtype, B=37, N=40))
     K.set_num_threads(2)
     try:
-        (pt, gt), _ = _model_case(torch.float64, B=13, N=40)
-        (cf, _, cg), _ = _cl_case(torch.float64, B=37, N=40)
+        two = (_model_case(dtype, B=13, N=40), _cl_case(dtype, B=50, N=40), _cl_case(dtype, B=37, N=40))
     finally:
         K.set_num_threads(1)
-    (c1, _, c1g), _ = _cl_case(torch.float64, B=37, N=40)
-    assert _rel(pt, pf) < 1e-14 and max(_rel(a, b) for a, b in zip(gt, gf)) < 1e-13
-    assert _rel(cf, c1) < 1e-14 and max(_rel(a, b) for a, b in zip(cg, c1g)) < 1e-13
+    for a, b in zip(one, two):
+        fa, fb = a[0], b[0]  # the fast kernels' outputs and gradients
+        for x, y in zip(fa[:-1], fb[:-1]):
+            assert torch.equal(x, y)
+        for x, y in zip(fa[-1], fb[-1]):
+            assert torch.equal(x, y)
 
 
 def test_repeated_forward_before_backward():
@@ -166,8 +172,8 @@ def test_repeated_forward_before_backward():
     l2 = K.model_rollout(*ps, u2, DT).square().mean()
     g2 = torch.autograd.grad(l2, ps)
     g1 = torch.autograd.grad(l1, ps)
-    r1 = torch.autograd.grad(K.model_rollout_reference(*ps, u1, DT).square().mean(), ps)
-    r2 = torch.autograd.grad(K.model_rollout_reference(*ps, u2, DT).square().mean(), ps)
+    r1 = torch.autograd.grad(model_rollout_torchdiffeq(*ps, u1, DT).square().mean(), ps)
+    r2 = torch.autograd.grad(model_rollout_torchdiffeq(*ps, u2, DT).square().mean(), ps)
     assert max(_rel(a, b) for a, b in zip(g1, r1)) < 1e-12
     assert max(_rel(a, b) for a, b in zip(g2, r2)) < 1e-12
 
@@ -204,20 +210,6 @@ def test_fold_linear_rk4_matches_step():
     k4 = f(x + h * (k1 - k2 + k3))
     x1 = x + (k1 + 3 * (k2 + k3) + k4) * h * 0.125
     np.testing.assert_allclose(M @ x + N @ w, x1, rtol=1e-13, atol=1e-15)
-
-
-def test_controller_deploy_step_matches_closed_form():
-    rng = np.random.default_rng(1)
-    cA1 = rng.normal(size=(5, 7)) * 0.5
-    cb1 = rng.normal(size=5) * 0.1
-    a2 = rng.normal(size=5)
-    G = K.controller_step_matrix(cA1, cb1, DT)
-    x = rng.normal(size=5)
-    x0 = x.copy()
-    u = K.controller_deploy_step(G, a2, 0.1, 0.0, 6.0, x, 0.2, -0.3)
-    assert u == pytest.approx(6.0 * np.tanh(a2 @ x0 + 0.1), rel=1e-12)
-    M, N = K.fold_linear_rk4(cA1[:, :5], np.hstack([cA1[:, 5:], cb1[:, None]]), DT)
-    np.testing.assert_allclose(x, M @ x0 + N @ np.array([0.2, -0.3, 1.0]), rtol=1e-13)
 
 
 def test_rejects_bad_input():
