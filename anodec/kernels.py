@@ -62,32 +62,53 @@ Implementation notes
 
 from __future__ import annotations
 
+import atexit
 import math
 import os
+import sys
+import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
 
-def _ensure_cache_dir() -> None:
+def _writable(folder: str) -> bool:
+    """Whether files can be created in ``folder`` (created if missing), tested by creating one."""
+    try:
+        os.makedirs(folder, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError:
+        return False
+    return True
+
+
+def _ensure_cache_dir() -> str | None:
     """Point numba's cache at a user-writable folder if the package folder is read-only.
 
-    numba writes its cache next to the source file (``__pycache__``); in a
-    read-only install (system site-packages, a read-only image) it would
-    fall back to its own per-user locator, but only for some install
-    layouts. Unless ``NUMBA_CACHE_DIR`` is already set, it is set here to
-    ``$XDG_CACHE_HOME/anodec/numba`` (default ``~/.cache/anodec/numba``)
-    whenever the package folder is not writable. Must run before numba is
-    imported.
+    numba writes its cache next to the source file (``anodec/__pycache__``).
+    Unless ``NUMBA_CACHE_DIR`` is set, when that folder cannot be written (a
+    read-only site-packages or image) the cache goes to
+    ``$XDG_CACHE_HOME/anodec/numba`` (default ``~/.cache/anodec/numba``):
+    ``NUMBA_CACHE_DIR`` is set for this process (and numba's config, if numba
+    is already imported).
+
+    Returns
+    -------
+    str or None
+        The folder chosen, or None when numba's default (or the user's
+        ``NUMBA_CACHE_DIR``) is kept.
     """
     if os.environ.get("NUMBA_CACHE_DIR"):
-        return
-    here = os.path.dirname(os.path.abspath(__file__))
-    pycache = os.path.join(here, "__pycache__")
-    target = pycache if os.path.isdir(pycache) else here
-    if os.access(target, os.W_OK):
-        return
+        return None
+    if _writable(os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")):
+        return None
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, "anodec", "numba")
+    folder = os.path.join(base, "anodec", "numba")
+    os.environ["NUMBA_CACHE_DIR"] = folder
+    config = sys.modules.get("numba.core.config")
+    if config is not None:
+        config.CACHE_DIR = folder
+    return folder
 
 
 _ensure_cache_dir()
@@ -170,7 +191,7 @@ _JIT = dict(cache=True, fastmath=True, nogil=True, error_model="numpy", boundsch
 # Helpers: inlined into the entry points at numba-IR level, never compiled on
 # their own (see the module notes: self-contained entry points).
 _INLINE = dict(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False,
-               pipeline_class=_HelperCompiler, _nrt=False)
+               pipeline_class=_HelperCompiler, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 #: Lane padding quantum (one AVX register of float32).
 LANES = 8
@@ -892,6 +913,7 @@ class _ModelRollout(torch.autograd.Function):
         fn = _entry("mb", w)
         _run_chunks(lambda lo, hi: fn(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi,
                                       *_scratch(npd, (L, w), (L, w), (4, L, w), (L, w), (L, w), w, w, w)), nch)
+        _prefetch_closed_loop(dtp)  # after this compile: numba compiles under one global lock
 
         def out(i, g, shape):
             return torch.from_numpy(_lane_sum(g)).to(dtp).reshape(shape) if ni[i] else None
@@ -1070,6 +1092,54 @@ def warmup(dtypes=(np.float32,), batches=(5, 1, 50, 10)) -> None:
             p, uu = closed_loop_rollout(A1.detach(), b1.detach(), A2.detach(), b2.detach(), cA1, b1, A2, b2,
                                         u, 0.01, -1.0, 1.0)
             (p.sum() + uu.sum()).backward()
+
+
+def _warm_closed_loop(td: torch.dtype, batch: int) -> None:
+    """One tiny closed-loop forward and backward at ``batch`` (compiles or loads its entry points)."""
+    g = torch.Generator().manual_seed(0)
+    mp = [torch.zeros(s, dtype=td) for s in ((2, 3), (2,), (1, 2), (1,))]
+    cp = [torch.zeros(s, dtype=td, requires_grad=True) for s in ((2, 4), (2,), (1, 2), (1,))]
+    r = torch.rand(batch, 3, dtype=td, generator=g)
+    p, _ = closed_loop_rollout(*mp, *cp, r, 0.01, -1.0, 1.0)
+    p.sum().backward()
+
+
+_PREFETCH_THREADS: list = []
+_PREFETCHED: set = set()
+
+
+def _prefetch_closed_loop(td: torch.dtype) -> None:
+    """Compile the closed-loop kernels of a controller design in a background thread.
+
+    Called when a model is first trained with the fast kernels (a model's
+    first backward pass): ``design()`` trains a controller next, and its
+    kernels (training batch 50 and validation batch 25: 32-lane chunks)
+    then compile on the second core while the model trains, instead of
+    blocking the controller phase. Loading from numba's cache instead takes
+    a fraction of a second. Set ``ANODEC_KERNEL_PREFETCH=0`` to switch it
+    off. Numba compiles under a global lock, and the entry points are
+    self-contained, so the code is the same as compiled in the foreground.
+    """
+    if td in _PREFETCHED or os.environ.get("ANODEC_KERNEL_PREFETCH", "1") == "0":
+        return
+    _PREFETCHED.add(td)
+
+    def run():
+        try:
+            _warm_closed_loop(td, 50)
+        except Exception:  # a prefetch only: the foreground compiles on demand and reports errors
+            pass
+
+    t = threading.Thread(target=run, name="anodec-kernels-prefetch", daemon=True)
+    _PREFETCH_THREADS.append(t)
+    t.start()
+
+
+@atexit.register
+def _join_prefetch() -> None:
+    """Wait for background compilations (never leave numba mid-compile at exit)."""
+    while _PREFETCH_THREADS:
+        _PREFETCH_THREADS.pop().join()
 
 
 # --------------------------------------------------------------------------

@@ -1,10 +1,12 @@
 """One deployed controller step (100 Hz loop): u_k from xi_c(t_k), then one RK4 step.
 
 The controller ODE is linear with phi and ref held over the period, so one
-3/8-rule RK4 step folds into one matrix ``G`` (``kernels.controller_step_matrix``):
-``xi_c <- G @ [xi_c; phi; ref; 1]``. Timed (median and p99, microseconds,
-1 thread): NumPy with the folded matrix, numba (``kernels.controller_deploy_step``)
-and torch eager running the four RK4 stages.
+3/8-rule RK4 step folds into ``xi_c <- M xi_c + N [phi; ref; 1]``
+(``fold_linear_rk4``). The deployed implementation is
+``NeuralODEController.runtime(dt)`` (:class:`anodec.controllers.NeuralControllerRuntime`),
+the object ``anodec.evaluate`` and the rig loops call every period; it is
+timed (median and p99, microseconds, 1 thread) beside torch eager running the
+four RK4 stages, the obviously-correct reference it is checked against.
 
 Usage::
 
@@ -15,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -26,7 +27,6 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from anodec import kernels  # noqa: E402
 
 torch.set_num_threads(1)
 DT, LC, U_MIN, U_MAX = 0.01, 5, -6.0, 6.0
@@ -56,29 +56,7 @@ def main(argv=None) -> dict:
     cb1 = rng.normal(0, 0.1, LC)
     a2 = rng.normal(0, 0.3, LC)
     b2 = 0.05
-    c0, c1 = 0.5 * (U_MAX + U_MIN), 0.5 * (U_MAX - U_MIN)
-    G = kernels.controller_step_matrix(cA1, cb1, DT)
     phi, ref = 0.1, 0.3
-
-    # NumPy, folded matrix
-    xn = np.zeros(LC)
-    z = np.empty(LC + 3)
-    z[LC + 2] = 1.0
-
-    def numpy_step():
-        nonlocal xn
-        u = c0 + c1 * math.tanh(float(a2 @ xn) + b2)
-        z[:LC] = xn
-        z[LC] = phi
-        z[LC + 1] = ref
-        xn = G @ z
-        return u
-
-    # numba
-    xb = np.zeros(LC)
-
-    def numba_step():
-        return kernels.controller_deploy_step(G, a2, b2, c0, c1, xb, phi, ref)
 
     # torch eager, RK4 stages
     tA = torch.tensor(cA1)
@@ -117,12 +95,12 @@ def main(argv=None) -> dict:
     def runtime_step():
         return runtime.step(phi, ref)
 
-    # all four agree
-    us = [[s() for _ in range(50)] for s in (numpy_step, numba_step, torch_step, runtime_step)]
-    assert all(np.allclose(us[0], other, rtol=1e-12) for other in us[1:])
+    # both agree
+    us = [[s() for _ in range(50)] for s in (torch_step, runtime_step)]
+    assert np.allclose(us[0], us[1], rtol=1e-12), "the deployed controller disagrees with the 4-stage RK4"
     res = {}
-    for name, fn in (("numpy (folded 5x8 matrix)", numpy_step), ("numba", numba_step), ("torch eager (4 stages)", torch_step),
-                     ("anodec NeuralControllerRuntime.step", runtime_step)):
+    for name, fn in (("anodec NeuralControllerRuntime.step (deployed)", runtime_step),
+                     ("torch eager (4 stages, reference)", torch_step)):
         res[name] = _time_us(fn, a.n)
     print(f"one controller step (u_k, then one RK4 step), n={a.n}, 1 thread")
     print("| implementation | median us | p99 us |\n|---|---|---|")

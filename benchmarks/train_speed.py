@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from anodec import kernels  # noqa: E402
+from anodec import integration, kernels  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -74,8 +74,12 @@ def make_problem(seed: int = 0) -> dict:
     )
 
 
-def _median_ms(step, n: int, warm: int) -> tuple[float, float]:
-    """Median and p90 of per-step process CPU time in ms (warm-up excluded)."""
+def _min_med_ms(step, n: int, warm: int) -> tuple[float, float]:
+    """Minimum and median of per-step process CPU time in ms (warm-up excluded).
+
+    The minimum is the headline number: on a shared machine, other processes
+    only ever add time (the median is kept in the JSON).
+    """
     for _ in range(warm):
         step()
     ts = []
@@ -84,7 +88,7 @@ def _median_ms(step, n: int, warm: int) -> tuple[float, float]:
         step()
         ts.append(time.process_time() - t0)
     ts = np.array(ts) * 1e3
-    return float(np.median(ts)), float(np.percentile(ts, 90))
+    return float(ts.min()), float(np.median(ts))
 
 
 # --------------------------------------------------------------------------
@@ -98,8 +102,8 @@ def torch_steps(P: dict, dtype: torch.dtype, fast: bool):
     frozen = [T[k] for k in ("mA1", "mb1", "mA2", "mb2")]
     optm = torch.optim.Adam(mp, lr=1e-3)
     optc = torch.optim.Adam(cp, lr=1e-3)
-    mroll = kernels.model_rollout if fast else kernels.model_rollout_reference
-    croll = kernels.closed_loop_rollout if fast else kernels.closed_loop_rollout_reference
+    mroll = kernels.model_rollout if fast else integration.model_rollout_torchdiffeq
+    croll = kernels.closed_loop_rollout if fast else integration.closed_loop_rollout_torchdiffeq
     u, y, ref = T["u"], T["y"], T["ref"]
 
     if fast:  # exactly as anodec.training.fit_model: model_loss -> simulate_model -> kernels.model_rollout
@@ -240,6 +244,41 @@ def jax_steps(P: dict, f64: bool):
 
 
 # --------------------------------------------------------------------------
+# first call: compile from an empty numba cache, in a fresh process
+# --------------------------------------------------------------------------
+_COLD = r"""
+import sys, time
+import numpy as np, torch
+torch.set_num_threads(1)
+sys.path.insert(0, sys.argv[2])
+import train_speed as ts
+P = ts.make_problem()
+td = torch.float32 if sys.argv[1] == "f32" else torch.float64
+fm, fc = ts.torch_steps(P, td, fast=True)
+t0 = time.perf_counter(); fm(); t1 = time.perf_counter(); fc(); t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def cold_first_call(dname: str) -> tuple[float, float]:
+    """Seconds of the first model step and the first controller step with an empty numba cache.
+
+    Runs in a subprocess with a fresh ``NUMBA_CACHE_DIR`` and the background
+    prefetch of the closed-loop kernels switched off, so each number is the
+    full compile of the kernels that step uses (model: forward + backward at
+    8 lanes; controller: forward + backward at 32 lanes).
+    """
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, ANODEC_KERNEL_PREFETCH="0")
+        out = subprocess.run([sys.executable, "-c", _COLD, dname, os.path.dirname(os.path.abspath(__file__))],
+                             env=env, check=True, capture_output=True, text=True)
+    m, c = (float(x) for x in out.stdout.split())
+    return m, c
+
+
 def run(quick: bool, dtypes: list[str]) -> dict:
     P = make_problem()
     n, warm = (20, 3) if quick else (40, 5)
@@ -247,24 +286,30 @@ def run(quick: bool, dtypes: list[str]) -> dict:
     out = {"machine": machine_info(), "threads": 1, "n": n, "results": []}
     for dname in dtypes:
         td = torch.float32 if dname == "f32" else torch.float64
+        cold_m, cold_c = cold_first_call(dname)
         t0 = time.perf_counter()
-        kernels.warmup([np.float32 if dname == "f32" else np.float64])
+        kernels.warmup([np.float32 if dname == "f32" else np.float64], batches=(5, 50))
         first_call = time.perf_counter() - t0
         rows = []
         fm, fc = torch_steps(P, td, fast=True)
-        rows.append(("fast (numba kernels)", _median_ms(fm, n, warm), _median_ms(fc, n, warm), first_call))
+        rows.append(("fast (numba kernels)", _min_med_ms(fm, n, warm), _min_med_ms(fc, n, warm), first_call,
+                     cold_m + cold_c))
         rm, rc = torch_steps(P, td, fast=False)
-        rows.append(("torchdiffeq reference", _median_ms(rm, n_ref, warm_ref), _median_ms(rc, n_ref, warm_ref), 0.0))
+        rows.append(("torchdiffeq reference", _min_med_ms(rm, n_ref, warm_ref), _min_med_ms(rc, n_ref, warm_ref),
+                     0.0, 0.0))
         js = jax_steps(P, f64=(dname == "f64"))
         if js is not None:
             jm, jc, jcomp = js
-            rows.append(("JAX jit+scan+optax", _median_ms(jm, n, warm), _median_ms(jc, n, warm), jcomp))
+            rows.append(("JAX jit+scan+optax", _min_med_ms(jm, n, warm), _min_med_ms(jc, n, warm), jcomp, jcomp))
         fast_m, fast_c = rows[0][1][0], rows[0][2][0]
-        for name, (m, m90), (c, c90), comp in rows:
+        for name, (m, m_med), (c, c_med), comp, cold in rows:
             proj = (PAPER_M_STEPS * m + PAPER_C_STEPS * c) / 1e3 / 60.0
             out["results"].append(dict(
-                dtype=dname, impl=name, model_ms=m, model_p90_ms=m90, controller_ms=c, controller_p90_ms=c90,
-                model_x=m / fast_m, controller_x=c / fast_c, paper_min_per_setup=proj, first_call_s=comp))
+                dtype=dname, impl=name, model_ms=m, model_median_ms=m_med, controller_ms=c, controller_median_ms=c_med,
+                model_x=m / fast_m, controller_x=c / fast_c, paper_min_per_setup=proj, first_call_s=comp,
+                cold_first_call_s=cold))
+        out["results"][-len(rows)]["cold_model_s"] = cold_m
+        out["results"][-len(rows)]["cold_controller_s"] = cold_c
     return out
 
 
@@ -289,12 +334,16 @@ def machine_info() -> dict:
 
 
 def table(res: dict) -> str:
-    lines = ["| dtype | implementation | M ms/step | C ms/step | M vs fast | C vs fast | paper scale min/setup | first call s |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| dtype | implementation | M ms/step | C ms/step | M vs fast | C vs fast | paper scale min/setup "
+             "| first call s (cached) | first call s (cold cache) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in res["results"]:
+        cold = f"{r['cold_first_call_s']:.1f}"
+        if "cold_model_s" in r:
+            cold += f" (M {r['cold_model_s']:.1f} + C {r['cold_controller_s']:.1f})"
         lines.append(f"| {r['dtype']} | {r['impl']} | {r['model_ms']:.2f} | {r['controller_ms']:.2f} | "
                      f"{r['model_x']:.1f}x | {r['controller_x']:.1f}x | {r['paper_min_per_setup']:.1f} | "
-                     f"{r['first_call_s']:.1f} |")
+                     f"{r['first_call_s']:.1f} | {cold} |")
     return "\n".join(lines)
 
 
@@ -309,7 +358,7 @@ def main(argv=None) -> None:
     dtypes = ["f32", "f64"] if a.dtype == "both" else [a.dtype]
     res = run(a.quick, dtypes)
     print("machine:", json.dumps(res["machine"]))
-    print(f"1 thread everywhere; median of n={res['n']} steps (process CPU time); "
+    print(f"1 thread everywhere; minimum of n={res['n']} steps (process CPU time); "
           f"paper scale = {PAPER_M_STEPS} M + {PAPER_C_STEPS} C steps\n")
     print(table(res))
     if a.json:
@@ -322,7 +371,7 @@ def main(argv=None) -> None:
         text = (f"Measured by `python benchmarks/train_speed.py{flags} --markdown {a.markdown}` "
                 f"on {m['cpu']} ({m['cores']} cores; load average {load_before:.1f} before, "
                 f"{os.getloadavg()[0]:.1f} after), {versions}. One thread everywhere, process pinned to one core, "
-                f"median of n={res['n']} optimizer steps (process CPU time). \"M\": model step, batch 5 x 500 RK4 "
+                f"minimum of n={res['n']} optimizer steps (process CPU time; the JSON has medians too). \"M\": model step, batch 5 x 500 RK4 "
                 f"steps; \"C\": controller step, 50 references x 500 steps in closed loop. \"paper scale\": "
                 f"{PAPER_M_STEPS:,} M + {PAPER_C_STEPS:,} C steps, minutes per setup.\n\n" + table(res) + "\n")
         with open(a.markdown, "w") as f:

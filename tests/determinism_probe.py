@@ -72,6 +72,7 @@ def main() -> None:
             _adam(list(ctl.parameters()), loss, a.steps // 2)
         out["controller"] = _digest(ctl)
     if a.check_ir:
+        kernels._join_prefetch()
         calls = set()
         for fn in kernels._ENTRIES.values():
             for ir in fn.inspect_llvm().values():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -219,3 +221,26 @@ def test_rejects_bad_input():
         K.model_rollout(*ps, torch.zeros(2, 5, dtype=torch.float32), DT)
     with pytest.raises(ValueError):
         K.model_rollout(*ps, torch.zeros(5, dtype=torch.float64), DT)
+
+
+def test_cache_goes_to_user_folder_when_package_is_read_only(tmp_path, monkeypatch):
+    import numba.core.config as nconfig
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(nconfig, "CACHE_DIR", nconfig.CACHE_DIR)
+    # writable package folder: numba's default (next to the source) is kept
+    assert K._ensure_cache_dir() is None
+    monkeypatch.setattr(K, "_writable", lambda folder: False)
+    folder = K._ensure_cache_dir()
+    assert folder == str(tmp_path / "anodec" / "numba")
+    assert os.environ["NUMBA_CACHE_DIR"] == folder and nconfig.CACHE_DIR == folder
+    # an explicit NUMBA_CACHE_DIR always wins
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
+    assert K._ensure_cache_dir() is None
+
+
+def test_writable_probe(tmp_path):
+    assert K._writable(str(tmp_path / "new" / "__pycache__"))
+    (tmp_path / "file.txt").write_text("x")
+    assert not K._writable(str(tmp_path / "file.txt" / "__pycache__"))  # a file is in the way

@@ -1,0 +1,119 @@
+"""A newcomer's first ``design()``: how long it waits for numba, cold cache vs filled cache.
+
+Each measurement is a fresh subprocess running ``design()`` on the README's
+``Tank`` plant with few steps (``--model-steps``, ``--controller-steps``), one
+thread. "cold" uses an empty ``NUMBA_CACHE_DIR`` (every kernel compiled in
+that process), "cached" reuses the cache the cold run filled. Reported:
+
+* wall time of the model and controller phases, cold and cached;
+* **compile wait** = cold - cached (seconds a first run spends waiting for
+  compilation, the number the 5 s goal is about);
+* total CPU seconds numba spent compiling (foreground plus the background
+  prefetch of the closed-loop kernels, which overlaps model training).
+
+Usage::
+
+    python benchmarks/first_run.py [--model-steps 2000] [--controller-steps 200] [--repeats 2] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+
+CHILD = r"""
+import json, math, os, sys, time
+t0 = time.perf_counter()
+import torch
+torch.set_num_threads(1)
+import anodec
+from anodec import training
+t_import = time.perf_counter() - t0
+
+class Tank:
+    dt, u_min, u_max, phi_min, phi_max = 0.01, -6.0, 6.0, -1.0, 1.0
+    def reset(self):
+        self.phi = 0.9
+        return self.phi
+    def step(self, u):
+        self.phi += self.dt * (math.tanh(u / 3) - self.phi) / 0.3
+        return self.phi
+
+marks = {}
+fit_model, fit_controller = training.fit_model, training.fit_controller
+def timed(name, f):
+    def g(*a, **k):
+        t = time.perf_counter()
+        try:
+            return f(*a, **k)
+        finally:
+            marks[name] = time.perf_counter() - t
+    return g
+dmod = sys.modules[anodec.design.__module__]  # the pipeline module, wherever it lives
+dmod.fit_model = timed("model_s", fit_model)
+dmod.fit_controller = timed("controller_s", fit_controller)
+t = time.perf_counter()
+anodec.design(Tank(), seed=0, model_steps=int(sys.argv[1]), controller_steps=int(sys.argv[2]), progress=False)
+marks["design_s"] = time.perf_counter() - t
+marks["import_s"] = t_import
+from anodec import kernels
+kernels._join_prefetch()
+cpu = 0.0
+for fn in kernels._ENTRIES.values():
+    for sig in fn.signatures:
+        md = fn.get_metadata(sig) or {}  # None when loaded from the cache
+        cpu += sum(v.run for d in md.get("pipeline_times", {}).values() for v in d.values())
+marks["numba_pipeline_cpu_s"] = cpu
+print(json.dumps(marks))
+"""
+
+
+def _run(cache: str, ms: int, cs: int) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", CHILD, str(ms), str(cs)], env=env, capture_output=True,
+                         text=True, cwd=ROOT)
+    if out.returncode:
+        raise SystemExit(f"design() subprocess failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model-steps", type=int, default=2000)
+    ap.add_argument("--controller-steps", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=2, help="cold/cached pairs; the minimum is reported")
+    ap.add_argument("--json", metavar="PATH")
+    a = ap.parse_args(argv)
+    pairs = []
+    for _ in range(a.repeats):
+        with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
+            cold = _run(cache, a.model_steps, a.controller_steps)
+            cached = _run(cache, a.model_steps, a.controller_steps)
+        pairs.append((cold, cached))
+    keys = ("model_s", "controller_s", "design_s")
+    best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
+    wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
+    cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
+    print(f"first design() on the README's Tank, {a.model_steps} model + {a.controller_steps} controller steps, "
+          f"1 thread; min over {a.repeats} cold/cached pairs (load average {os.getloadavg()[0]:.1f})")
+    print("| phase | cold cache s | cached s | compile wait s |\n|---|---|---|---|")
+    for k in keys:
+        print(f"| {k[:-2]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |")
+    print(f"numba compile pipelines, CPU s (foreground + background prefetch): {cpu:.1f}")
+    res = dict(pairs=pairs, compile_wait_s=wait, numba_pipeline_cpu_s=cpu, model_steps=a.model_steps,
+               controller_steps=a.controller_steps)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=2)
+    return res
+
+
+if __name__ == "__main__":
+    main()
