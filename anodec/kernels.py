@@ -808,21 +808,25 @@ def _entry(kind: str, width: int):
 
 
 #: Lane widths with a compiled-in trip count; any other width uses the runtime-width entry.
-_FIXED_WIDTHS = (8, 32)
-#: Chunk width for batches of more than 8 trajectories (model, closed loop).
-_CHUNK = {"m": 8, "c": 32}
+_FIXED_WIDTHS = (LANES, 64)
+#: Chunk width for batches of more than ``3 * LANES`` trajectories.
+_WIDE = 64
 
 
-def _layout(batch: int, kind: str) -> tuple[int, int]:
-    """Chunks and lanes per chunk for a batch (``kind``: ``"m"`` model, ``"c"`` closed loop).
+def _layout(batch: int) -> tuple[int, int]:
+    """Chunks and lanes per chunk for a batch of ``batch`` trajectories.
 
-    Batches of up to 8 trajectories are one 8-lane chunk (one AVX register
-    of float32); larger ones are cut into chunks of ``_CHUNK[kind]`` lanes.
-    The layout depends on the batch size only, not on the number of threads,
-    so the arithmetic (and the order of the gradient reductions) is the same
-    for any thread count.
+    Up to 24 trajectories: chunks of 8 lanes (one AVX register of float32);
+    more: chunks of 64 lanes, which amortise the weight loads of every stage
+    over more trajectories (measured, f32, one core: closed loop with 50
+    references 7.4-8.2 ms per forward + backward as one 64-lane chunk
+    against 11.0-11.8 ms as two 32-lane chunks and 13 ms as seven 8-lane
+    ones; model with 47 trials 4.7 ms against 8.2 ms as 8-lane chunks).
+    The layout depends on the batch size only, never on the number of
+    threads, so the arithmetic and the order of the gradient reductions are
+    the same for any thread count.
     """
-    w = LANES if batch <= LANES else _CHUNK[kind]
+    w = LANES if batch <= 3 * LANES else _WIDE
     return -(-batch // w), w
 
 
@@ -879,7 +883,7 @@ class _ModelRollout(torch.autograd.Function):
         L = A1.shape[0]
         W, bb1, a2, bb2 = _np(A1), _np(b1), _np(A2).reshape(-1), _np(b2).reshape(-1)
         npd = W.dtype
-        nch, w = _layout(B, "m")
+        nch, w = _layout(B)
         cs = _consts(dt, npd)
         uL = _to_lanes(u.detach().numpy(), nch, w)
         lease = _Lease(("m", L, N, nch, w, npd.str), lambda: (
@@ -931,7 +935,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         mW, mbb1, ma2, mbb2 = _np(mA1), _np(mb1), _np(mA2).reshape(-1), _np(mb2).reshape(-1)
         cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
         npd = mW.dtype
-        nch, w = _layout(B, "c")
+        nch, w = _layout(B)
         cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min))
         rL = _to_lanes(ref.detach().numpy(), nch, w)
         n1 = max(N - 1, 0)
@@ -1067,31 +1071,32 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
                                     float(u_min), float(u_max))
 
 
-def warmup(dtypes=(np.float32,), batches=(5, 1, 50, 10)) -> None:
+def warmup(dtypes=(np.float32,), model_batches=(5,), closed_loop_batches=(50,)) -> None:
     """Compile (or load from numba's cache) the kernels a training run uses.
+
+    Only the entry points of the lane layouts of the given batch sizes
+    (:func:`_layout`) are compiled; everything else compiles lazily on first
+    use. The defaults cover ``design()`` with the paper's settings (model:
+    5 training trials and 1 validation trial, one 8-lane chunk; controller:
+    50 references per step and 25 validation references, one 64-lane chunk).
 
     Parameters
     ----------
     dtypes : sequence of numpy dtypes
         Floating-point types (``design()`` trains in float32).
-    batches : sequence of int
-        Batch sizes to prepare; each selects a lane layout (:func:`_layout`),
-        and only the entry points of those layouts are compiled. The default
-        covers ``design()`` with the paper's settings (5 training trials,
-        1 validation trial, 50 references per step, 10 validation references).
+    model_batches, closed_loop_batches : sequence of int
+        Batch sizes to prepare the model and the closed-loop kernels for.
     """
     for d in dtypes:
         td = torch.float32 if np.dtype(d) == np.float32 else torch.float64
         g = torch.Generator().manual_seed(0)
         A1 = torch.randn(2, 3, dtype=td, generator=g, requires_grad=True)
         b1, A2, b2 = (torch.zeros(s, dtype=td, requires_grad=True) for s in ((2,), (1, 2), (1,)))
-        cA1 = torch.randn(2, 4, dtype=td, generator=g, requires_grad=True)
-        for nb in batches:
-            u = torch.randn(nb, 4, dtype=td, generator=g, requires_grad=True)
+        for nb in model_batches:
+            u = torch.randn(nb, 4, dtype=td, generator=g)
             model_rollout(A1, b1, A2, b2, u, 0.01).sum().backward()
-            p, uu = closed_loop_rollout(A1.detach(), b1.detach(), A2.detach(), b2.detach(), cA1, b1, A2, b2,
-                                        u, 0.01, -1.0, 1.0)
-            (p.sum() + uu.sum()).backward()
+        for nb in closed_loop_batches:
+            _warm_closed_loop(td, nb)
 
 
 def _warm_closed_loop(td: torch.dtype, batch: int) -> None:
@@ -1113,7 +1118,7 @@ def _prefetch_closed_loop(td: torch.dtype) -> None:
 
     Called when a model is first trained with the fast kernels (a model's
     first backward pass): ``design()`` trains a controller next, and its
-    kernels (training batch 50 and validation batch 25: 32-lane chunks)
+    kernels (training batch 50 and validation batch 25: one 64-lane chunk)
     then compile on the second core while the model trains, instead of
     blocking the controller phase. Loading from numba's cache instead takes
     a fraction of a second. Set ``ANODEC_KERNEL_PREFETCH=0`` to switch it

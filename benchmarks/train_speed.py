@@ -266,7 +266,7 @@ def cold_first_call(dname: str) -> tuple[float, float]:
     Runs in a subprocess with a fresh ``NUMBA_CACHE_DIR`` and the background
     prefetch of the closed-loop kernels switched off, so each number is the
     full compile of the kernels that step uses (model: forward + backward at
-    8 lanes; controller: forward + backward at 32 lanes).
+    8 lanes; controller: forward + backward at 64 lanes).
     """
     import subprocess
     import tempfile
@@ -288,7 +288,7 @@ def run(quick: bool, dtypes: list[str]) -> dict:
         td = torch.float32 if dname == "f32" else torch.float64
         cold_m, cold_c = cold_first_call(dname)
         t0 = time.perf_counter()
-        kernels.warmup([np.float32 if dname == "f32" else np.float64], batches=(5, 50))
+        kernels.warmup([np.float32 if dname == "f32" else np.float64])
         first_call = time.perf_counter() - t0
         rows = []
         fm, fc = torch_steps(P, td, fast=True)

@@ -63,7 +63,7 @@ def main() -> None:
         model.requires_grad_(False)
         ctl = NeuralODEController(5, -6.0, 6.0, seed=0, dtype=torch.float32)
         gen = torch.Generator().manual_seed(1)
-        for batch in (50, 5):  # both lane layouts (32-lane chunks and one 8-lane chunk)
+        for batch in (130, 5):  # both lane layouts (three 64-lane chunks, one 8-lane chunk)
             def loss(batch=batch):
                 levels = torch.rand(batch, 1, generator=gen, dtype=torch.float64) * 1.2 - 0.6
                 ref = levels.to(torch.float32).expand(batch, n).contiguous()

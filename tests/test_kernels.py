@@ -111,8 +111,8 @@ def test_paper_shapes_f64():
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_fixed_width_entries_match_runtime_width(dtype, monkeypatch):
-    """The lane-width-specialised entries (8 and 32 lanes) match the runtime-width ones."""
-    assert K._layout(5, "m") == (1, 8) and K._layout(50, "c") == (2, 32)
+    """The lane-width-specialised entries (8 and 64 lanes) match the runtime-width ones."""
+    assert K._layout(5) == (1, 8) and K._layout(50) == (1, 64) and K._layout(20) == (3, 8)
     fixed = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
     monkeypatch.setattr(K, "_FIXED_WIDTHS", ())
     monkeypatch.setattr(K, "_ENTRIES", {})
@@ -150,10 +150,15 @@ def test_gradients_none_without_requires_grad():
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_threads_bit_identical_to_single_thread(dtype):
     """The chunking does not depend on the thread count, so 2 threads give the same bits as 1."""
-    one = (_model_case(dtype, B=13, N=40), _cl_case(dtype, B=50, N=40), _cl_case(dtype, B=37, N=40))
+    def cases():
+        return (_model_case(dtype, B=13, N=40), _model_case(dtype, B=130, N=30),
+                _cl_case(dtype, B=20, N=40), _cl_case(dtype, B=150, N=30))
+
+    assert K._layout(13)[0] == 2 and K._layout(130)[0] == 3 and K._layout(150)[0] == 3
+    one = cases()
     K.set_num_threads(2)
     try:
-        two = (_model_case(dtype, B=13, N=40), _cl_case(dtype, B=50, N=40), _cl_case(dtype, B=37, N=40))
+        two = cases()
     finally:
         K.set_num_threads(1)
     for a, b in zip(one, two):
