@@ -70,6 +70,17 @@ import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
+import torch
+from numba import njit, types
+from numba.core import lowering as _lowering
+from numba.core.compiler import Compiler, DefaultPassBuilder
+from numba.core.compiler_machinery import register_pass
+from numba.core.typed_passes import NativeLowering
+from numba.extending import overload
+
+from .controllers import fold_linear_rk4  # re-exported: the deployed controller step lives there
+
 
 def _writable(folder: str) -> bool:
     """Whether files can be created in ``folder`` (created if missing), tested by creating one."""
@@ -111,22 +122,13 @@ def _ensure_cache_dir() -> str | None:
     return folder
 
 
-_ensure_cache_dir()
+_ensure_cache_dir()  # before the first @njit(cache=True): numba picks its cache folder at decoration
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from numba import njit, types  # noqa: E402
-from numba.core import lowering as _lowering  # noqa: E402
-from numba.core.compiler import Compiler, DefaultPassBuilder  # noqa: E402
-from numba.core.compiler_machinery import register_pass  # noqa: E402
-from numba.core.typed_passes import NativeLowering  # noqa: E402
-from numba.extending import overload  # noqa: E402
-
-from .controllers import fold_linear_rk4  # noqa: E402,F401  (re-exported for compatibility)
 
 __all__ = [
     "model_rollout",
     "closed_loop_rollout",
+    "fold_linear_rk4",
     "set_num_threads",
     "get_num_threads",
     "warmup",
