@@ -90,7 +90,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--controller-steps", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=2, help="cold/cached pairs; the minimum is reported")
     ap.add_argument("--json", metavar="PATH")
+    ap.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
     a = ap.parse_args(argv)
+    load_before = os.getloadavg()[0]
     pairs = []
     for _ in range(a.repeats):
         with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
@@ -101,12 +103,20 @@ def main(argv=None) -> dict:
     best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
     wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
     cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
-    print(f"first design() on the README's Tank, {a.model_steps} model + {a.controller_steps} controller steps, "
-          f"1 thread; min over {a.repeats} cold/cached pairs (load average {os.getloadavg()[0]:.1f})")
-    print("| phase | cold cache s | cached s | compile wait s |\n|---|---|---|---|")
-    for k in keys:
-        print(f"| {k[:-2]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |")
-    print(f"numba compile pipelines, CPU s (foreground + background prefetch): {cpu:.1f}")
+    lines = [f"First `design()` on the README's `Tank`, {a.model_steps} model + {a.controller_steps} controller steps, "
+             f"float32, 1 thread, fresh subprocesses; minimum over {a.repeats} cold/cached pairs; load average "
+             f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 cores, shared). Command: "
+             f"`python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
+             f"--repeats {a.repeats}`.", "",
+             "| phase | cold cache s | cached s | compile wait s |", "|---|---|---|---|"]
+    lines += [f"| {k[:-2]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |" for k in keys]
+    lines += ["", f"CPU seconds in numba's compile pipelines (foreground + background prefetch of the closed loop, "
+              f"which overlaps model training): {cpu:.1f}."]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if a.markdown:
+        with open(a.markdown, "w") as f:
+            f.write(text)
     res = dict(pairs=pairs, compile_wait_s=wait, numba_pipeline_cpu_s=cpu, model_steps=a.model_steps,
                controller_steps=a.controller_steps)
     if a.json:

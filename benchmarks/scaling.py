@@ -192,6 +192,14 @@ def markdown(res: dict, cmd: str) -> str:
     for r in res["rows"]:
         lines.append(f"| {r['axis']} | {r['value']:g} | {r['model_batch']} | {r['refs']} | {r['steps']} | "
                      f"{r['model_ms']:.2f} | {r['controller_ms']:.2f} | {r['design_min']:.1f} |")
+    base = [r for r in res["rows"] if all(r[k] == v for k, v in (("model_batch", BASE["trials"] - 1),
+                                                                  ("refs", BASE["refs"]),
+                                                                  ("steps", int(round(BASE["duration"] / DT)))))]
+    if len(base) > 1:
+        lines += ["", f"Noise: the paper's point (6 trials, 5 s, 50 references) is measured once per sweep; its "
+                  f"{len(base)} measurements span M {min(r['model_ms'] for r in base):.2f}-"
+                  f"{max(r['model_ms'] for r in base):.2f} ms and C {min(r['controller_ms'] for r in base):.2f}-"
+                  f"{max(r['controller_ms'] for r in base):.2f} ms in this run."]
     lines += ["", "Fitted exponents (cost ~ size^k; 1 = linear):", "",
               "| swept | M step | C step | design |", "|---|---|---|---|"]
     for axis, e in res["exponents"].items():

@@ -24,10 +24,13 @@ PROBE = Path(__file__).with_name("determinism_probe.py")
 
 
 def _probe(cache: Path, *args: str) -> dict:
+    # the model-only case switches off the background compile of the closed loop (it would only add time)
+    prefetch = "1" if "--controller" in args else "0"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), OMP_NUM_THREADS="1", NUMBA_DEBUG_CACHE="1",
+               ANODEC_KERNEL_PREFETCH=prefetch,
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.run([sys.executable, str(PROBE), *args], env=env, cwd=ROOT, capture_output=True, text=True,
-                          timeout=600)
+                          timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr[-4000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     log = proc.stdout + proc.stderr
@@ -54,7 +57,8 @@ def test_model_training_bit_identical_cold_and_cached(tmp_path):
 
 @pytest.mark.slow
 def test_design_training_bit_identical_cold_and_cached_and_threads(tmp_path):
-    """Model and controller kernels (both lane layouts); then 2 threads give the same bits too."""
+    """Model and controller kernels (both lane layouts, closed loop compiled in the background
+    prefetch thread in the cold run); then 2 threads give the same bits too."""
     _cold_vs_cached(tmp_path, "--controller")
     one = _probe(tmp_path / "numba-cache", "--controller")
     two = _probe(tmp_path / "numba-cache", "--controller", "--threads", "2")
