@@ -7,7 +7,9 @@ that process), "cached" reuses the cache the cold run filled. Reported:
 
 * wall time of the model and controller phases, cold and cached;
 * **compile wait** = cold - cached (seconds a first run spends waiting for
-  compilation, the number the 5 s goal is about);
+  compilation, the number the 5 s goal is about), in wall time per phase and in
+  CPU time of the main thread (which excludes the background prefetch and is
+  far less sensitive to other processes on a shared machine);
 * total CPU seconds numba spent compiling (foreground plus the background
   prefetch of the closed-loop kernels, which overlaps model training).
 
@@ -58,9 +60,10 @@ def timed(name, f):
 dmod = sys.modules[anodec.design.__module__]  # the pipeline module, wherever it lives
 dmod.fit_model = timed("model_s", fit_model)
 dmod.fit_controller = timed("controller_s", fit_controller)
-t = time.perf_counter()
+t, tc = time.perf_counter(), time.thread_time()
 anodec.design(Tank(), seed=0, model_steps=int(sys.argv[1]), controller_steps=int(sys.argv[2]), progress=False)
 marks["design_s"] = time.perf_counter() - t
+marks["design_main_thread_cpu_s"] = time.thread_time() - tc
 marks["import_s"] = t_import
 from anodec import kernels
 kernels._join_prefetch()
@@ -99,7 +102,7 @@ def main(argv=None) -> dict:
             cold = _run(cache, a.model_steps, a.controller_steps)
             cached = _run(cache, a.model_steps, a.controller_steps)
         pairs.append((cold, cached))
-    keys = ("model_s", "controller_s", "design_s")
+    keys = ("model_s", "controller_s", "design_s", "design_main_thread_cpu_s")
     best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
     wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
     cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
@@ -109,7 +112,12 @@ def main(argv=None) -> dict:
              f"`python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
              f"--repeats {a.repeats}`.", "",
              "| phase | cold cache s | cached s | compile wait s |", "|---|---|---|---|"]
-    lines += [f"| {k[:-2]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |" for k in keys]
+    names = {"model_s": "model phase (wall)", "controller_s": "controller phase (wall)", "design_s": "design() (wall)",
+             "design_main_thread_cpu_s": "design(), main-thread CPU"}
+    lines += [f"| {names[k]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |" for k in keys]
+    lines += ["", "The main-thread CPU row is the least sensitive to other processes: its difference is the "
+              "compilation done in the foreground (the closed-loop kernels compile in a background thread while "
+              "the model trains; a wait for them would show in the controller phase's wall time)."]
     lines += ["", f"CPU seconds in numba's compile pipelines (foreground + background prefetch of the closed loop, "
               f"which overlaps model training): {cpu:.1f}."]
     text = "\n".join(lines) + "\n"
