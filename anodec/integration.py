@@ -117,7 +117,6 @@ def _check_backend(backend: str) -> None:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
 
 
-
 def _odeint(f, x0: torch.Tensor, n: int, dt: float, method: str, **odeint_kwargs) -> torch.Tensor:
     """:func:`torchdiffeq.odeint` on the grid ``t_k = k dt`` (times built in float64, cast to the state dtype)."""
     from torchdiffeq import odeint

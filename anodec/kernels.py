@@ -820,10 +820,11 @@ def _layout(batch: int) -> tuple[int, int]:
 
     Up to 24 trajectories: chunks of 8 lanes (one AVX register of float32);
     more: chunks of 64 lanes, which amortise the weight loads of every stage
-    over more trajectories (measured, f32, one core: closed loop with 50
-    references 7.4-8.2 ms per forward + backward as one 64-lane chunk
-    against 11.0-11.8 ms as two 32-lane chunks and 13 ms as seven 8-lane
-    ones; model with 47 trials 4.7 ms against 8.2 ms as 8-lane chunks).
+    over more trajectories (measured during development on the shared
+    2-core machine, f32, one thread, forward + backward: closed loop with 50
+    references 7.4-8.2 ms as one 64-lane chunk against 11.0-11.8 ms as two
+    32-lane chunks and about 13 ms as seven 8-lane ones; model with 47
+    trials 4.7 ms against 8.2 ms as 8-lane chunks).
     The layout depends on the batch size only, never on the number of
     threads, so the arithmetic and the order of the gradient reductions are
     the same for any thread count.
