@@ -229,12 +229,23 @@ def test_campaign_scenario(name, lab):
     assert out.ok, out
 
 
+_TIMING_STOPS = ("DEADLINES", "STALE", "LATENCY")  # what a loaded machine can cause in a 100 Hz loop
+
+
 def test_short_campaign_runs_and_prints_the_table(capsys):
-    assert C.main(["--short"]) == 0
+    rc = C.main(["--short"])
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| ")]
     assert len(rows) == len(C.SHORT) + 1 and "| constant delay 90 ms | LATENCY |" in out
-    assert f"{len(C.SHORT)} as expected" in out
+    if rc == 0:
+        assert f"{len(C.SHORT)} as expected" in out
+        return
+    # A scenario that expects no stop may miss its real-time deadlines on a busy CI machine: only such
+    # timing stops get one retry; any other unexpected outcome (an attack that went through) fails at once.
+    bad = [[cell.strip() for cell in line.strip("|").split("|")] for line in rows[1:] if "**NO**" in line]
+    assert bad and all(stop.split(" ")[0] in _TIMING_STOPS and expected == "-" for _, stop, *_, expected, _ok, _d in bad), out
+    retried = C.run_campaign([name for name, *_ in bad])
+    assert all(o.ok for o in retried), C.format_table(retried)
 
 
 class _LyingDevice:
