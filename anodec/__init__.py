@@ -11,6 +11,7 @@ from .metrics import mean_std, rmse_deg
 from .models import NeuralODEModel
 from .rig.base import Rig, check_rig
 from .training import FitResult, fit_controller, fit_model
+from .tuning import tune_pid
 
 __version__ = "0.1.0"
 
@@ -36,4 +37,5 @@ __all__ = [
     "fit_controller",
     "rmse_deg",
     "mean_std",
+    "tune_pid",
 ]
