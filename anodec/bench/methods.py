@@ -1,0 +1,228 @@
+"""Controller-design methods of the scoreboard, and their registry.
+
+A method is a function ``method(task) -> Design``: it gets a fresh rig (and
+may use it for as much rig time as it needs, which it reports) and returns a
+controller, or ``None`` when it does not apply to the plant. Register new
+recipes with :func:`register_method`; ``python -m anodec.bench --methods NAME``
+then scores them beside the others.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..controllers import PID
+
+__all__ = [
+    "Task",
+    "Design",
+    "METHODS",
+    "register_method",
+    "anodec_rig_time",
+    "Budget",
+    "PAPER_BUDGET",
+    "QUICK_BUDGET",
+]
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Step counts and grid sizes of one sweep.
+
+    Attributes
+    ----------
+    model_steps, controller_steps : int
+        Adam steps of the ANODEC recipe (paper: 50,000 and 12,000).
+    n_trials : int
+        ANODEC probing trials (paper: 6), each as long as the plant's evaluation trial.
+    oracle_grid : int
+        Points per axis of the oracle's coarse (kp, ki) grid.
+    oracle_refine : int
+        Refinement rounds of the oracle grid (3 x 3 around the best, step halved in log).
+    n_references : int or None
+        Evaluation references per plant (None: all 16).
+    """
+
+    model_steps: int = 50_000
+    controller_steps: int = 12_000
+    n_trials: int = 6
+    oracle_grid: int = 9
+    oracle_refine: int = 2
+    n_references: int | None = None
+
+
+#: the methods' default budgets (paper scale for the paper recipe)
+PAPER_BUDGET = Budget()
+#: ``--quick``: tiny step counts and grids, for tests (numbers meaningless)
+QUICK_BUDGET = Budget(model_steps=20, controller_steps=5, n_trials=3, oracle_grid=3, oracle_refine=0, n_references=3)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One (plant, seed, method) cell of the sweep."""
+
+    plant: str
+    seed: int
+    method: str
+    budget: Budget
+
+    @property
+    def key(self) -> tuple[str, int, str]:
+        return (self.plant, self.seed, self.method)
+
+
+@dataclass
+class Design:
+    """What a method returns.
+
+    Attributes
+    ----------
+    controller : object or None
+        Anything :func:`anodec.evaluate` accepts; None: the method does not apply (``n/a``).
+    rig_time_s : float
+        Rig time used to design it (s).
+    design_time_s : float
+        Wall time of the design (s), rig simulation included.
+    info : dict
+        Method-specific details (gains, step counts ...), written to the designs CSV.
+    note : str
+        Why the method does not apply (with ``controller=None``).
+    """
+
+    controller: object | None
+    rig_time_s: float = 0.0
+    design_time_s: float = 0.0
+    info: dict = field(default_factory=dict)
+    note: str = ""
+
+
+METHODS: dict[str, Callable[[Task], Design]] = {}
+
+
+def register_method(name: str):
+    """Decorator: register ``fn(task) -> Design`` as scoreboard method ``name``."""
+
+    def deco(fn: Callable[[Task], Design]) -> Callable[[Task], Design]:
+        if name in METHODS:
+            raise ValueError(f"method {name!r} is already registered")
+        METHODS[name] = fn
+        return fn
+
+    return deco
+
+
+def anodec_rig_time(plant: str, budget: Budget) -> float:
+    """Rig time (s) of the ANODEC recipe on ``plant``: its probing trials, ``n_trials x duration``."""
+    from ..plants.suite import PLANTS
+
+    return budget.n_trials * PLANTS[plant].duration
+
+
+def _references(task: Task):
+    from ..plants.suite import evaluation_references
+
+    refs = evaluation_references(task.plant)
+    return refs if task.budget.n_references is None else refs[: task.budget.n_references]
+
+
+@register_method("pi_paper")
+def _pi_paper(task: Task) -> Design:
+    from ..plants.suite import make_plant, paper_pi_fits
+
+    rig = make_plant(task.plant, task.seed)
+    if not paper_pi_fits(rig):
+        return Design(None, note=f"n/a: ranges u [{rig.u_min}, {rig.u_max}], phi [{rig.phi_min}, {rig.phi_max}] are not the paper's")
+    return Design(PID(kp=2.0, ki=30.0, kd=0.0, u_min=float(rig.u_min), u_max=float(rig.u_max)), info={"kp": 2.0, "ki": 30.0})
+
+
+@register_method("pi_tuned")
+def _pi_tuned(task: Task) -> Design:
+    from ..plants.suite import make_plant
+    from ..tuning import tune_pid
+
+    rig = make_plant(task.plant, task.seed)
+    budget_s = anodec_rig_time(task.plant, task.budget)
+    start = time.perf_counter()
+    pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)
+    r = pid.tuning
+    info = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "trials": r.trials, "aborted": r.aborted, "rule": r.rule,
+            "ku": r.ku, "tu": r.tu, "train_rmse": r.best_cost}
+    return Design(pid, rig_time_s=r.rig_time_s, design_time_s=time.perf_counter() - start, info=info)
+
+
+def _grid_cost(task: Task, refs, kp: float, ki: float) -> float:
+    from ..plants.suite import make_plant
+    from ..tuning import pi_trial_cost
+
+    rig = make_plant(task.plant, task.seed)
+    pid = PID(kp=kp, ki=ki, kd=0.0, u_min=float(rig.u_min), u_max=float(rig.u_max))
+    total = 0.0
+    for _, _, ref in refs:
+        c, _ = pi_trial_cost(rig, pid, ref)
+        if not math.isfinite(c):
+            return math.inf
+        total += c
+    return total / len(refs)
+
+
+@register_method("pi_oracle")
+def _pi_oracle(task: Task) -> Design:
+    """Best PI on a log grid, scored by mean RMSE on the evaluation references themselves (an upper bound)."""
+    from ..plants.suite import make_plant
+
+    rig = make_plant(task.plant, task.seed)
+    refs = _references(task)
+    scale = (float(rig.u_max) - float(rig.u_min)) / (float(rig.phi_max) - float(rig.phi_min))
+    g = task.budget.oracle_grid
+    kps = scale * np.geomspace(0.01, 50.0, g)
+    kis = scale * np.geomspace(0.01, 200.0, g)
+    start = time.perf_counter()
+    evaluated = 0
+    costs = {}
+    for kp in kps:
+        for ki in kis:
+            costs[(kp, ki)] = _grid_cost(task, refs, kp, ki)
+            evaluated += 1
+    (kp, ki), best = min(costs.items(), key=lambda kv: kv[1])
+    step_p = math.log(kps[1] / kps[0]) if g > 1 else math.log(2.0)
+    step_i = math.log(kis[1] / kis[0]) if g > 1 else math.log(2.0)
+    for _ in range(task.budget.oracle_refine):
+        step_p, step_i = step_p / 2, step_i / 2
+        cands = [(kp * math.exp(a * step_p), ki * math.exp(b * step_i)) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]
+        for c in cands:
+            costs[c] = _grid_cost(task, refs, *c)
+            evaluated += 1
+        (kp, ki), best = min(costs.items(), key=lambda kv: kv[1])
+    elapsed = time.perf_counter() - start
+    pid = PID(kp=float(kp), ki=float(ki), kd=0.0, u_min=float(rig.u_min), u_max=float(rig.u_max))
+    # rig time: every grid point on every evaluation reference (reported, not a fair budget: it is an upper bound)
+    rig_time = evaluated * sum(ref.size for _, _, ref in refs) * float(rig.dt)
+    return Design(pid, rig_time_s=rig_time, design_time_s=elapsed,
+                  info={"kp": float(kp), "ki": float(ki), "grid_points": evaluated, "mean_rmse_on_grid": float(best)})
+
+
+@register_method("anodec_paper")
+def _anodec_paper(task: Task) -> Design:
+    """The paper's recipe through :func:`anodec.design` (probing, model, controller)."""
+    import torch
+
+    from .. import design
+    from ..plants.suite import PLANTS, make_plant
+
+    torch.set_num_threads(1)
+    spec = PLANTS[task.plant]
+    rig = make_plant(task.plant, task.seed)
+    b = task.budget
+    start = time.perf_counter()
+    result = design(rig, seed=task.seed, model_steps=b.model_steps, controller_steps=b.controller_steps,
+                    trial_duration=spec.duration, n_trials=b.n_trials, progress=False)
+    elapsed = time.perf_counter() - start
+    info = {"model_steps": b.model_steps, "controller_steps": b.controller_steps, "n_trials": b.n_trials,
+            "model_best_step": result.model_fit.best_step, "controller_best_step": result.controller_fit.best_step,
+            "model_val_loss": result.model_fit.best_val_loss, "train_time_s": result.config["train_time_s"]}
+    return Design(result.controller, rig_time_s=anodec_rig_time(task.plant, b), design_time_s=elapsed, info=info)

@@ -1,0 +1,225 @@
+"""Scoreboard summaries: markdown tables, the figure, and the README block."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .runner import RUNS_LOG, load_results
+
+__all__ = ["per_task", "summary_markdown", "tuner_vs_oracle_markdown", "plot", "write_summary", "write_readme_block",
+           "SUMMARY_MD", "FIGURE"]
+
+SUMMARY_MD = "control_quality.md"
+FIGURE = "control_quality.png"
+BASELINE = "pi_tuned"
+README_BEGIN = "<!-- BEGIN control-quality -->"
+README_END = "<!-- END control-quality -->"
+
+
+def _order(values, preferred):
+    values = list(dict.fromkeys(values))
+    return [v for v in preferred if v in values] + sorted(v for v in values if v not in preferred)
+
+
+def per_task(quality):
+    """Mean RMSE over the references of each (plant, seed, method)."""
+    return quality.groupby(["plant", "seed", "method"], sort=False)["rmse"].mean().rename("mean_rmse").reset_index()
+
+
+def _methods_plants(quality, designs):
+    from ..plants.suite import PLANTS
+
+    from .methods import METHODS
+
+    methods = _order(designs.method, list(METHODS))
+    plants = _order(designs.plant, list(PLANTS))
+    return methods, plants
+
+
+def summary_markdown(out: str | Path) -> str:
+    """The scoreboard tables of a sweep folder, as markdown.
+
+    Per plant and method: mean RMSE over the references (deg), mean ± std over
+    seeds, the change against ``pi_tuned`` (mean over seeds of the per-seed
+    means), wins per reference against ``pi_tuned`` (a reference is won when
+    the method's RMSE averaged over seeds is lower), and failed/n-a cells.
+    """
+    quality, designs = load_results(out)
+    if designs.empty:
+        return "_no results yet_\n"
+    methods, plants = _methods_plants(quality, designs)
+    pt = per_task(quality) if len(quality) else None
+    status = {(r.plant, int(r.seed), r.method): str(r.status) for r in designs.itertuples()}
+    lines = ["Mean tracking RMSE over each plant's evaluation references (deg), mean ± std over seeds; "
+             f"in brackets: change against `{BASELINE}` and references won against it.", "",
+             "| plant | " + " | ".join(f"`{m}`" for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    per_ref = quality.groupby(["plant", "method", "references", "index"])["rmse"].mean() if len(quality) else None
+    notes = []
+    for plant in plants:
+        cells = []
+        base = None
+        if pt is not None:
+            b = pt[(pt.plant == plant) & (pt.method == BASELINE)].mean_rmse
+            base = float(b.mean()) if len(b) else None
+        for m in methods:
+            keys = [k for k in status if k[0] == plant and k[2] == m]
+            bad = [status[k] for k in keys if status[k] != "ok"]
+            vals = pt[(pt.plant == plant) & (pt.method == m)].mean_rmse.to_numpy() if pt is not None else np.array([])
+            if len(vals) == 0:
+                cell = "failed" if any(s.startswith("failed") for s in bad) else ("n/a" if bad else "")
+            else:
+                cell = f"{vals.mean():.2f} ± {vals.std():.2f}"
+                if m != BASELINE and base:
+                    change = 100.0 * (vals.mean() / base - 1.0)
+                    a, bref = per_ref.loc[(plant, m)], per_ref.loc[(plant, BASELINE)]
+                    common = a.index.intersection(bref.index)
+                    wins = int((a.loc[common] < bref.loc[common]).sum())
+                    cell += f" ({change:+.0f} %, {wins}/{len(common)})"
+                if len(vals) < len(keys):
+                    cell += f" [{len(keys) - len(vals)} failed]"
+            cells.append(cell)
+            for k in keys:
+                if status[k] != "ok" and not status[k].startswith("n/a"):
+                    notes.append(f"- {k[0]}, seed {k[1]}, `{k[2]}`: {status[k]}")
+        lines.append(f"| {plant} | " + " | ".join(cells) + " |")
+    seeds = sorted(int(s) for s in designs.seed.unique())
+    lines += ["", f"Seeds: {', '.join(map(str, seeds))}. References per plant: "
+              f"{int(quality.groupby(['plant', 'seed', 'method']).size().max()) if len(quality) else 0}."]
+    if notes:
+        lines += ["", "Failed cells:", ""] + notes
+    # design cost
+    lines += ["", "Design cost per method (mean over plants and seeds): wall time of the design on one core, and rig time used.", "",
+              "| method | design time s | rig time s |", "|---|---|---|"]
+    for m in methods:
+        d = designs[designs.method == m]
+        lines.append(f"| `{m}` | {np.nanmean(d.design_time_s):.1f} | {np.nanmean(d.rig_time_s):.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def tuner_vs_oracle_markdown(out: str | Path) -> str:
+    """Per plant: ``pi_tuned`` against ``pi_oracle`` (mean over seeds), with their gains."""
+    quality, designs = load_results(out)
+    if quality.empty:
+        return "_no results yet_\n"
+    pt = per_task(quality)
+    _, plants = _methods_plants(quality, designs)
+    gains = {}
+    for r in designs.itertuples():
+        try:
+            info = json.loads(r.info)
+        except (TypeError, ValueError):
+            info = {}
+        gains[(r.plant, int(r.seed), r.method)] = info
+    lines = ["| plant | `pi_tuned` deg | `pi_oracle` deg | tuned / oracle | tuned kp, ki (seed 0) | oracle kp, ki (seed 0) | tuner trials stopped at a limit |",
+             "|---|---|---|---|---|---|---|"]
+    for plant in plants:
+        t = pt[(pt.plant == plant) & (pt.method == "pi_tuned")].mean_rmse
+        o = pt[(pt.plant == plant) & (pt.method == "pi_oracle")].mean_rmse
+        if not len(t) or not len(o):
+            continue
+        seeds = sorted(int(s) for s in designs[designs.plant == plant].seed.unique())
+        gt = gains.get((plant, seeds[0], "pi_tuned"), {})
+        go = gains.get((plant, seeds[0], "pi_oracle"), {})
+        aborted = sum(int(gains.get((plant, s, "pi_tuned"), {}).get("aborted", 0)) for s in seeds)
+        trials = sum(int(gains.get((plant, s, "pi_tuned"), {}).get("trials", 0)) for s in seeds)
+        lines.append(f"| {plant} | {t.mean():.2f} ± {t.std(ddof=0):.2f} | {o.mean():.2f} ± {o.std(ddof=0):.2f} | {t.mean() / o.mean():.2f} | "
+                     f"{gt.get('kp', math.nan):.3g}, {gt.get('ki', math.nan):.3g} | {go.get('kp', math.nan):.3g}, {go.get('ki', math.nan):.3g} | "
+                     f"{aborted} of {trials} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(out: str | Path, path: str | Path | None = None) -> Path:
+    """Per plant, each method's mean RMSE per seed (dots) and over seeds (bar); writes ``OUT/control_quality.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    quality, designs = load_results(out)
+    path = Path(path) if path else Path(out) / FIGURE
+    methods, plants = _methods_plants(quality, designs)
+    pt = per_task(quality) if len(quality) else None
+    ncol = min(4, max(1, len(plants)))
+    nrow = math.ceil(len(plants) / ncol) if plants else 1
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, plant in zip(axes.ravel(), plants):
+        for i, m in enumerate(methods):
+            vals = pt[(pt.plant == plant) & (pt.method == m)].mean_rmse.to_numpy() if pt is not None else np.array([])
+            if len(vals):
+                ax.bar(i, vals.mean(), color=colors[i % len(colors)], alpha=0.35)
+                ax.plot(np.full(len(vals), i) + np.linspace(-0.15, 0.15, len(vals)), vals, "o", ms=3.5, color=colors[i % len(colors)])
+            else:
+                ax.text(i, 0, "n/a", ha="center", va="bottom", fontsize=7)
+        ax.set_title(plant, fontsize=9)
+        ax.set_xticks(range(len(methods)))
+        ax.set_xticklabels(methods, rotation=35, ha="right", fontsize=7)
+        ax.tick_params(axis="y", labelsize=7)
+        ax.set_ylabel("RMSE (deg)", fontsize=7)
+    for ax in axes.ravel()[len(plants):]:
+        ax.set_visible(False)
+    fig.suptitle("Mean RMSE over the evaluation references; dots: seeds, bars: mean", fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _provenance(out: Path) -> str:
+    log = out / RUNS_LOG
+    if not log.exists():
+        return ""
+    runs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    total = sum(r.get("task_time_s", 0.0) for r in runs)
+    wall = sum(r.get("wall_s", 0.0) for r in runs)
+    budgets = {json.dumps(r["budget"], sort_keys=True) for r in runs}
+    cmds = list(dict.fromkeys(r.get("command", "") for r in runs if r.get("command")))
+    lines = [f"Produced by {len(runs)} run(s) of `{'`, `'.join(cmds) or 'python -m anodec.bench'}`; "
+             f"total compute {total / 60:.1f} CPU-minutes (sum of single-threaded task times), {wall / 60:.1f} min wall."]
+    for b in budgets:
+        b = json.loads(b)
+        lines.append(f"Budget: ANODEC {b['model_steps']:,} model + {b['controller_steps']:,} controller steps, {b['n_trials']} probing trials; "
+                     f"oracle grid {b['oracle_grid']} x {b['oracle_grid']} + {b['oracle_refine']} refinement rounds; "
+                     f"references per plant: {b['n_references'] or 16}.")
+    return " ".join(lines)
+
+
+def write_summary(out: str | Path) -> Path:
+    """Write ``OUT/control_quality.md`` (scoreboard, tuner vs oracle, provenance) and the figure."""
+    out = Path(out)
+    text = ("# Control-quality scoreboard\n\n" + _provenance(out) + "\n\n" + summary_markdown(out)
+            + "\n## Tuner against the oracle PI\n\n" + tuner_vs_oracle_markdown(out)
+            + f"\n![scoreboard]({FIGURE})\n")
+    path = out / SUMMARY_MD
+    fd, tmp = tempfile.mkstemp(dir=out, prefix=".summary")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+    plot(out)
+    return path
+
+
+def write_readme_block(out: str | Path, readme: str | Path, *, preface: str = "") -> None:
+    """Replace the text between the control-quality markers of ``readme`` with the scoreboard of ``out``."""
+    out, readme = Path(out), Path(readme)
+    text = readme.read_text()
+    if README_BEGIN not in text or README_END not in text:
+        raise ValueError(f"{readme}: needs the markers {README_BEGIN!r} and {README_END!r}")
+    rel = os.path.relpath(out, readme.parent)
+    body = (f"{preface}{_provenance(out)}\n\n{summary_markdown(out)}\nTuner against the oracle PI:\n\n"
+            f"{tuner_vs_oracle_markdown(out)}\n![control-quality scoreboard]({rel}/{FIGURE})\n")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    new = f"{head}{README_BEGIN}\n{body}{README_END}{tail}"
+    fd, tmp = tempfile.mkstemp(dir=readme.parent, prefix=".readme")
+    with os.fdopen(fd, "w") as f:
+        f.write(new)
+    os.replace(tmp, readme)
