@@ -9,16 +9,18 @@ with a rig-time budget:
    last equally long. The steady oscillation gives the ultimate gain
    ``K_u = 4 d / (pi a)`` and period ``T_u``. The experiment stops after
    three periods, or when the angle runs into a limit (then it is repeated
-   up to twice more, each time with half the relay amplitude).
-2. **Tuning rule**: Tyreus-Luyben, the conservative relay rule
-   (``k_p = K_u / 3.2``, ``T_i = 2.2 T_u``). Without a usable oscillation it
-   falls back to gains scaled by the ranges (``k_p = 0.2 (u range)/(phi range)``,
-   ``T_i = 0.5 s``).
+   up to four more times, each with half the relay amplitude).
+2. **Tuning rules**: the first closed-loop trial runs the conservative
+   Tyreus-Luyben gains (``k_p = K_u / 3.2``, ``T_i = 2.2 T_u``), the second
+   Ziegler-Nichols (``k_p = 0.45 K_u``, ``T_i = T_u / 1.2``); the search
+   starts from the better. Without a usable oscillation it falls back to gains
+   scaled by the ranges (``k_p = 0.2 (u range)/(phi range)``, ``T_i = 0.5 s``).
 3. **Refinement**: a coarse-to-fine compass search over ``(log k_p, log k_i)``
-   (factor 2, halved in log when no move helps), each candidate scored by its
+   (first step a factor 2, halved in log when no move helps), each candidate scored by its
    tracking RMSE on training references the tuner draws itself from
    ``seed`` (steps and a spline in the central 60 % of the angle range).
-   Trials that enter the outer 2 % of the angle range after leaving it are
+   The moves tried are both gains up, ``k_i`` up, ``k_p`` up, then down;
+   a move that helps is repeated while it keeps helping. Trials that enter the outer 2 % of the angle range after leaving it are
    stopped there (and counted); a stopped trial scores ``1000 (2 - f)``
    degrees, ``f`` the fraction of the trial completed, so on an
    open-loop-unstable plant, where the relay rule's gains may still be too low,
@@ -69,9 +71,9 @@ class TuneResult:
     ku, tu : float
         Ultimate gain and period from the relay experiment (NaN if it gave no oscillation).
     rule : str
-        ``"tyreus-luyben"`` or ``"range-fallback"``.
+        ``"tyreus-luyben, then ziegler-nichols"`` or ``"range-fallback"``.
     initial : tuple of float
-        ``(kp, ki)`` from the rule.
+        ``(kp, ki)`` of the search's lattice origin (Ziegler-Nichols, or the fallback).
     best_cost : float
         Mean training RMSE (deg) of the returned gains.
     history : list of dict
@@ -244,6 +246,7 @@ def tune_pid(
     trial_s: float = 3.0,
     n_references: int | None = None,
     relay_s: float | None = None,
+    first_step: float = 2.0,
 ) -> PID:
     """Tune a PI controller on ``rig`` within ``budget_s`` seconds of rig time.
 
@@ -263,6 +266,8 @@ def tune_pid(
         120 s of budget, else 2).
     relay_s : float, optional
         Length of the relay experiment (default ``min(8, 0.25 budget_s)``).
+    first_step : float
+        Initial multiplicative step of the search (halved in log down to 2^(1/4)).
 
     Returns
     -------
@@ -293,7 +298,9 @@ def tune_pid(
     r0 = 0.5 * (p_lo + p_hi)
     amplitude = 0.5 * 0.5 * (u_hi - u_lo)
     ku = tu = math.nan
-    for _ in range(3):
+    if not (math.isfinite(first_step) and first_step > 1):
+        raise ValueError(f"first_step must be a finite factor > 1, got {first_step!r}")
+    for _ in range(5):
         if b.left_s < relay_s + n_refs * trial_s:
             break
         ku, tu, aborted = _relay(b, r0, amplitude, relay_s)
@@ -302,8 +309,9 @@ def tune_pid(
         amplitude *= 0.5
     result.ku, result.tu = ku, tu
     if math.isfinite(ku) and math.isfinite(tu):
-        kp0, ti0 = ku / 3.2, 2.2 * tu
-        result.rule = "tyreus-luyben"
+        # lattice origin: Ziegler-Nichols; the first trial runs Tyreus-Luyben (conservative)
+        kp0, ti0 = 0.45 * ku, tu / 1.2
+        result.rule = "tyreus-luyben, then ziegler-nichols"
     else:
         kp0, ti0 = 0.2 * (u_hi - u_lo) / (p_hi - p_lo), 0.5
         result.rule = "range-fallback"
@@ -340,14 +348,19 @@ def tune_pid(
 
     # Work on an integer lattice of the finest step so cached points are reused across scales.
     fine = math.log(2.0) / 4.0
-    scale = 4  # current step in lattice units (factor 2)
-    cx, cy = 0, 0
-    best = cost(cx, cy, fine)
-    if best is None:
-        best = math.inf
+    scale = max(1, int(round(math.log(first_step) / fine)))  # current step in lattice units
+    best, cx, cy = math.inf, 0, 0
+    starts = [(0, 0)]
+    if result.rule.startswith("tyreus"):
+        # Tyreus-Luyben (kp = Ku/3.2, Ti = 2.2 Tu) on the lattice: kp x0.69, ki x0.26 of Ziegler-Nichols
+        starts = [(round(math.log((1 / 3.2) / 0.45) / fine), round(math.log((1 / 3.2 / 2.2) / (0.45 * 1.2)) / fine)), (0, 0)]
+    for sx, sy in starts:
+        c = cost(sx, sy, fine)
+        if c is not None and c < best:
+            best, cx, cy = c, sx, sy
     while scale >= 1 and b.left_s >= n_refs * trial_s - 1e-9:
         moved = False
-        for dx, dy in ((scale, 0), (0, scale), (-scale, 0), (0, -scale)):
+        for dx, dy in ((scale, scale), (0, scale), (scale, 0), (-scale, 0), (0, -scale), (-scale, -scale)):
             c = cost(cx + dx, cy + dy, fine)
             if c is None:
                 break
@@ -361,7 +374,7 @@ def tune_pid(
                     best, cx, cy = c2, cx + dx, cy + dy
                 break
         if not moved:
-            scale //= 2
+            scale = scale // 2 if scale > 1 else 0
     kp, ki = kp0 * math.exp(cx * fine), ki0 * math.exp(cy * fine)
     result.best_cost = best if best < ABORT_COST else math.inf
     pid = PID(kp=kp, ki=ki, kd=0.0, u_min=u_lo, u_max=u_hi)

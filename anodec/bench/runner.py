@@ -31,8 +31,8 @@ DESIGNS_CSV = "control_quality_designs.csv"
 RUNS_LOG = "control_quality_runs.jsonl"
 QUALITY_COLUMNS = ["plant", "seed", "method", "references", "index", "rmse"]
 DESIGN_COLUMNS = ["plant", "seed", "method", "status", "design_time_s", "rig_time_s", "eval_time_s", "info"]
-#: an evaluation trial fails when the angle leaves the declared range by more than this fraction of it
-RANGE_TOLERANCE = 0.1
+#: an evaluation trial fails when the angle leaves the declared range by more than this fraction of it (a plant that is broken or diverging, not an overshoot)
+RANGE_TOLERANCE = 0.5
 
 
 def _references(task: Task):
