@@ -10,7 +10,7 @@ JOBS   ?= 2
 SETUP  ?= all
 SEED   ?= 0
 
-.PHONY: all venv test test-fast reproduce bench lab data clean
+.PHONY: all venv test test-fast reproduce bench bench-quality lab data clean
 
 all: test
 
@@ -44,6 +44,14 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/train_speed.py --dtype f32 --markdown benchmarks/results.md
 	$(BIN)/python benchmarks/controller_deploy.py --markdown benchmarks/results.md
 	$(BIN)/python -m anodec.report
+
+## Control-quality scoreboard: all plants x 3 seeds x all methods at the methods' default budgets
+## (paper scale for ANODEC: hours on 2 cores; resumable, on Ray). QUALITY_OUT is kept apart from the
+## committed reduced-budget scoreboard in benchmarks/, whose budget differs.
+QUALITY_OUT ?= benchmarks/paper_scale
+bench-quality: $(STAMP)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[sweep,mujoco]'
+	$(BIN)/python -m anodec.bench --out $(QUALITY_OUT) --seeds 0 1 2
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks

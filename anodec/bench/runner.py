@@ -24,7 +24,7 @@ import numpy as np
 
 from .methods import METHODS, Budget, Task
 
-__all__ = ["QUALITY_CSV", "DESIGNS_CSV", "RUNS_LOG", "run_task", "run_sweep", "load_results", "SweepReport"]
+__all__ = ["QUALITY_CSV", "DESIGNS_CSV", "RUNS_LOG", "run_task", "run_sweep", "load_results", "run_log", "SweepReport"]
 
 QUALITY_CSV = "control_quality.csv"
 DESIGNS_CSV = "control_quality_designs.csv"
@@ -160,6 +160,14 @@ def load_results(out: str | Path):
     return quality.reset_index(drop=True), designs
 
 
+def run_log(out: str | Path) -> list[dict]:
+    """The entries of ``OUT/control_quality_runs.jsonl`` (one per sweep invocation), oldest first."""
+    path = Path(out) / RUNS_LOG
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
 @dataclass
 class SweepReport:
     """What :func:`run_sweep` did."""
@@ -220,6 +228,10 @@ def run_sweep(
     SweepReport
     """
     out = Path(out)
+    previous = run_log(out)
+    if previous and previous[0].get("budget") != asdict(budget):
+        raise ValueError(f"{out} holds results of another budget ({previous[0].get('budget')}); this run has {asdict(budget)}. "
+                         "Use another --out folder, so results of different budgets never mix.")
     writer = _Writer(out)
     _, designs = load_results(out)
     done = set(zip(designs.plant, designs.seed.astype(int), designs.method))
