@@ -16,8 +16,8 @@ class InvertedPendulumRig(SimulatedRig):
     stiff end stops at ``+-1 rad`` (the angle is clamped there and the outward
     velocity removed). Upright (``phi = 0``) is an unstable equilibrium with the
     pole ``~ sqrt(a) = 4.5 rad/s`` (time constant 0.22 s): without feedback the
-    pendulum falls onto a stop within about a second. ``reset()`` starts upright,
-    at rest. Integrated with semi-implicit Euler at 1 ms (10 substeps).
+    pendulum falls onto a stop within about a second. ``reset()`` starts nearly upright,
+    at rest, tilted by 0.3-1.1 deg (either side, drawn from the trial's seed). Integrated with semi-implicit Euler at 1 ms (10 substeps).
 
     Parameters
     ----------
@@ -37,8 +37,10 @@ class InvertedPendulumRig(SimulatedRig):
     substeps = 10
 
     def _initial_state(self) -> float:
-        self._phi, self._w, self._v = 0.0, 0.0, 0.0
-        return 0.0
+        # a small tilt, drawn from the trial's noise stream, so that it falls without feedback
+        tilt = float(self._rng.uniform(0.005, 0.02)) * (1.0 if self._rng.random() < 0.5 else -1.0)
+        self._phi, self._w, self._v = tilt, 0.0, 0.0
+        return tilt
 
     def _advance(self, u: float) -> float:
         h = self.dt / self.substeps
