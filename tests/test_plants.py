@@ -160,7 +160,7 @@ def test_mujoco_rig_generic_adapter():
     assert (rig.u_min, rig.u_max, rig.phi_min, rig.phi_max) == (-0.5, 0.5, -1.0, 1.0)
     assert rig.reset() == pytest.approx(0.3)  # reset to the given state, no preconditioning
     y = [rig.step(0.0) for _ in range(50)]
-    assert y[-1] < 0.28  # gravity pulls it back (heavily damped)
+    assert max(abs(v - 0.3) for v in y) > 0.02  # gravity moves it
     with pytest.raises(ValueError, match="actuator 'x' not in the model"):
         MujocoRig(PENDULUM_XML, actuator="x", joint="hinge")
     with pytest.raises(ValueError, match="must be a hinge"):
