@@ -237,8 +237,8 @@ def run_sweep(
     done = set(zip(designs.plant, designs.seed.astype(int), designs.method))
     tasks = [Task(p, int(s), m, budget) for p in plants for s in seeds for m in methods]
     todo = [t for t in tasks if t.key not in done]
-    # heavy designs first, so workers are not left idle at the end
-    todo.sort(key=lambda t: (t.method != "anodec_paper", t.method != "pi_oracle"))
+    # seed by seed (an interrupted sweep leaves whole seeds), heavy designs first within a seed
+    todo.sort(key=lambda t: (t.seed, t.method != "anodec_paper", t.method != "pi_oracle"))
     rep = SweepReport(tasks=len(tasks), skipped=len(tasks) - len(todo))
     ray_on = _ray_available() if use_ray is None else bool(use_ray)
     if ray_on and not _ray_available():
