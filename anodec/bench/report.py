@@ -12,8 +12,8 @@ import numpy as np
 
 from .runner import RUNS_LOG, load_results
 
-__all__ = ["per_task", "summary_markdown", "tuner_vs_oracle_markdown", "plot", "write_summary", "write_readme_block",
-           "SUMMARY_MD", "FIGURE"]
+__all__ = ["per_task", "summary_markdown", "tuner_vs_oracle_markdown", "plot", "write_summary", "render_readme_block",
+           "readme_block_is_current", "write_readme_block", "SUMMARY_MD", "FIGURE"]
 
 SUMMARY_MD = "control_quality.md"
 FIGURE = "control_quality.png"
@@ -207,18 +207,36 @@ def write_summary(out: str | Path) -> Path:
     return path
 
 
-def write_readme_block(out: str | Path, readme: str | Path, *, preface: str = "") -> None:
-    """Replace the text between the control-quality markers of ``readme`` with the scoreboard of ``out``."""
+def render_readme_block(out: str | Path, readme: str | Path) -> str:
+    """The body of the README's control-quality block for the results in ``out`` (figure path relative to ``readme``)."""
     out, readme = Path(out), Path(readme)
-    text = readme.read_text()
+    rel = Path(os.path.relpath(out, readme.parent)).as_posix()
+    return (f"{_provenance(out)}\n\n{summary_markdown(out)}\nTuner against the oracle PI:\n\n"
+            f"{tuner_vs_oracle_markdown(out)}\n![control-quality scoreboard]({rel}/{FIGURE})\n")
+
+
+def _split(text: str, readme: Path) -> tuple[str, str]:
     if README_BEGIN not in text or README_END not in text:
         raise ValueError(f"{readme}: needs the markers {README_BEGIN!r} and {README_END!r}")
-    rel = os.path.relpath(out, readme.parent)
-    body = (f"{preface}{_provenance(out)}\n\n{summary_markdown(out)}\nTuner against the oracle PI:\n\n"
-            f"{tuner_vs_oracle_markdown(out)}\n![control-quality scoreboard]({rel}/{FIGURE})\n")
     head, rest = text.split(README_BEGIN, 1)
     _, tail = rest.split(README_END, 1)
-    new = f"{head}{README_BEGIN}\n{body}{README_END}{tail}"
+    return head, tail
+
+
+def readme_block_is_current(out: str | Path, readme: str | Path) -> bool:
+    """Whether ``readme``'s control-quality block is what :func:`render_readme_block` gives for ``out``."""
+    readme = Path(readme)
+    text = readme.read_text()
+    head, tail = _split(text, readme)
+    return text == f"{head}{README_BEGIN}\n{render_readme_block(out, readme)}{README_END}{tail}"
+
+
+def write_readme_block(out: str | Path, readme: str | Path) -> None:
+    """Replace the text between the control-quality markers of ``readme`` with the scoreboard of ``out``."""
+    readme = Path(readme)
+    text = readme.read_text()
+    head, tail = _split(text, readme)
+    new = f"{head}{README_BEGIN}\n{render_readme_block(out, readme)}{README_END}{tail}"
     fd, tmp = tempfile.mkstemp(dir=readme.parent, prefix=".readme")
     with os.fdopen(fd, "w") as f:
         f.write(new)
