@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import RUNS_LOG, load_results
+from .runner import load_results, run_log
 
 __all__ = ["per_task", "summary_markdown", "tuner_vs_oracle_markdown", "plot", "write_summary", "render_readme_block",
            "readme_block_is_current", "write_readme_block", "SUMMARY_MD", "FIGURE"]
@@ -174,16 +174,18 @@ def plot(out: str | Path, path: str | Path | None = None) -> Path:
 
 
 def _provenance(out: Path) -> str:
-    log = out / RUNS_LOG
-    if not log.exists():
+    runs = run_log(out)
+    if not runs:
         return ""
-    runs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    total = sum(r.get("task_time_s", 0.0) for r in runs)
-    wall = sum(r.get("wall_s", 0.0) for r in runs)
-    budgets = {json.dumps(r["budget"], sort_keys=True) for r in runs}
+    _, designs = load_results(out)
+    total = float(np.nansum(designs.design_time_s.to_numpy(float)) + np.nansum(designs.eval_time_s.to_numpy(float)))
+    ends = [r for r in runs if r.get("event", "end") == "end"]
+    wall = sum(r.get("wall_s", 0.0) for r in ends)
+    budgets = list(dict.fromkeys(json.dumps(r["budget"], sort_keys=True) for r in runs if "budget" in r))
     cmds = list(dict.fromkeys(r.get("command", "") for r in runs if r.get("command")))
-    lines = [f"Produced by {len(runs)} run(s) of `{'`, `'.join(cmds) or 'python -m anodec.bench'}`; "
-             f"total compute {total / 60:.1f} CPU-minutes (sum of single-threaded task times), {wall / 60:.1f} min wall."]
+    lines = [f"Produced by `{'`, `'.join(cmds) or 'python -m anodec.bench'}` ({len(ends)} completed invocation(s) of it; "
+             f"interrupted ones resume); compute: {total / 60:.1f} CPU-minutes (the sum of the single-threaded design and evaluation "
+             f"times of the {len(designs)} tasks), {wall / 60:.1f} min wall in the completed invocations."]
     for b in budgets:
         b = json.loads(b)
         lines.append(f"Budget: ANODEC {b['model_steps']:,} model + {b['controller_steps']:,} controller steps, {b['n_trials']} probing trials; "

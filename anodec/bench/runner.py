@@ -161,7 +161,7 @@ def load_results(out: str | Path):
 
 
 def run_log(out: str | Path) -> list[dict]:
-    """The entries of ``OUT/control_quality_runs.jsonl`` (one per sweep invocation), oldest first."""
+    """The entries of ``OUT/control_quality_runs.jsonl`` (a ``start`` and an ``end`` entry per sweep invocation), oldest first."""
     path = Path(out) / RUNS_LOG
     if not path.exists():
         return []
@@ -233,6 +233,8 @@ def run_sweep(
         raise ValueError(f"{out} holds results of another budget ({previous[0].get('budget')}); this run has {asdict(budget)}. "
                          "Use another --out folder, so results of different budgets never mix.")
     writer = _Writer(out)
+    _log_run(out, {"event": "start", "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "plants": list(plants),
+                   "methods": list(methods), "seeds": [int(s) for s in seeds], "budget": asdict(budget), **(meta or {})})
     _, designs = load_results(out)
     done = set(zip(designs.plant, designs.seed.astype(int), designs.method))
     tasks = [Task(p, int(s), m, budget) for p in plants for s in seeds for m in methods]
@@ -287,12 +289,16 @@ def run_sweep(
         for t in todo:
             finish(run_task(t))
     rep.wall_s = time.perf_counter() - start
-    entry = {"time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "plants": list(plants), "methods": list(methods),
+    entry = {"event": "end", "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "plants": list(plants), "methods": list(methods),
              "seeds": [int(s) for s in seeds], "budget": asdict(budget), "tasks": rep.tasks, "ran": rep.ran,
              "skipped": rep.skipped, "failed": rep.failed, "wall_s": rep.wall_s, "task_time_s": rep.task_time_s,
              "backend": rep.backend, "workers": rep.workers, "cpus": os.cpu_count(), **(meta or {})}
+    _log_run(out, entry)
+    return rep
+
+
+def _log_run(out: Path, entry: dict) -> None:
     with open(out / RUNS_LOG, "a") as f:
         f.write(json.dumps(entry) + "\n")
         f.flush()
         os.fsync(f.fileno())
-    return rep
