@@ -146,7 +146,7 @@ def _relay(b: _Budget, r0: float, amplitude: float, duration_s: float) -> tuple[
     u_lo, u_hi = float(rig.u_min), float(rig.u_max)
     centre = 0.5 * (u_lo + u_hi)
     eps = 0.01 * (float(rig.phi_max) - float(rig.phi_min))
-    state = {"bias": centre, "d": amplitude, "sign": 1.0, "last_switch": 0, "t_pos": 0, "switches": [], "phase_len": []}
+    state = {"bias": centre, "d": amplitude, "sign": 1.0, "last_switch": 0, "switches": [], "phase_len": []}
     n = int(round(duration_s / b.dt))
 
     def policy(k: int, phi: float) -> float:
@@ -167,10 +167,7 @@ def _relay(b: _Budget, r0: float, amplitude: float, duration_s: float) -> tuple[
                     state["bias"] = min(max(bias, u_lo + state["d"]), u_hi - state["d"])
         return state["bias"] + state["sign"] * state["d"]
 
-    # start with the sign that drives towards r0
-    phi0 = None
-    phis, us, aborted = b.run(policy, n)
-    del phi0
+    phis, _, aborted = b.run(policy, n)
     sw = state["switches"]
     if aborted or len(sw) < 5:
         return math.nan, math.nan, aborted
