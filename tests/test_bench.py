@@ -146,3 +146,14 @@ def test_two_task_quick_sweep_on_local_ray_gives_the_in_process_numbers(tmp_path
     a = load_results(tmp_path / "ray")[0].sort_values(key).reset_index(drop=True)
     b = load_results(tmp_path / "local")[0].sort_values(key).reset_index(drop=True)
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_readme_block_matches_the_committed_scoreboard():
+    from pathlib import Path
+
+    from anodec.bench.report import readme_block_is_current
+
+    root = Path(__file__).resolve().parents[1]
+    assert (root / "benchmarks" / QUALITY_CSV).exists()
+    assert readme_block_is_current(root / "benchmarks", root / "README.md"), (
+        "run `python -m anodec.bench --report-only --out benchmarks --readme README.md`")

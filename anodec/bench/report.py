@@ -184,8 +184,8 @@ def _provenance(out: Path) -> str:
     budgets = list(dict.fromkeys(json.dumps(r["budget"], sort_keys=True) for r in runs if "budget" in r))
     cmds = list(dict.fromkeys(r.get("command", "") for r in runs if r.get("command")))
     lines = [f"Produced by `{'`, `'.join(cmds) or 'python -m anodec.bench'}` ({len(ends)} completed invocation(s) of it; "
-             f"interrupted ones resume); compute: {total / 60:.1f} CPU-minutes (the sum of the single-threaded design and evaluation "
-             f"times of the {len(designs)} tasks), {wall / 60:.1f} min wall in the completed invocations."]
+             f"interrupted ones resume); compute: {total / 60:.1f} min of single-threaded task time (design plus evaluation wall time, "
+             f"summed over the {len(designs)} tasks), {wall / 60:.1f} min wall in the completed invocations."]
     for b in budgets:
         b = json.loads(b)
         lines.append(f"Budget: ANODEC {b['model_steps']:,} model + {b['controller_steps']:,} controller steps, {b['n_trials']} probing trials; "
@@ -204,6 +204,7 @@ def write_summary(out: str | Path) -> Path:
     fd, tmp = tempfile.mkstemp(dir=out, prefix=".summary")
     with os.fdopen(fd, "w") as f:
         f.write(text)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
     plot(out)
     return path
@@ -242,4 +243,5 @@ def write_readme_block(out: str | Path, readme: str | Path) -> None:
     fd, tmp = tempfile.mkstemp(dir=readme.parent, prefix=".readme")
     with os.fdopen(fd, "w") as f:
         f.write(new)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, readme)
