@@ -21,7 +21,7 @@ from anodec.plants import plant_names
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--methods", nargs="+", default=["pi_tuned", "pi_oracle", "anodec_paper"])
-    p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--markdown", default=None)
     args = p.parse_args(argv)
     plants = plant_names(available_only=True)
@@ -38,10 +38,11 @@ def main(argv=None) -> int:
         f"Measured by `python benchmarks/sweep_scaling.py` on {platform.processor() or platform.machine()} "
         f"({os.cpu_count()} cores, shared with other work: load average {load0[0]:.1f} before, {load1[0]:.1f} after), "
         f"{time.strftime('%Y-%m-%d', time.gmtime())}. One quick sweep (`--quick` budget), {r1.tasks} tasks "
-        f"({len(plants)} plants x {len(args.seeds)} seed(s) x {', '.join(args.methods)}), local Ray, wall time including Ray's start:\n\n"
-        f"| workers | wall s | sum of task times s | failed |\n|---|---|---|---|\n"
-        f"| 1 | {w1:.1f} | {r1.task_time_s:.1f} | {r1.failed} |\n| 2 | {w2:.1f} | {r2.task_time_s:.1f} | {r2.failed} |\n\n"
-        f"Ratio wall(1) / wall(2) = {w1 / w2:.2f}.\n"
+        f"({len(plants)} plants x {len(args.seeds)} seed(s) x {', '.join(args.methods)}), local Ray:\n\n"
+        f"| workers | wall s (Ray start included) | of it Ray start s | sum of task times s | failed |\n|---|---|---|---|---|\n"
+        f"| 1 | {w1:.1f} | {r1.startup_s:.1f} | {r1.task_time_s:.1f} | {r1.failed} |\n"
+        f"| 2 | {w2:.1f} | {r2.startup_s:.1f} | {r2.task_time_s:.1f} | {r2.failed} |\n\n"
+        f"Ratio wall(1) / wall(2) = {w1 / w2:.2f}; without Ray's start {(w1 - r1.startup_s) / (w2 - r2.startup_s):.2f}.\n"
     )
     print(text)
     if args.markdown:

@@ -93,6 +93,8 @@ def test_a_broken_plant_gets_one_failed_line_and_the_sweep_goes_on(tmp_path, mon
     assert status[("nan_plant", "pi_tuned")].startswith("failed: design raised")
     assert "left the range" in status[("diverging_plant", "pi_paper")]
     assert set(quality.plant) == {"dead_time"}
+    where = designs[(designs.plant == "raising_plant") & (designs.method == "pi_tuned")]["info"].iloc[0]
+    assert "test_bench.py" in where and "/" not in where  # where it failed, without this machine's paths
     text = write_summary(tmp_path).read_text()
     assert text.count("failed: ") == 6
     assert "| raising_plant | failed | failed |" in text

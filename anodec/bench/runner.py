@@ -79,7 +79,9 @@ def run_task(task: Task) -> dict:
     except Exception as exc:  # noqa: BLE001 - one line per failed cell, the sweep goes on
         design_row["status"] = f"failed: design raised {_one_line(exc)}"
         design_row["design_time_s"] = time.perf_counter() - start
-        design_row["info"] = json.dumps({"traceback": traceback.format_exc(limit=3)[-800:]})
+        frames = traceback.extract_tb(exc.__traceback__)[-3:]
+        # file names without folders: the designs CSV gets committed, machine paths must not
+        design_row["info"] = json.dumps({"where": [f"{os.path.basename(f.filename)}:{f.lineno} in {f.name}" for f in frames]})
         return {"design": design_row, "rows": []}
     design_row.update(design_time_s=d.design_time_s or (time.perf_counter() - start), rig_time_s=d.rig_time_s,
                       info=json.dumps(d.info, default=float, allow_nan=True))
@@ -180,6 +182,7 @@ class SweepReport:
     task_time_s: float = 0.0
     backend: str = "in-process"
     workers: int = 1
+    startup_s: float = 0.0
     lines: list = field(default_factory=list)
 
 
@@ -265,6 +268,7 @@ def run_sweep(
 
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         started_here = not ray.is_initialized()
+        t_init = time.perf_counter()
         if started_here:
             if address:
                 ray.init(address=address, log_to_driver=False)
@@ -277,6 +281,7 @@ def run_sweep(
         rep.backend = f"ray ({address or 'local'})"
         rep.workers = int(ray.cluster_resources().get("CPU", 1))
         remote = ray.remote(num_cpus=1)(run_task)
+        rep.startup_s = time.perf_counter() - t_init
         pending = [remote.remote(t) for t in todo]
         try:
             while pending:
@@ -292,7 +297,7 @@ def run_sweep(
     entry = {"event": "end", "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "plants": list(plants), "methods": list(methods),
              "seeds": [int(s) for s in seeds], "budget": asdict(budget), "tasks": rep.tasks, "ran": rep.ran,
              "skipped": rep.skipped, "failed": rep.failed, "wall_s": rep.wall_s, "task_time_s": rep.task_time_s,
-             "backend": rep.backend, "workers": rep.workers, "cpus": os.cpu_count(), **(meta or {})}
+             "backend": rep.backend, "workers": rep.workers, "startup_s": rep.startup_s, "cpus": os.cpu_count(), **(meta or {})}
     _log_run(out, entry)
     return rep
 
