@@ -88,7 +88,7 @@ def run_task(task: Task) -> dict:
     if d.controller is None:
         design_row["status"] = d.note or "n/a"
         return {"design": design_row, "rows": []}
-    from ..design import evaluate
+    from .. import evaluate
 
     rows = []
     start = time.perf_counter()
