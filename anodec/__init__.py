@@ -21,6 +21,7 @@ from .models import NeuralODEModel
 from .pipeline import DesignInterrupted, DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
 from .protocols import Controller, ControllerRuntime, Rig, check_rig
 from .training import FitResult, fit_controller, fit_model
+from .tuning import tune_pid
 
 if TYPE_CHECKING:  # the lazy names below, for type checkers
     from .plants import BendingActuatorTwin, Disturbance, ModelRig, PlantBParams, PneumaticArmTwin, TwinParams
@@ -56,6 +57,7 @@ __all__ = [
     "Disturbance",
     "BendingActuatorTwin",
     "PlantBParams",
+    "tune_pid",
 ]
 
 _LAZY_PLANTS = ("ModelRig", "PneumaticArmTwin", "TwinParams", "Disturbance", "BendingActuatorTwin", "PlantBParams")

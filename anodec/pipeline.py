@@ -493,7 +493,7 @@ def _probing_recording(rig, trial: Trial, index: int, n_trials: int, seed: int):
                          sample_rate_hz=1.0 / float(rig.dt), u_min=float(rig.u_min), u_max=float(rig.u_max),
                          phi_min=float(rig.phi_min), phi_max=float(rig.phi_max), phi_margin=span,
                          role="validation" if index == n_trials - 1 else "training", probe_index=index,
-                         written_by="anodec.design.design")
+                         written_by="anodec.pipeline.design")
 
 
 def _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, model_lr, controller_lr, dataset,

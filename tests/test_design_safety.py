@@ -14,10 +14,7 @@ import torch
 from anodec.data import load_recording
 from anodec.training import FitResult
 
-try:  # the module of design(), run_trial(), evaluate() (anodec.design, to be renamed anodec.pipeline)
-    D = importlib.import_module("anodec.pipeline")
-except ModuleNotFoundError:
-    D = importlib.import_module("anodec.design")
+D = importlib.import_module("anodec.pipeline")  # the module of design(), run_trial(), evaluate()
 
 
 class FakeRig:
