@@ -45,7 +45,7 @@ def test_quick_mode_cuts_steps_and_redirects_outputs(monkeypatch):
 
 
 def test_training_cache_hits_on_the_same_config_and_misses_on_another(tmp_path, monkeypatch):
-    monkeypatch.setattr(rp, "CACHE_DIR", tmp_path)
+    monkeypatch.setenv("ANODEC_CACHE_DIR", str(tmp_path))
     data = rp.probing_data(1)
     config = rp.TrainConfig(setup=1, model_steps=20, controller_steps=5)
     model, fit, cached = rp.learn_model(config, data, progress=False)

@@ -30,7 +30,7 @@ import numpy as np
 from .. import signals
 from ..data import Recording, load_recording, rounded, save_recording
 from ..plants.twin import PneumaticArmTwin
-from .paths import DATA_DIR
+from . import paths
 from .setups import DT, N_PROBING_TRIALS, PROBE_SEED, REFERENCE_FAMILIES, SIM_EPOCH, TRIAL_DURATION, TWIN_SEED, RefFamily, check_setup
 
 __all__ = [
@@ -167,13 +167,13 @@ def reference_recordings(setup: int) -> list[tuple[str, Recording]]:
 
 def load_probing(setup: int, root: str | pathlib.Path | None = None) -> list[Recording]:
     """The six committed probing trials of ``setup`` (the last is validation); ``root`` defaults to the repository's ``data/``."""
-    root = DATA_DIR if root is None else root
+    root = paths.data_dir() if root is None else root
     return [load_recording(pathlib.Path(root) / f"setup{setup}" / f"probe_{i:02d}") for i in range(N_PROBING_TRIALS)]
 
 
 def load_references(setup: int, root: str | pathlib.Path | None = None) -> dict[str, list[np.ndarray]]:
     """The committed evaluation references of ``setup`` by family: ``{"step": [...], ...}``; ``root`` defaults to ``data/``."""
-    root = DATA_DIR if root is None else root
+    root = paths.data_dir() if root is None else root
     out: dict[str, list[np.ndarray]] = {}
     for fam in REFERENCE_FAMILIES[setup]:
         out[fam.name] = [  # pyright: ignore[reportArgumentType]

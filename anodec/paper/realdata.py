@@ -38,7 +38,7 @@ import numpy as np
 
 from ..data import Recording, load_recording, save_recording
 from ..pipeline import ProbingData
-from .paths import DATA_DIR, REPO_ROOT
+from . import paths
 
 __all__ = [
     "PULLEY_RADIUS",
@@ -52,17 +52,25 @@ __all__ = [
 
 #: pulley radius of the pneu-sim bench (m): angle = x / r, command = F r
 PULLEY_RADIUS = 0.006875
-#: folder of the committed recording, next to the package
-REAL_DATA_DIR = DATA_DIR / "real"
 REAL_STEM = "pam_e2_5050"
-#: default location of the shared original (only needed to regenerate)
-SOURCE_MAT = REPO_ROOT.parent / "shared" / "data" / "pneu-sim-pam" / "data.mat"
+# REAL_DATA_DIR (the committed recording, ``<root>/data/real``) and SOURCE_MAT (the shared original,
+# only needed to regenerate) are resolved when read (:mod:`anodec.paper.paths`), not at import.
+REAL_DATA_DIR: pathlib.Path
+SOURCE_MAT: pathlib.Path
+
+
+def __getattr__(name: str) -> pathlib.Path:
+    if name == "REAL_DATA_DIR":
+        return paths.data_dir() / "real"
+    if name == "SOURCE_MAT":
+        return paths.repo_root().parent / "shared" / "data" / "pneu-sim-pam" / "data.mat"
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 _DECIMATE = 10
 _FS_RAW = 1000.0
 
 
-def convert_pam_mat(mat_path: str | os.PathLike = SOURCE_MAT, out: str | os.PathLike = REAL_DATA_DIR) -> pathlib.Path:
+def convert_pam_mat(mat_path: str | os.PathLike | None = None, out: str | os.PathLike | None = None) -> pathlib.Path:
     """Convert pneu-sim ``data.mat`` (e2_5050) into ``<out>/pam_e2_5050.csv`` + ``.json``.
 
     Parameters
@@ -86,7 +94,7 @@ def convert_pam_mat(mat_path: str | os.PathLike = SOURCE_MAT, out: str | os.Path
     """
     from scipy.io import loadmat
 
-    mat_path = pathlib.Path(mat_path)
+    mat_path = pathlib.Path(mat_path if mat_path is not None else __getattr__("SOURCE_MAT"))
     if not mat_path.is_file():
         raise FileNotFoundError(f"{mat_path}: pneu-sim data.mat not found (see data/real/README.md for the source)")
     d = loadmat(mat_path)
@@ -116,18 +124,18 @@ def convert_pam_mat(mat_path: str | os.PathLike = SOURCE_MAT, out: str | os.Path
         pulley_radius_m=PULLEY_RADIUS,
         note="start_time is the source commit date; the recording date is not published",
     )
-    out = pathlib.Path(out)
+    out = pathlib.Path(out if out is not None else __getattr__("REAL_DATA_DIR"))
     out.mkdir(parents=True, exist_ok=True)
     return save_recording(out / REAL_STEM, rec)
 
 
-def load_real_pam_recording(root: str | os.PathLike = REAL_DATA_DIR) -> Recording:
+def load_real_pam_recording(root: str | os.PathLike | None = None) -> Recording:
     """The committed 100 Hz recording (validated by :func:`anodec.data.load_recording`)."""
-    return load_recording(pathlib.Path(root) / REAL_STEM)
+    return load_recording(pathlib.Path(root if root is not None else paths.data_dir() / "real") / REAL_STEM)
 
 
 def load_real_pam(
-    root: str | os.PathLike = REAL_DATA_DIR,
+    root: str | os.PathLike | None = None,
     *,
     window: float = 5.0,
     stride: float = 5.0,
@@ -201,8 +209,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m anodec.paper.realdata", description=main.__doc__)
-    ap.add_argument("--mat", default=str(SOURCE_MAT), help="path of pneu-sim data.mat")
-    ap.add_argument("--out", default=str(REAL_DATA_DIR), help="output folder")
+    ap.add_argument("--mat", default=None, help="path of pneu-sim data.mat (default: shared/data/pneu-sim-pam/data.mat beside the checkout)")
+    ap.add_argument("--out", default=None, help="output folder (default: data/real of the checkout)")
     args = ap.parse_args(argv)
     path = convert_pam_mat(args.mat, args.out)
     print(f"wrote {path} ({path.stat().st_size} bytes) and {path.with_suffix('.json').name}")

@@ -28,26 +28,35 @@ from typing import Callable, Sequence
 
 from .._io import replace_block
 from .artefacts import artefact
-from .paths import REPO_ROOT
+from .paths import repo_root
 
 __all__ = ["README", "BLOCKS", "render_blocks", "replace_block", "update_readme", "stale_blocks", "main"]
 
-README = REPO_ROOT / "README.md"
-FIGURES = REPO_ROOT / "figures"
+# README (``<root>/README.md``) and FIGURES (``<root>/figures``) are resolved when read, not at import.
+README: Path
+FIGURES: Path
+
+
+def __getattr__(name: str) -> Path:
+    if name == "README":
+        return repo_root() / "README.md"
+    if name == "FIGURES":
+        return repo_root() / "figures"
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _read(path: Path) -> str:
     if not path.exists():
-        return f"*(missing: `{path.relative_to(REPO_ROOT)}`; run the command that writes it)*\n"
+        return f"*(missing: `{path.relative_to(repo_root())}`; run the command that writes it)*\n"
     return path.read_text()
 
 
 def _table1() -> str:
-    return _read(FIGURES / artefact("table1_markdown"))
+    return _read(repo_root() / "figures" / artefact("table1_markdown"))
 
 
 def _headline() -> str:
-    path = FIGURES / artefact("headline")
+    path = repo_root() / "figures" / artefact("headline")
     if not path.exists():
         return _read(path)
     data = json.loads(path.read_text())
@@ -70,7 +79,7 @@ def _csv_rows(path: Path) -> list[dict]:
 def _model_fit() -> str:
     lines = ["| setup | training trials RMSE (mean) | validation trial RMSE |", "|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / artefact("model_fit", setup)
+        path = repo_root() / "figures" / artefact("model_fit", setup)
         if not path.exists():
             return _read(path)
         rows = _csv_rows(path)
@@ -83,7 +92,7 @@ def _model_fit() -> str:
 def _model_check() -> str:
     lines = ["| setup | reference [rad] | PI on the model | PI on the twin | final angle, model | final angle, twin |", "|---|---|---|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / artefact("model_check", setup)
+        path = repo_root() / "figures" / artefact("model_check", setup)
         if not path.exists():
             return _read(path)
         for r in _csv_rows(path):
@@ -94,7 +103,7 @@ def _model_check() -> str:
 def _more_probing() -> str:
     lines = ["| setup | probing trials | references | PI | ANODEC | ANODEC with 6 trials | ANODEC beats PI | model-check gap | validation RMSE |", "|---|---|---|---|---|---|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / artefact("more_probing", setup)
+        path = repo_root() / "figures" / artefact("more_probing", setup)
         if not path.exists():
             return _read(path)
         for r in _csv_rows(path):
@@ -106,7 +115,7 @@ def _more_probing() -> str:
 def _disturbances() -> str:
     lines = ["| setup | trial | disturbance | start [s] | peak deviation | error before the next one |", "|---|---|---|---|---|---|"]
     for setup in (1, 2):
-        path = FIGURES / artefact("disturbances", setup)
+        path = repo_root() / "figures" / artefact("disturbances", setup)
         if not path.exists():
             return _read(path)
         for r in _csv_rows(path):
@@ -115,7 +124,7 @@ def _disturbances() -> str:
 
 
 def _timings() -> str:
-    path = FIGURES / artefact("timings")
+    path = repo_root() / "figures" / artefact("timings")
     if not path.exists():
         return _read(path)
     t = json.loads(path.read_text())
@@ -128,13 +137,13 @@ def _timings() -> str:
 
 
 def _calibration() -> str:
-    text = (REPO_ROOT / "docs" / "twin.md").read_text()
+    text = (repo_root() / "docs" / "twin.md").read_text()
     match = re.search(r"<!-- BEGIN calibration -->\n(.*?)<!-- END calibration -->", text, re.S)
     return match.group(1) if match else "*(no calibration block in docs/twin.md)*\n"
 
 
 def _benchmark() -> str:
-    return _read(REPO_ROOT / "benchmarks" / "results.md")
+    return _read(repo_root() / "benchmarks" / "results.md")
 
 
 BLOCKS: dict[str, Callable[[], str]] = {
@@ -155,8 +164,9 @@ def render_blocks() -> dict[str, str]:
     return {name: fn() for name, fn in BLOCKS.items()}
 
 
-def update_readme(path: Path = README) -> list[str]:
+def update_readme(path: Path | None = None) -> list[str]:
     """Rewrite every generated block of the README; return the names that changed."""
+    path = path if path is not None else repo_root() / "README.md"
     text = path.read_text()
     changed = []
     for name, body in render_blocks().items():
@@ -168,8 +178,9 @@ def update_readme(path: Path = README) -> list[str]:
     return changed
 
 
-def stale_blocks(path: Path = README) -> list[str]:
+def stale_blocks(path: Path | None = None) -> list[str]:
     """Names of README blocks that differ from what :func:`render_blocks` gives."""
+    path = path if path is not None else repo_root() / "README.md"
     text = path.read_text()
     return [name for name, body in render_blocks().items() if replace_block(text, name, body) != text]
 

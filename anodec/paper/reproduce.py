@@ -35,9 +35,9 @@ from ..plants.model_rig import ModelRig
 from ..plants.twin import Disturbance, PneumaticArmTwin
 from ..signals import probing_inputs
 from ..training import FitResult, fit_controller, fit_model
+from . import paths
 from .artefacts import ARTEFACTS, artefact, artefact_path
 from .datasets import load_probing, load_references, probing_recordings
-from .paths import BUILD_DIR, CACHE_DIR, DATA_DIR, FIGURES_DIR
 from .setups import (
     EVAL_TRIAL_BASE,
     FAMILY_NAMES,
@@ -122,14 +122,14 @@ def notebook_setup(setup: int, seed: int = 0, model_steps: int = 50_000, control
 
 def figures_dir() -> Path:
     """``figures/``, or ``build/quick/figures`` in quick mode."""
-    path = BUILD_DIR / "quick" / "figures" if quick_mode() else FIGURES_DIR
+    path = paths.build_dir() / "quick" / "figures" if quick_mode() else paths.figures_dir()
     path.mkdir(parents=True, exist_ok=True)
     return path
 
 
 def results_dir(setup: int) -> Path:
     """Where evaluation recordings go: ``build/results/setup<N>`` (``build/quick/...`` in quick mode)."""
-    base = BUILD_DIR / "quick" if quick_mode() else BUILD_DIR
+    base = paths.build_dir() / "quick" if quick_mode() else paths.build_dir()
     path = base / "results" / f"setup{setup}"
     path.mkdir(parents=True, exist_ok=True)
     return path
@@ -142,7 +142,7 @@ def twin(setup: int, *, first_trial: int = 0, disturbances=None) -> PneumaticArm
 
 def probing_data(setup: int, data_dir: str | Path | None = None) -> ProbingData:
     """The six committed probing trials of ``setup`` as a :class:`~anodec.ProbingData`."""
-    return _from_recordings(setup, load_probing(check_setup(setup), Path(data_dir) if data_dir else DATA_DIR))
+    return _from_recordings(setup, load_probing(check_setup(setup), Path(data_dir) if data_dir else paths.data_dir()))
 
 
 def _from_recordings(setup: int, recs: list[Recording]) -> ProbingData:
@@ -165,7 +165,7 @@ class TrainConfig:
 
 def _cache_paths(kind: str, key: dict) -> tuple[Path, str]:
     digest = checkpoint.config_hash(key)[:16]
-    return CACHE_DIR / f"setup{key['setup']}" / f"{kind}-{digest}", digest
+    return paths.cache_dir() / f"setup{key['setup']}" / f"{kind}-{digest}", digest
 
 
 def _save_history(path: Path, result: FitResult) -> None:
@@ -302,7 +302,7 @@ def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None =
     trials : dict
         ``(family, index, name) -> Trial``.
     """
-    refs = load_references(check_setup(setup), DATA_DIR)
+    refs = load_references(check_setup(setup), paths.data_dir())
     rows, trials = [], {}
     trial_number = EVAL_TRIAL_BASE
     for family in (f.name for f in REFERENCE_FAMILIES[setup]):
