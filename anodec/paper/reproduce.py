@@ -6,7 +6,7 @@ under ``cache/`` with a JSON sidecar, keyed by a hash of the training
 configuration and the data; a matching cache entry is loaded with
 ``torch.load(weights_only=True)`` instead of retraining.
 
-Quick mode (environment variable ``ANODEC_QUICK=1``, used by CI and nbval)
+Quick mode (the notebooks' papermill parameter ``quick``, or the environment variable ``ANODEC_QUICK=1``, used by CI and nbval)
 cuts the step counts and writes figures and recordings under ``build/quick/``
 so that the committed ``figures/`` are never overwritten by a quick run.
 """
@@ -42,6 +42,7 @@ from .setups import (
     EVAL_TRIAL_BASE,
     FAMILY_NAMES,
     N_PROBING_TRIALS,
+    PAPER,
     PAPER_TABLE1,
     PROBE_SEED,
     REFERENCE_FAMILIES,
@@ -59,6 +60,8 @@ __all__ = [
     "QUICK_CONTROLLER_STEPS",
     "TrainConfig",
     "notebook_setup",
+    "use_quick",
+    "training_estimate_s",
     "quick_mode",
     "quick_steps",
     "figures_dir",
@@ -85,6 +88,7 @@ __all__ = [
     "FAMILY_NAMES",
     "TRIAL_DURATION",
     "PAPER_TABLE1",
+    "PAPER",
     "ARTEFACTS",
     "artefact",
     "artefact_path",
@@ -105,8 +109,20 @@ def quick_steps(model_steps: int, controller_steps: int) -> tuple[int, int]:
     return model_steps, controller_steps
 
 
-def notebook_setup(setup: int, seed: int = 0, model_steps: int = 50_000, controller_steps: int = 12_000) -> tuple[TrainConfig, Path]:
-    """The preamble of the notebooks: quick-mode step counts, the training configuration, the figures folder.
+def use_quick(quick: bool = False) -> bool:
+    """Switch quick mode on for this process if ``quick`` (the notebooks' papermill parameter); return :func:`quick_mode`.
+
+    ``quick=False`` leaves ``ANODEC_QUICK`` as it is, so the environment variable still works as a fallback.
+    """
+    if quick:
+        os.environ["ANODEC_QUICK"] = "1"
+    return quick_mode()
+
+
+def notebook_setup(
+    setup: int, seed: int = 0, model_steps: int = 50_000, controller_steps: int = 12_000, *, quick: bool = False
+) -> tuple[TrainConfig, Path]:
+    """The preamble of the notebooks: quick mode (:func:`use_quick`), step counts, the training configuration, the figures folder.
 
     Returns
     -------
@@ -115,6 +131,7 @@ def notebook_setup(setup: int, seed: int = 0, model_steps: int = 50_000, control
     figures : pathlib.Path
         :func:`figures_dir`.
     """
+    use_quick(quick)
     model_steps, controller_steps = quick_steps(model_steps, controller_steps)
     config = TrainConfig(setup=check_setup(setup), seed=seed, model_steps=model_steps, controller_steps=controller_steps)
     return config, figures_dir()
@@ -197,12 +214,38 @@ def _cached(path: Path) -> dict | None:
     return None
 
 
+_TIMING_NOTEBOOK = {"model": ("02_model_learning.ipynb", 50_000), "controller": ("03_controller_learning.ipynb", 12_000)}
+
+
+def training_estimate_s(kind: str, setup: int, steps: int) -> float | None:
+    """Seconds that training ``kind`` (``"model"`` / ``"controller"``) for ``steps`` took on the machine that made ``figures/``.
+
+    Scaled from the committed ``figures/reproduce_timings.json`` (the notebook's time at paper scale, so an
+    upper bound of the training alone); None if that file is missing.
+    """
+    try:
+        timings = json.loads((paths.repo_root() / "figures" / artefact("timings")).read_text())
+        notebook, paper_steps = _TIMING_NOTEBOOK[kind]
+        return float(timings[f"setup{setup}"][notebook]) * steps / paper_steps
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+
+
+def _announce(kind: str, setup: int, steps: int) -> None:
+    estimate = training_estimate_s(kind, setup, steps)
+    when = f"about {estimate / 60:.1f} min on the machine that made figures/ (figures/{artefact('timings')})" if estimate is not None else "no time estimate"
+    hint = "" if quick_mode() else " For a run of seconds: quick=True (papermill -p quick True) or ANODEC_QUICK=1."
+    print(f"Not in the training cache: training the {kind} of Setup {setup} now, {steps:,} Adam steps ({'quick mode' if quick_mode() else 'paper scale'}); "
+          f"{when}. A progress bar follows.{hint}", flush=True)
+
+
 def _train_cached(key: dict, seed: int, data: ProbingData, train, force: bool) -> tuple[Any, FitResult, bool]:
     """Load the cache entry of ``key`` or run ``train()`` and store its result (only if it completed)."""
     path, _ = _cache_paths(key["kind"], key)
     meta = None if force else _cached(path)
     if meta is not None and meta.get("extra", {}).get("key") == key:
         return checkpoint.load(path), _load_history(path, meta), True
+    _announce(key["kind"], key["setup"], key["model_steps"] if key["kind"] == "model" else key["controller_steps"])
     module, result = train()
     if result.stopped == "completed":
         _save_history(path, result)

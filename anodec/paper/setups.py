@@ -30,6 +30,7 @@ __all__ = [
     "REFERENCE_FAMILIES",
     "FAMILY_NAMES",
     "PAPER_TABLE1",
+    "PAPER",
     "check_setup",
     "baseline_pid",
     "rig_limits",
@@ -122,6 +123,15 @@ PAPER_TABLE1 = pd.DataFrame(
     ],
     columns=["setup", "references", "n", "pid_mean", "pid_std", "anodec_mean", "anodec_std"],
 )
+
+#: the paper's other numbers that the notebooks show beside ours (section of the paper in the comment)
+PAPER = {
+    "probing_time_s": 30.0,  # Sec. III-A / V-C: 6 trials of 5 s of interaction with the PSA (Setup 1)
+    "pid_tuning_time_s": 55.0,  # Sec. V-D: eleven manual-tuning trials of the PID
+    "model_latent": 9, "model_parameters": 109, "model_steps": 50_000,  # Sec. III-B, IV
+    "controller_latent": 5, "controller_parameters": 46, "controller_steps": 12_000,  # Sec. III-C, IV
+    "setup1_references": 16, "setup1_anodec_wins": 16, "setup1_mean_reduction_pct": 45.9,  # Sec. V-E (Setup 1)
+}
 
 
 def check_setup(setup: int) -> int:
