@@ -62,6 +62,11 @@ def is_root(path: str | os.PathLike) -> bool:
     return re.search(r'^name\s*=\s*"anodec"\s*$', text, re.M) is not None
 
 
+def _package_parent() -> Path:
+    # the folder above the imported package: a checkout when it is imported from a source tree
+    return Path(__file__).resolve().parents[2]
+
+
 def find_root(start: str | os.PathLike | None = None) -> Path:
     """The reproduction root (see the module docstring for the search order).
 
@@ -87,7 +92,7 @@ def find_root(start: str | os.PathLike | None = None) -> Path:
     for folder in (here, *here.parents):
         if is_root(folder):
             return folder
-    package_parent = Path(__file__).resolve().parents[2]
+    package_parent = _package_parent()
     if is_root(package_parent):
         return package_parent
     raise RootNotFoundError(
