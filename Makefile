@@ -10,7 +10,7 @@ JOBS   ?= 2
 SETUP  ?= all
 SEED   ?= 0
 
-.PHONY: all venv lint test test-fast reproduce bench lab data clean
+.PHONY: all venv lint test test-fast test-lab reproduce bench lab data clean
 
 all: test
 
@@ -30,6 +30,14 @@ lint: $(STAMP)
 ## Lint and types, then unit, property, smoke and rig tests, plus every notebook under nbval in quick mode.
 test: lint
 	ANODEC_QUICK=1 $(BIN)/python -m pytest -q -m "not slow" tests notebooks --nbval-lax -p no:cacheprovider
+
+## JupyterLab in a real browser (not part of `make test`): notebook 01 in headless Chromium, quick mode, a figure must render.
+## Installs what it needs: the lab-test extra (Playwright from PyPI) and, only if missing, Debian's chromium package.
+## Playwright drives the system chromium (`playwright install` is never run).
+test-lab: $(STAMP)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[notebooks,test,lab-test]'
+	@command -v chromium >/dev/null 2>&1 || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium)
+	$(BIN)/python tests/lab_smoke.py
 
 ## Only the library tests (no notebooks).
 test-fast: $(STAMP)
