@@ -232,7 +232,7 @@ def _plant(args: argparse.Namespace) -> tuple[Any, str, str]:
         from .rig.udp import UdpRig
 
         host, port = _parse_udp(args.udp)
-        return UdpRig(host, port), f"UDP rig at {host}:{port}", "rad"
+        return UdpRig(host, port, key_file=args.key_file), f"UDP rig at {host}:{port}", "rad"
     if getattr(args, "mujoco", None):
         rig = _mujoco_class()(args.mujoco)
         units = getattr(rig, "units", None)
@@ -364,7 +364,7 @@ def _design(args: argparse.Namespace) -> int:
              "evaluation": rows, "pi": {"kp": args.pi_kp, "ki": args.pi_ki}}
     out.mkdir(parents=True, exist_ok=True)
     for name, module in zip(DESIGN_FILES, (result.model, result.controller)):
-        checkpoint.save(module, out / name, seed=args.seed, data_hash=data.fingerprint(), extra=extra, dt=data.dt, ranges=ranges)
+        checkpoint.save(module, out / name, seed=args.seed, data_hash=data.fingerprint(), extra=extra, dt=data.dt, ranges=ranges, overwrite=args.overwrite)
     _log(f"design: model and controller saved under {out} ({result.config['train_time_s']:.0f} s of training); "
          f"export with: anodec export {out / 'controller.pt'} --out {out / 'export'}")
     return 0
@@ -478,6 +478,10 @@ def _validate_args(args: argparse.Namespace) -> None:
         _positive_int(args, name)
     for name in ("seed", "eval_references", "references"):
         _positive_int(args, name, zero_ok=True)
+    if getattr(args, "seed", None) is not None and args.seed > 2**32 - 1:
+        raise ArgumentError(f"--seed must be at most 2**32 - 1, got {args.seed}")
+    if getattr(args, "key_file", None) and not Path(args.key_file).is_file():
+        raise ArgumentError(f"--key-file {args.key_file}: no such file")
     for name in ("trial_duration", "duration", "budget_s"):
         _positive_finite(args, name)
     for name in ("pi_kp", "pi_ki"):
@@ -547,6 +551,8 @@ def _plant_options(p: argparse.ArgumentParser, *, data: bool) -> None:
     ex = group.add_mutually_exclusive_group()
     ex.add_argument("--twin", type=int, choices=(1, 2), default=1, help="the digital twin of the paper's Setup 1 (horizontal) or 2 (vertical, loaded)")
     ex.add_argument("--udp", metavar="HOST:PORT", default=None, help="a real rig behind the UDP protocol of docs/protocol.md (default: not used)")
+    group.add_argument("--key-file", metavar="PATH", default=None,
+                       help="the lab key of the UDP rig (default: the file named by $ANODEC_RIG_KEY_FILE, else the hex in $ANODEC_RIG_KEY)")
     ex.add_argument("--mujoco", metavar="PATH", default=None, help="a MuJoCo model (needs anodec.plants.MujocoRig and the mujoco package; default: not used)")
     if data:
         ex.add_argument("--data", metavar="DIR", default=None,

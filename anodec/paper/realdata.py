@@ -126,7 +126,7 @@ def convert_pam_mat(mat_path: str | os.PathLike | None = None, out: str | os.Pat
     )
     out = pathlib.Path(out if out is not None else __getattr__("REAL_DATA_DIR"))
     out.mkdir(parents=True, exist_ok=True)
-    return save_recording(out / REAL_STEM, rec)
+    return save_recording(out / REAL_STEM, rec, overwrite=True)
 
 
 def load_real_pam_recording(root: str | os.PathLike | None = None) -> Recording:

@@ -4,6 +4,7 @@
 ``udp``: :class:`UdpRig`, the host-side driver with its safety layer;
 ``realtime``: deadline loop, jitter statistics, trial recorder;
 ``emulator``: the embedded side in software (``python -m anodec.rig.emulator``);
+``campaign``: every emulator fault and protocol attack against the driver (``python -m anodec.rig.campaign``);
 ``ros2``: optional ROS 2 adapter (needs ``rclpy``). See ``docs/rig.md``.
 """
 
