@@ -549,7 +549,8 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def _plant_options(p: argparse.ArgumentParser, *, data: bool) -> None:
     group = p.add_argument_group("plant (one of; default: the twin)")
     ex = group.add_mutually_exclusive_group()
-    ex.add_argument("--twin", type=int, choices=(1, 2), default=1, help="the digital twin of the paper's Setup 1 (horizontal) or 2 (vertical, loaded)")
+    ex.add_argument("--twin", "--setup", dest="twin", type=int, choices=(1, 2), default=1,
+                    help="the digital twin of the paper's Setup 1 (horizontal) or 2 (vertical, loaded); --setup is the old name")
     ex.add_argument("--udp", metavar="HOST:PORT", default=None, help="a real rig behind the UDP protocol of docs/protocol.md (default: not used)")
     group.add_argument("--key-file", metavar="PATH", default=None,
                        help="the lab key of the UDP rig (default: the file named by $ANODEC_RIG_KEY_FILE, else the hex in $ANODEC_RIG_KEY)")
