@@ -78,8 +78,8 @@ class MujocoRig:
         self,
         model_xml_or_path: str | Path,
         *,
-        actuator: str,
-        joint: str,
+        actuator: str | None = None,
+        joint: str | None = None,
         dt: float = 0.01,
         u_min: float | None = None,
         u_max: float | None = None,
@@ -102,6 +102,17 @@ class MujocoRig:
         else:
             self.model = mujoco.MjModel.from_xml_string(str(src))
         m = self.model
+        if actuator is None:  # the model's only actuator
+            names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(m.nu)]
+            if len(names) != 1 or not names[0]:
+                raise ValueError(f"actuator=None needs a model with exactly one named actuator; actuators: {names}")
+            actuator = names[0]
+        if joint is None:  # the model's only hinge joint
+            names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, i) for i in range(m.njnt)
+                     if int(m.jnt_type[i]) == int(mujoco.mjtJoint.mjJNT_HINGE)]
+            if len(names) != 1 or not names[0]:
+                raise ValueError(f"joint=None needs a model with exactly one named hinge joint; hinge joints: {names}")
+            joint = names[0]
         self.actuator_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, actuator)
         if self.actuator_id < 0:
             names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(m.nu)]
