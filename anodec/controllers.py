@@ -19,7 +19,7 @@ from torch import nn
 from ._folding import fold_linear_rk4
 from .models import init_uniform
 
-__all__ = ["NeuralODEController", "NeuralControllerRuntime", "PID", "PIDRuntime", "fold_linear_rk4"]
+__all__ = ["NeuralODEController", "NeuralControllerRuntime", "PID", "PIDRuntime", "TuneResult", "fold_linear_rk4"]
 
 
 class NeuralODEController(nn.Module):
@@ -132,6 +132,41 @@ class NeuralControllerRuntime:
 
 
 @dataclass
+class TuneResult:
+    """What :func:`anodec.tune_pid` did (attached to the returned PID as ``pid.tuning``).
+
+    Attributes
+    ----------
+    rig_time_s : float
+        Rig time used (s), after each ``reset()``, relay experiment included.
+    trials : int
+        Rig trials run (relay experiments and candidate evaluations).
+    aborted : int
+        Trials stopped because the angle ran into a limit.
+    ku, tu : float
+        Ultimate gain and period from the relay experiment (NaN if it gave no oscillation).
+    rule : str
+        ``"tyreus-luyben, then ziegler-nichols"`` or ``"range-fallback"``.
+    initial : tuple of float
+        ``(kp, ki)`` of the search's lattice origin (Ziegler-Nichols, or the fallback).
+    best_cost : float
+        Mean training RMSE (deg) of the returned gains.
+    history : list of dict
+        One entry per evaluated candidate: ``kp, ki, cost, aborted``.
+    """
+
+    rig_time_s: float = 0.0
+    trials: int = 0
+    aborted: int = 0
+    ku: float = math.nan
+    tu: float = math.nan
+    rule: str = ""
+    initial: tuple[float, float] = (math.nan, math.nan)
+    best_cost: float = math.inf
+    history: list = field(default_factory=list)
+
+
+@dataclass
 class PID:
     """PID baseline with clipped output (the paper's PI: ``kp=2, ki=30, kd=0``).
 
@@ -158,6 +193,9 @@ class PID:
         Time constant of the derivative filter (s).
     anti_windup : bool
         Conditional integration on (default) or plain clipping only.
+    tuning : TuneResult or None
+        What :func:`anodec.tune_pid` did, on the PIDs it returns; None otherwise
+        (left out of ``repr`` and ``==``).
     """
 
     kp: float = 2.0
@@ -168,6 +206,7 @@ class PID:
     feedforward: float = 0.0
     derivative_filter: float = 0.02
     anti_windup: bool = True
+    tuning: TuneResult | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.u_min) and math.isfinite(self.u_max)) or self.u_min >= self.u_max:

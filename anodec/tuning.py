@@ -36,11 +36,10 @@ conditional integration (:class:`anodec.controllers.PID`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers import PID
+from .controllers import PID, TuneResult  # TuneResult lives beside the PID that carries it (pid.tuning)
 from .protocols import check_rig
 from .signals import spline_reference, time_grid
 
@@ -54,41 +53,6 @@ LIMIT_MARGIN = 0.02
 REFERENCE_FRACTION = 0.6
 #: score (deg) of a stopped trial, times (2 - fraction completed)
 ABORT_COST = 1000.0
-
-
-@dataclass
-class TuneResult:
-    """What :func:`tune_pid` did (attached to the returned PID as ``pid.tuning``).
-
-    Attributes
-    ----------
-    rig_time_s : float
-        Rig time used (s), after each ``reset()``, relay experiment included.
-    trials : int
-        Rig trials run (relay experiments and candidate evaluations).
-    aborted : int
-        Trials stopped because the angle ran into a limit.
-    ku, tu : float
-        Ultimate gain and period from the relay experiment (NaN if it gave no oscillation).
-    rule : str
-        ``"tyreus-luyben, then ziegler-nichols"`` or ``"range-fallback"``.
-    initial : tuple of float
-        ``(kp, ki)`` of the search's lattice origin (Ziegler-Nichols, or the fallback).
-    best_cost : float
-        Mean training RMSE (deg) of the returned gains.
-    history : list of dict
-        One entry per evaluated candidate: ``kp, ki, cost, aborted``.
-    """
-
-    rig_time_s: float = 0.0
-    trials: int = 0
-    aborted: int = 0
-    ku: float = math.nan
-    tu: float = math.nan
-    rule: str = ""
-    initial: tuple[float, float] = (math.nan, math.nan)
-    best_cost: float = math.inf
-    history: list = field(default_factory=list)
 
 
 class _Budget:
@@ -229,7 +193,7 @@ def pi_trial_cost(rig, pid: PID, reference: np.ndarray, *, abort_at_limits: bool
     rt = pid.runtime(float(rig.dt))
     rt.reset()
     ref = np.asarray(reference, float)
-    phis, _, aborted = b.run(lambda k, phi: rt.step(phi, ref[k]), ref.size)
+    phis, _, aborted = b.run(lambda k, phi: rt.step(phi, float(ref[k])), ref.size)
     if aborted:
         return math.inf, True
     return float(np.degrees(np.sqrt(np.mean((phis - ref) ** 2)))), False
@@ -331,7 +295,7 @@ def tune_pid(
         for ref in refs:
             rt = pid.runtime(dt)
             rt.reset()
-            phis, _, ab = b.run(lambda k, phi, rt=rt, ref=ref: rt.step(phi, ref[k]), ref.size)
+            phis, _, ab = b.run(lambda k, phi, rt=rt, ref=ref: rt.step(phi, float(ref[k])), ref.size)
             if ab:
                 aborted = True
                 c = ABORT_COST * (2.0 - phis.size / ref.size)
@@ -375,5 +339,5 @@ def tune_pid(
     kp, ki = kp0 * math.exp(cx * fine), ki0 * math.exp(cy * fine)
     result.best_cost = best if best < ABORT_COST else math.inf
     pid = PID(kp=kp, ki=ki, kd=0.0, u_min=u_lo, u_max=u_hi)
-    pid.tuning = result  # type: ignore[attr-defined]
+    pid.tuning = result
     return pid

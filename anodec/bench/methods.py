@@ -12,11 +12,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from ..controllers import PID
+
+if TYPE_CHECKING:
+    from ..protocols import Controller, ControllerRuntime
 
 __all__ = [
     "Task",
@@ -82,7 +85,7 @@ class Design:
 
     Attributes
     ----------
-    controller : object or None
+    controller : Controller, ControllerRuntime or None
         Anything :func:`anodec.evaluate` accepts; None: the method does not apply (``n/a``).
     rig_time_s : float
         Rig time used to design it (s).
@@ -94,10 +97,10 @@ class Design:
         Why the method does not apply (with ``controller=None``).
     """
 
-    controller: object | None
+    controller: Controller | ControllerRuntime | None
     rig_time_s: float = 0.0
     design_time_s: float = 0.0
-    info: dict = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
     note: str = ""
 
 
@@ -150,6 +153,7 @@ def _pi_tuned(task: Task) -> Design:
     start = time.perf_counter()
     pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)
     r = pid.tuning
+    assert r is not None, "tune_pid attaches its TuneResult"
     info = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "trials": r.trials, "aborted": r.aborted, "rule": r.rule,
             "ku": r.ku, "tu": r.tu, "train_rmse": r.best_cost}
     return Design(pid, rig_time_s=r.rig_time_s, design_time_s=time.perf_counter() - start, info=info)

@@ -7,10 +7,14 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from .runner import load_results, run_log
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["per_task", "summary_markdown", "tuner_vs_oracle_markdown", "plot", "write_summary", "render_readme_block",
            "readme_block_is_current", "write_readme_block", "SUMMARY_MD", "FIGURE"]
@@ -54,11 +58,12 @@ def summary_markdown(out: str | Path) -> str:
         return "_no results yet_\n"
     methods, plants = _methods_plants(quality, designs)
     pt = per_task(quality) if len(quality) else None
-    status = {(r.plant, int(r.seed), r.method): str(r.status) for r in designs.itertuples()}
+    status = {(p, int(s), m): str(st) for p, s, m, st in zip(designs["plant"], designs["seed"], designs["method"], designs["status"])}
     lines = ["Mean tracking RMSE over each plant's evaluation references (deg), mean ± std over seeds; "
              f"in brackets: change against `{BASELINE}` and references won against it.", "",
              "| plant | " + " | ".join(f"`{m}`" for m in methods) + " |", "|---|" + "---|" * len(methods)]
-    per_ref = quality.groupby(["plant", "method", "references", "index"])["rmse"].mean() if len(quality) else None
+    # pandas types a groupby column as DataFrame or Series: it is the one "rmse" Series here
+    per_ref = cast("pd.Series", quality.groupby(["plant", "method", "references", "index"])["rmse"].mean()) if len(quality) else None
     notes = []
     for plant in plants:
         cells = []
@@ -75,6 +80,7 @@ def summary_markdown(out: str | Path) -> str:
             else:
                 cell = f"{vals.mean():.2f} ± {vals.std():.2f}"
                 if m != BASELINE and base:
+                    assert per_ref is not None  # vals came from quality rows
                     change = 100.0 * (vals.mean() / base - 1.0)
                     a, bref = per_ref.loc[(plant, m)], per_ref.loc[(plant, BASELINE)]
                     common = a.index.intersection(bref.index)
@@ -89,7 +95,7 @@ def summary_markdown(out: str | Path) -> str:
         lines.append(f"| {plant} | " + " | ".join(cells) + " |")
     seeds = sorted(int(s) for s in designs.seed.unique())
     lines += ["", f"Seeds: {', '.join(map(str, seeds))}. References per plant: "
-              f"{int(quality.groupby(['plant', 'seed', 'method']).size().max()) if len(quality) else 0}."]
+              f"{int(cast('pd.Series', quality.groupby(['plant', 'seed', 'method']).size()).max()) if len(quality) else 0}."]
     if notes:
         lines += ["", "Failed cells:", ""] + notes
     # design cost
@@ -109,12 +115,12 @@ def tuner_vs_oracle_markdown(out: str | Path) -> str:
     pt = per_task(quality)
     _, plants = _methods_plants(quality, designs)
     gains = {}
-    for r in designs.itertuples():
+    for p, s, m, raw in zip(designs["plant"], designs["seed"], designs["method"], designs["info"]):
         try:
-            info = json.loads(r.info)
+            info = json.loads(raw)
         except (TypeError, ValueError):
             info = {}
-        gains[(r.plant, int(r.seed), r.method)] = info
+        gains[(p, int(s), m)] = info
     lines = ["| plant | `pi_tuned` deg | `pi_oracle` deg | tuned / oracle | tuned kp, ki (seed 0) | oracle kp, ki (seed 0) | tuner trials stopped at a limit |",
              "|---|---|---|---|---|---|---|"]
     for plant in plants:

@@ -158,7 +158,7 @@ def load_results(out: str | Path):
     keys = set(zip(designs.plant, designs.seed, designs.method))
     if len(quality):
         mask = [k in keys for k in zip(quality.plant, quality.seed, quality.method)]
-        quality = quality[mask].drop_duplicates(["plant", "seed", "method", "references", "index"], keep="last")
+        quality = quality.loc[mask].drop_duplicates(["plant", "seed", "method", "references", "index"], keep="last")
     return quality.reset_index(drop=True), designs
 
 

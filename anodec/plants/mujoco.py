@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +21,7 @@ __all__ = ["MujocoRig", "TENDON_ELBOW_XML", "tendon_elbow"]
 TENDON_ELBOW_XML = str(resources.files("anodec.plants") / "models" / "tendon_elbow.xml")
 
 
-def _import_mujoco():
+def _import_mujoco() -> Any:  # the bindings are a compiled module without stubs
     try:
         import mujoco
     except ImportError as exc:  # pragma: no cover - depends on the environment

@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from ..signals import double_step_reference, spline_reference, step_reference, time_grid
+
+if TYPE_CHECKING:
+    from ..protocols import Rig
 
 __all__ = ["PlantSpec", "PLANTS", "plant_names", "make_plant", "evaluation_references", "REFERENCE_COUNTS", "paper_pi_fits"]
 
@@ -37,7 +40,7 @@ def _plant_classes():
     return PneumaticArmTwin, BendingActuatorTwin
 
 
-def _twin(setup: int) -> Callable[[int], object]:
+def _twin(setup: int) -> Callable[[int], Rig]:
     def make(seed: int):
         return _plant_classes()[0](setup, seed)
 
@@ -98,7 +101,7 @@ class PlantSpec:
     """
 
     name: str
-    factory: Callable[[int], object]
+    factory: Callable[[int], Rig]
     band: tuple[float, float]
     duration: float
     kind: str
@@ -140,7 +143,7 @@ def _spec(name: str) -> PlantSpec:
     return PLANTS[name]
 
 
-def make_plant(name: str, seed: int = 0):
+def make_plant(name: str, seed: int = 0) -> Rig:
     """A fresh instance of plant ``name`` for ``seed``.
 
     Parameters
