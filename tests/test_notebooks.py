@@ -58,6 +58,20 @@ def test_quick_is_a_papermill_parameter_and_is_used(path):
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_papermill_reads_every_parameter(path):
+    """``papermill --help-notebook`` lists each parameter with its type and help (a stray ``=`` in a comment hides it)."""
+    from papermill.translators import PythonTranslator
+
+    params = [c for c in _cells(path) if "parameters" in c.get("metadata", {}).get("tags", [])]
+    source = _source(params[0])
+    names = [line.split(":")[0] for line in source.splitlines() if re.match(r"^\w+\s*:", line)]
+
+    parsed = PythonTranslator.inspect({"source": source})  # pyright: ignore[reportArgumentType]
+    assert [p.name for p in parsed] == names, path.name
+    assert all(p.inferred_type_name != "None" and p.help for p in parsed), path.name
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_plotting_cells_use_the_figure_helper(path):
     for cell in _cells(path):
         src = _source(cell)
