@@ -122,7 +122,9 @@ def _odeint(f, x0: torch.Tensor, n: int, dt: float, method: str, **odeint_kwargs
     from torchdiffeq import odeint
 
     t = (torch.arange(n, dtype=torch.float64) * dt).to(x0.dtype)
-    return odeint(f, x0, t, method=method, **odeint_kwargs)
+    out = odeint(f, x0, t, method=method, **odeint_kwargs)
+    assert isinstance(out, torch.Tensor)  # a tensor state gives a tensor (odeint returns tuples for tuple states)
+    return out
 
 
 def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torch.Tensor, u: torch.Tensor,
