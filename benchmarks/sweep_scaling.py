@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     load1 = os.getloadavg()
     (w1, r1), (w2, r2) = walls[1], walls[2]
     text = (
-        f"Measured by `python benchmarks/sweep_scaling.py` on {platform.processor() or platform.machine()} "
+        f"Measured by `python benchmarks/sweep_scaling.py --markdown benchmarks/sweep_scaling.md` on {platform.processor() or platform.machine()} "
         f"({os.cpu_count()} cores, shared with other work: load average {load0[0]:.1f} before, {load1[0]:.1f} after), "
         f"{time.strftime('%Y-%m-%d', time.gmtime())}. One quick sweep (`--quick` budget), {r1.tasks} tasks "
         f"({len(plants)} plants x {len(args.seeds)} seed(s) x {', '.join(args.methods)}), local Ray:\n\n"
