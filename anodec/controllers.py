@@ -19,7 +19,8 @@ from torch import nn
 from ._folding import fold_linear_rk4
 from .models import init_uniform
 
-__all__ = ["NeuralODEController", "NeuralControllerRuntime", "PID", "PIDRuntime", "TuneResult", "fold_linear_rk4"]
+__all__ = ["NeuralODEController", "NeuralControllerRuntime", "PID", "PIDRuntime", "TuneResult", "fold_linear_rk4",
+           "pi_controller"]
 
 
 class NeuralODEController(nn.Module):
@@ -39,7 +40,15 @@ class NeuralODEController(nn.Module):
         Seed of the parameter initialisation.
     dtype : torch.dtype
         Floating-point type of the parameters.
+
+    Attributes
+    ----------
+    structural : dict of str to torch.Tensor
+        0/1 masks by parameter name, 0 where training must keep an entry as it is
+        (empty: everything trains; :func:`pi_controller` marks its integrator row).
     """
+
+    structural: dict[str, torch.Tensor]
 
     def __init__(
         self,
@@ -63,6 +72,7 @@ class NeuralODEController(nn.Module):
         self.b1 = init_uniform((n,), n + 2, gen, dtype)
         self.A2 = init_uniform((1, n), n, gen, dtype)
         self.b2 = init_uniform((1,), n, gen, dtype)
+        self.structural = {}
 
     def rhs(self, xi: torch.Tensor, phi: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         """Time derivative of the controller state, ``(B, Lc)``."""
@@ -88,6 +98,88 @@ class NeuralODEController(nn.Module):
             "u_max": self.u_max,
             "dtype": str(self.A1.dtype).removeprefix("torch."),
         }
+
+
+def pi_controller(
+    kp: float,
+    ki: float,
+    u_min: float,
+    u_max: float,
+    *,
+    latent_size: int = 5,
+    tau: float = 0.005,
+    seed: int = 0,
+    dtype: torch.dtype = torch.float64,
+) -> NeuralODEController:
+    """A :class:`NeuralODEController` that starts as a PI controller with an integrator state.
+
+    The controller class of eq. (controller_ode) is linear in its state, so it
+    can hold a PI exactly up to its tanh output bound: state 0 integrates the
+    tracking error (``dxi_0/dt = ref - phi``, the row is marked structural in
+    ``controller.structural`` so that training keeps it an integrator: integral
+    action), state 1 is the error low-passed with time constant ``tau`` (the
+    proportional path), and ``u = mid + half tanh((ki xi_0 + kp xi_1) / half)``
+    with ``mid, half`` the centre and half-width of ``[u_min, u_max]``. The
+    remaining ``latent_size - 2`` states start as stable filters of ``phi`` and
+    ``ref`` (pole at -1/s) with zero output weight, so the initial controller
+    is the PI and training can add dynamics (lead, feedforward) on top.
+
+    Parameters
+    ----------
+    kp, ki : float
+        PI gains (command units per rad, per rad s).
+    u_min, u_max : float
+        Output range.
+    latent_size : int
+        At least 2 (5: the paper's size, 46 parameters).
+    tau : float
+        Time constant of the proportional path's low-pass (s); keep it above
+        ``dt / 2.78`` (the RK4 stability limit of the sampled runtime).
+    seed : int
+        Seed of the extra states' input weights.
+    dtype : torch.dtype
+        Floating-point type.
+
+    Returns
+    -------
+    NeuralODEController
+        Its ``structural`` masks mark the integrator row (``A1[0]``, ``b1[0]``) as fixed.
+
+    Examples
+    --------
+    >>> c = pi_controller(2.0, 30.0, -6.0, 6.0)
+    >>> rt = c.runtime(0.01); rt.reset()
+    >>> round(rt.step(0.0, 0.1), 6)  # u_0 from the zero state: the centre of the range
+    0.0
+    """
+    if int(latent_size) != latent_size or latent_size < 2:
+        raise ValueError(f"latent_size must be an integer >= 2 for a PI start, got {latent_size!r}")
+    for name, value in (("kp", kp), ("ki", ki), ("tau", tau)):
+        if not math.isfinite(value) or value < 0 or (name == "tau" and value == 0):
+            raise ValueError(f"{name} must be finite and >= 0 (tau > 0), got {value!r}")
+    c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype)
+    n = int(latent_size)
+    half = 0.5 * (float(u_max) - float(u_min))
+    gen = torch.Generator().manual_seed(int(seed) + 7)
+    A1 = torch.zeros(n, n + 2, dtype=torch.float64)
+    A1[0, n], A1[0, n + 1] = -1.0, 1.0  # integrator of e = ref - phi
+    A1[1, 1], A1[1, n], A1[1, n + 1] = -1.0 / tau, -1.0 / tau, 1.0 / tau  # low-passed error
+    for j in range(2, n):
+        A1[j, j] = -1.0
+        A1[j, n:] = torch.rand(2, generator=gen, dtype=torch.float64) * 2 - 1
+    A2 = torch.zeros(1, n, dtype=torch.float64)
+    A2[0, 0], A2[0, 1] = ki / half, kp / half
+    with torch.no_grad():
+        c.A1.copy_(A1.to(dtype))
+        c.b1.zero_()
+        c.A2.copy_(A2.to(dtype))
+        c.b2.zero_()
+    mask_a1 = torch.ones(n, n + 2, dtype=dtype)
+    mask_a1[0] = 0.0
+    mask_b1 = torch.ones(n, dtype=dtype)
+    mask_b1[0] = 0.0
+    c.structural = {"A1": mask_a1, "b1": mask_b1}
+    return c
 
 
 class NeuralControllerRuntime:

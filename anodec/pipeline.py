@@ -214,7 +214,9 @@ class DesignResult:
     dataset : ProbingData
     model_fit, controller_fit : FitResult
     config : dict
-        The arguments of the run.
+        The arguments of the run (``recipe="robust"``: also its rig time and rounds).
+    ensemble : list of NeuralODEModel
+        All models of an ensemble (``recipe="robust"``); empty for the paper's recipe.
     """
 
     model: NeuralODEModel
@@ -223,6 +225,7 @@ class DesignResult:
     model_fit: FitResult
     controller_fit: FitResult
     config: dict = field(default_factory=dict)
+    ensemble: list = field(default_factory=list)
 
 
 def _abort(rig, message: str, nonfinite: bool = False) -> RigError:
@@ -388,6 +391,7 @@ def design(
     progress: bool = True,
     record_to: str | os.PathLike | None = None,
     on_interrupt: str = "raise",
+    recipe: Any = "paper",
 ) -> DesignResult:
     """Design a feedback controller for ``rig`` from input-output data alone (ANODEC).
 
@@ -427,6 +431,15 @@ def design(
         learning) does: ``"raise"`` (default) raises :class:`DesignInterrupted`;
         ``"continue"`` keeps the best snapshot so far, goes on (a controller is then
         trained on a model whose ``model_fit.stopped == "interrupted"``) and returns.
+    recipe : {"paper", "robust"} or RobustRecipe
+        ``"paper"``: the paper's Algorithm, as above. ``"robust"`` (or a
+        :class:`~anodec.robust.RobustRecipe` with other options): the recipe of
+        :mod:`anodec.robust` (integral action, an ensemble, references like the
+        ones tracked, data in the loop, closed-loop identification when needed);
+        it uses ``seed``, ``trial_duration`` and ``progress`` and takes its step
+        counts from the recipe (``model_steps``, ``controller_steps``, ``n_trials``,
+        the learning rates, ``dataset``, ``record_to`` and ``on_interrupt`` apply to
+        ``"paper"`` only).
 
     Returns
     -------
@@ -444,6 +457,16 @@ def design(
         A rig value or controller output that must not be used (see :func:`run_trial`).
     """
     check_rig(rig)
+    if not isinstance(recipe, str) or recipe != "paper":
+        from .robust import ROBUST, RobustRecipe
+
+        if isinstance(recipe, str) and recipe == "robust":
+            recipe = ROBUST
+        if not isinstance(recipe, RobustRecipe):
+            raise ValueError(f"recipe must be 'paper', 'robust' or a RobustRecipe, got {recipe!r}")
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or not 0 <= seed < 2**32:
+            raise ValueError(f"seed must be an integer >= 0 and < 2**32, got {seed!r}")
+        return _design_robust(rig, seed=int(seed), recipe=recipe, trial_duration=float(trial_duration), progress=progress)
     for name, value, low in (("seed", seed, 0), ("model_steps", model_steps, 1), ("controller_steps", controller_steps, 1),
                              ("n_trials", n_trials, 2)):
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < low or \
@@ -588,3 +611,186 @@ def evaluate(rig: Rig, controller: Controller | ControllerRuntime, reference: Ar
         to the plant) or an implausible rig value.
     """
     return run_trial(rig, controller=controller, reference=reference)
+
+
+def _rig_trials(rig, controller, refs: np.ndarray, data, log: list, label: str, rig_time: list):
+    rmses = []
+    for ref in refs:
+        trial = run_trial(rig, controller=controller, reference=ref)
+        rig_time[0] += ref.size * float(rig.dt)
+        rmses.append(trial.rmse_deg)
+        if data is not None:
+            data.add(trial.u, trial.phi)
+    rmse = float(np.mean(rmses))
+    log.append({"candidate": label, "rig_rmse_deg": rmse})
+    return rmse
+
+
+def _design_robust(
+    rig: Rig,
+    *,
+    seed: int = 0,
+    recipe,
+    trial_duration: float = 5.0,
+    progress: bool = True,
+):
+    """Design a controller for ``rig`` with the robust recipe (see the module docstring).
+
+    Parameters
+    ----------
+    rig : Rig
+        The plant: any object satisfying :class:`anodec.Rig`, nothing more.
+    seed : int
+        Seed of every draw (probing inputs, initialisations, references, batches).
+    recipe : RobustRecipe
+        The options (defaults: :data:`ROBUST`).
+    trial_duration : float
+        Length of every rig trial (s).
+    progress : bool
+        Show progress bars.
+
+    Returns
+    -------
+    DesignResult
+        ``model`` is the ensemble's first model, ``ensemble`` all of them;
+        ``config`` holds the recipe, ``rig_time_s``, ``identification``
+        (``"open-loop"`` or ``"closed-loop"``), the PI start gains and the rounds
+        (``history``: each candidate's rig RMSE on the loop references).
+    """
+    from dataclasses import asdict
+
+    from .controllers import NeuralODEController, pi_controller
+    from .robust import (
+        _CLID_TAG,
+        _LOOP_TAG,
+        RobustRecipe,
+        _Data,
+        _Dithered,
+        _fit_ensemble,
+        _model_cost,
+        _model_pi_gains,
+        needs_closed_loop,
+        reachable_band,
+        reference_pool,
+    )
+    from .signals import draw_spline, time_grid
+    from .training import fit_controller_ensemble
+
+    check_rig(rig)
+    if not isinstance(recipe, RobustRecipe):
+        raise TypeError(f"recipe must be a RobustRecipe, got {type(recipe).__name__}")
+    start = time.perf_counter()
+    dt = float(rig.dt)
+    u_min, u_max = float(rig.u_min), float(rig.u_max)
+    p_min, p_max = float(rig.phi_min), float(rig.phi_max)
+    n = time_grid(trial_duration, dt).size
+    rig_time = [0.0]
+    data = _Data()
+    history: list = []
+    identification = "open-loop"
+    pi_gains = None
+
+    pid = None
+
+    def tuned():
+        from .tuning import tune_pid
+
+        p = tune_pid(rig, seed=seed, budget_s=max(recipe.tune_trials * trial_duration, 6.0))
+        assert p.tuning is not None
+        rig_time[0] += p.tuning.rig_time_s
+        return p
+
+    if recipe.integral and recipe.pi_start == "rig":
+        pid = tuned()
+        pi_gains = (float(pid.kp), float(pid.ki))
+    # 1. probing: open loop (Algorithm 1) unless the first trial shows the plant must be stabilised
+    inputs = probing_inputs(recipe.n_trials, trial_duration, dt, u_min, u_max, seed=seed)
+    first = run_trial(rig, inputs[0])
+    rig_time[0] += n * dt
+    if not needs_closed_loop(first.phi, p_min, p_max):
+        data.add(first.u, first.phi)
+        for row in inputs[1:]:
+            tr = run_trial(rig, row)
+            rig_time[0] += n * dt
+            data.add(tr.u, tr.phi)
+    else:
+        identification = "closed-loop"
+        if pid is None:
+            pid = tuned()
+            pi_gains = (float(pid.kp), float(pid.ki))
+        rng = np.random.default_rng(np.random.SeedSequence([seed, _CLID_TAG]))
+        mid, half = 0.5 * (p_min + p_max), 0.3 * (p_max - p_min)
+        n_cl = max(recipe.ensemble + 1, recipe.n_trials - 1)
+        for _ in range(n_cl):
+            levels = rng.uniform(mid - half, mid + half, size=4)
+            ref = np.repeat(levels, int(math.ceil(n / 4)))[:n]
+            dither = draw_spline(trial_duration, rng, dt=dt, u_min=-0.25 * (u_max - u_min) / 2,
+                                 u_max=0.25 * (u_max - u_min) / 2)
+            tr = run_trial(rig, controller=_Dithered(pid.runtime(dt), dither), reference=ref)
+            rig_time[0] += n * dt
+            data.add(tr.u, tr.phi)
+    data.n_probe = len(data.u)
+    if recipe.ensemble > data.n_probe - 1:
+        raise ValueError(f"recipe.ensemble={recipe.ensemble} needs {recipe.ensemble + 1} probing trials, "
+                         f"got {data.n_probe}")
+    dataset = ProbingData(u=np.stack(data.u), phi=np.stack(data.phi), dt=dt, u_min=u_min, u_max=u_max,
+                          phi_min=p_min, phi_max=p_max)
+
+    # 2. models
+    models, model_fits = _fit_ensemble(data, recipe, dt, seed, recipe.model_steps, None, progress)
+
+    # 3. training references and the controller's start
+    lo, hi = reachable_band(dataset.phi, p_min, p_max) if recipe.references == "mixed" else (p_min, p_max)
+    pool = reference_pool(lo, hi, n, recipe.pool_size, dt=dt, seed=seed, kind=recipe.references)
+    val = reference_pool(lo, hi, n, 24, dt=dt, seed=seed + 1, kind=recipe.references)
+    dtype = models[0].A1.dtype
+    refs_t, val_t = torch.as_tensor(pool, dtype=dtype), torch.as_tensor(val, dtype=dtype)
+    if recipe.integral:
+        if pi_gains is None:
+            kp, ki, _ = _model_pi_gains(models, u_min, u_max, lo, hi, val_t, dt)
+            pi_gains = (kp, ki)
+        start_c = pi_controller(pi_gains[0], pi_gains[1], u_min, u_max, seed=seed, dtype=dtype)
+    else:
+        start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
+
+    def train(init, models, steps, round_seed):
+        return fit_controller_ensemble(models, init, refs_t, val_t, dt=dt, steps=max(1, steps),
+                                       batch_size=recipe.batch_size, lam=recipe.lam, lr=recipe.controller_lr,
+                                       worst_case=recipe.worst_case, seed=round_seed, progress=progress)
+
+    controller, controller_fit = train(start_c, models, recipe.controller_steps, seed)
+
+    # 4. data in the loop: the plant chooses
+    stopped = "no rounds"
+    if recipe.loop_rounds > 0:
+        loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
+        first = pid if pid is not None else start_c  # the tuned PI itself (with its anti-windup) when there is one
+        candidates = [("start", first, None), ("round 0", controller, controller_fit)] if recipe.integral else \
+            [("round 0", controller, controller_fit)]
+        scored = []
+        for label, c, fit in candidates:
+            scored.append((_rig_trials(rig, c, loop_refs, data, history, label, rig_time), label, c, fit))
+        stopped = "rounds done"
+        for r in range(1, recipe.loop_rounds + 1):
+            best_rmse, best_label, best_c, _ = min(scored, key=lambda s: s[0])
+            predicted = math.nan
+            if isinstance(best_c, NeuralODEController):
+                predicted = math.degrees(math.sqrt(_model_cost(models, best_c, torch.as_tensor(loop_refs, dtype=dtype), dt)))
+            history.append({"round": r - 1, "best": best_label, "predicted_rmse_deg": predicted})
+            if best_label != "start" and abs(predicted - best_rmse) <= recipe.stop_tolerance * best_rmse:
+                stopped = f"models predict the rig within {recipe.stop_tolerance:.0%} after round {r - 1}"
+                break
+            models, model_fits = _fit_ensemble(data, recipe, dt, seed + r, recipe.refit_steps, models, progress)
+            c, fit = train(best_c if isinstance(best_c, NeuralODEController) else controller, models,
+                           recipe.retrain_steps, seed + 100 * r)
+            keep = data if r < recipe.loop_rounds else None  # the last round's trials only score it
+            scored.append((_rig_trials(rig, c, loop_refs, keep, history, f"round {r}", rig_time), f"round {r}", c, fit))
+        _, chosen, controller, fit = min(scored, key=lambda s: s[0])
+        controller_fit = fit if fit is not None else FitResult(stopped="start kept")
+        history.append({"chosen": chosen})
+    config = {"recipe": "robust", "seed": int(seed), "trial_duration": float(trial_duration), **asdict(recipe),
+              "rig_time_s": rig_time[0], "identification": identification,
+              "pi_start": None if pi_gains is None else {"kp": pi_gains[0], "ki": pi_gains[1]},
+              "reachable_band": [lo, hi], "loop_stopped": stopped, "history": history,
+              "train_time_s": time.perf_counter() - start}
+    return DesignResult(models[0], controller, dataset, model_fits[0], controller_fit, config, ensemble=models)

@@ -8,6 +8,7 @@ becomes NaN or inf, and return the best result so far on Ctrl-C.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ from .controllers import NeuralODEController
 from .integration import simulate_closed_loop, simulate_model
 from .models import NeuralODEModel
 
-__all__ = ["FitResult", "fit_model", "fit_controller", "model_loss", "controller_loss"]
+__all__ = ["FitResult", "fit_model", "fit_controller", "fit_controller_ensemble", "model_loss", "controller_loss"]
 
 
 @dataclass
@@ -141,6 +142,7 @@ def fit_model(
     backend: str = "fast",
     dtype: torch.dtype = torch.float32,
     progress: bool = True,
+    init: NeuralODEModel | None = None,
 ) -> tuple[NeuralODEModel, FitResult]:
     """Learn the neural-ODE model from input-output trials (paper Sec. III-B).
 
@@ -175,6 +177,9 @@ def fit_model(
         with the float64 reference to about 1e-5).
     progress : bool
         Show a tqdm bar.
+    init : NeuralODEModel, optional
+        Start from a copy of these parameters (a warm start; ``latent_size`` and
+        ``seed`` are then ignored) instead of a fresh initialisation.
 
     Returns
     -------
@@ -191,7 +196,12 @@ def fit_model(
         raise ValueError(f"u_val {tuple(u_va.shape)} and phi_val {tuple(y_va.shape)} must have the same shape")
     if int(steps) != steps or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    model = NeuralODEModel(latent_size, seed=seed, dtype=dtype)
+    if init is None:
+        model = NeuralODEModel(latent_size, seed=seed, dtype=dtype)
+    else:
+        model = NeuralODEModel(init.latent_size, seed=seed, dtype=dtype)
+        model.load_state_dict({k: v.to(dtype) for k, v in init.state_dict().items()})
+        model.requires_grad_(True)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     params = list(model.parameters())
 
@@ -295,6 +305,106 @@ def fit_controller(
             return float(controller_loss(frozen, controller, val_ref, dt, backend, lam))
 
     result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), controller.state_dict, progress, "controller")
+    controller.load_state_dict(best)
+    controller.requires_grad_(False)
+    return controller, result
+
+
+def fit_controller_ensemble(
+    models,
+    init: NeuralODEController,
+    references: torch.Tensor,
+    val_references: torch.Tensor,
+    *,
+    dt: float = 0.01,
+    steps: int = 1500,
+    batch_size: int = 16,
+    lam: float = 1e-3,
+    lr: float = 1e-3,
+    clip: float = 1.0,
+    worst_case: bool = False,
+    seed: int = 0,
+    val_every: int = 50,
+    backend: str = "fast",
+    progress: bool = True,
+) -> tuple[NeuralODEController, FitResult]:
+    """Learn a controller in closed loop with an ensemble of frozen models, from a given start.
+
+    Each step draws ``batch_size`` rows of ``references`` (seeded) and minimises
+    the tracking MSE averaged over the models (``worst_case``: the largest of
+    the models' MSEs) plus ``lam * ||theta_c - theta_init||_2``: a pull towards
+    the starting controller (for :func:`~anodec.controllers.pi_controller`, the
+    PI), not towards zero. Entries marked 0 in ``init.structural`` (if present)
+    are not changed. The snapshot with the lowest loss on ``val_references`` wins.
+
+    Parameters
+    ----------
+    models : sequence of NeuralODEModel
+        The frozen plant models (one for no ensemble).
+    init : NeuralODEController
+        The starting controller (copied, not modified).
+    references, val_references : torch.Tensor
+        ``(P, N)`` pool of training references and ``(V, N)`` validation references (rad).
+    dt : float
+        Sample period (s).
+    steps, batch_size : int
+        Adam steps and references per step.
+    lam : float
+        Weight of the distance to ``init``.
+    lr, clip : float
+        Adam learning rate and gradient-norm clip.
+    worst_case : bool
+        Minimise the worst model's loss instead of the mean.
+    seed : int
+        Seed of the batch draws.
+    val_every : int
+        Validation period (steps).
+    backend : str
+        Integrator backend.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    controller : NeuralODEController
+    result : FitResult
+    """
+    models = list(models)
+    if not models:
+        raise ValueError("models must hold at least one NeuralODEModel")
+    if int(steps) != steps or steps < 1:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    dtype = init.A1.dtype
+    refs = _as_tensor("references", references, dtype)
+    vals = _as_tensor("val_references", val_references, dtype)
+    frozen = [copy.deepcopy(m).requires_grad_(False) for m in models]
+    controller = copy.deepcopy(init).requires_grad_(True)
+    anchor = {k: v.detach().clone() for k, v in init.state_dict().items()}
+    masks = {name: mask.to(dtype) for name, mask in init.structural.items()}
+    for name, mask in masks.items():
+        getattr(controller, name).register_hook(functools.partial(torch.mul, other=mask))
+    opt = torch.optim.Adam(controller.parameters(), lr=lr)
+    params = list(controller.parameters())
+    gen = torch.Generator().manual_seed(int(seed) + 11)
+
+    def loss_on(reference: torch.Tensor) -> torch.Tensor:
+        losses = torch.stack([torch.mean((reference - simulate_closed_loop(m, controller, reference, dt=dt,
+                                                                           backend=backend)[0]) ** 2) for m in frozen])
+        track = losses.max() if worst_case else losses.mean()
+        dist = torch.sqrt(sum(torch.sum((p - anchor[n]) ** 2) for n, p in controller.named_parameters()) + 1e-12)  # pyright: ignore[reportArgumentType]
+        return track + lam * dist
+
+    def step_fn() -> float:
+        idx = torch.randint(0, refs.shape[0], (int(batch_size),), generator=gen)
+        batch = refs[idx].contiguous()
+        return _adam_step(opt, params, clip, lambda: loss_on(batch))
+
+    def val_fn() -> float:
+        with torch.no_grad():
+            return float(loss_on(vals))
+
+    result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), controller.state_dict, progress,
+                        "controller")
     controller.load_state_dict(best)
     controller.requires_grad_(False)
     return controller, result

@@ -30,6 +30,9 @@ __all__ = [
     "Budget",
     "PAPER_BUDGET",
     "QUICK_BUDGET",
+    "ROBUST_VARIANTS",
+    "robust_recipe",
+    "robust_rig_time",
 ]
 
 
@@ -230,3 +233,91 @@ def _anodec_paper(task: Task) -> Design:
             "model_best_step": result.model_fit.best_step, "controller_best_step": result.controller_fit.best_step,
             "model_val_loss": result.model_fit.best_val_loss, "train_time_s": result.config["train_time_s"]}
     return Design(result.controller, rig_time_s=anodec_rig_time(task.plant, b), design_time_s=elapsed, info=info)
+
+
+#: the robust recipe and its ablations (``anodec.robust.RobustRecipe`` options that differ from the default)
+ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
+    "anodec_robust": {},
+    "robust_no_loop": {"loop_rounds": 0},
+    "robust_single_model": {"ensemble": 1},
+    "robust_no_integral": {"integral": False},
+    "robust_constant_refs": {"references": "constant"},
+}
+
+
+def robust_recipe(task: Task, **changes):
+    """The :class:`~anodec.robust.RobustRecipe` of a scoreboard task: its defaults, capped by the sweep's budget.
+
+    Step counts are the recipe's own unless the sweep's budget is smaller (``--quick``),
+    and the ensemble is cut to ``n_trials - 1``.
+    """
+    from dataclasses import replace
+
+    from ..robust import ROBUST
+
+    b = task.budget
+    r = replace(ROBUST, **changes)
+    scale_m = min(1.0, b.model_steps / r.model_steps)
+    scale_c = min(1.0, b.controller_steps / r.controller_steps)
+    return replace(r, n_trials=min(r.n_trials, b.n_trials), ensemble=min(r.ensemble, b.n_trials - 1),
+                   model_steps=max(1, int(r.model_steps * scale_m)), refit_steps=int(r.refit_steps * scale_m),
+                   controller_steps=max(1, int(r.controller_steps * scale_c)),
+                   retrain_steps=int(r.retrain_steps * scale_c),
+                   pool_size=r.pool_size if scale_c == 1.0 else 32)
+
+
+def robust_rig_time(plant: str, budget: Budget) -> float:
+    """Nominal rig time (s) of ``anodec_robust`` on ``plant``: tuner, probing and loop trials."""
+    from ..plants.suite import PLANTS
+
+    r = robust_recipe(Task(plant, 0, "anodec_robust", budget))
+    candidates = (2 + r.loop_rounds) if r.loop_rounds > 0 else 0
+    trials = r.tune_trials + r.n_trials + candidates * r.loop_references
+    return trials * PLANTS[plant].duration
+
+
+def _robust_method(name: str, changes: dict[str, Any]) -> Callable[[Task], Design]:
+    def method(task: Task) -> Design:
+        import torch
+
+        from .. import design
+        from ..plants.suite import PLANTS, make_plant
+
+        torch.set_num_threads(1)
+        spec = PLANTS[task.plant]
+        recipe = robust_recipe(task, **changes)
+        start = time.perf_counter()
+        result = design(make_plant(task.plant, task.seed), seed=task.seed, recipe=recipe,
+                        trial_duration=spec.duration, progress=False)
+        elapsed = time.perf_counter() - start
+        c = result.config
+        chosen = next((h["chosen"] for h in c["history"] if "chosen" in h), "round 0")
+        info = {"changes": changes, "identification": c["identification"], "pi_start": c["pi_start"],
+                "chosen": chosen, "loop_stopped": c["loop_stopped"], "train_time_s": c["train_time_s"],
+                "history": c["history"]}
+        return Design(result.controller, rig_time_s=c["rig_time_s"], design_time_s=elapsed, info=info)
+
+    method.__name__ = f"_{name}"
+    method.__doc__ = f"The robust recipe (:mod:`anodec.robust`) with {changes or 'its defaults'}."
+    return method
+
+
+for _name, _changes in ROBUST_VARIANTS.items():
+    register_method(_name)(_robust_method(_name, _changes))
+
+
+@register_method("pi_tuned_robust")
+def _pi_tuned_robust(task: Task) -> Design:
+    """:func:`anodec.tune_pid` given the rig time of ``anodec_robust`` (the fair baseline for that recipe)."""
+    from ..plants.suite import make_plant
+    from ..tuning import tune_pid
+
+    rig = make_plant(task.plant, task.seed)
+    budget_s = robust_rig_time(task.plant, task.budget)
+    start = time.perf_counter()
+    pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)
+    r = pid.tuning
+    assert r is not None, "tune_pid attaches its TuneResult"
+    info = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "trials": r.trials, "aborted": r.aborted,
+            "train_rmse": r.best_cost}
+    return Design(pid, rig_time_s=r.rig_time_s, design_time_s=time.perf_counter() - start, info=info)

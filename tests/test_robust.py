@@ -1,0 +1,96 @@
+"""The robust recipe (anodec.robust): options, references, integral start, a tiny design on a suite plant."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from anodec import design
+from anodec.controllers import NeuralODEController, pi_controller
+from anodec.models import NeuralODEModel
+from anodec.robust import ROBUST, RobustRecipe, needs_closed_loop, reachable_band, reference_pool
+from anodec.training import fit_controller_ensemble
+
+TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, controller_steps=6, retrain_steps=3,
+                    batch_size=4, pool_size=8, loop_references=1)
+
+
+@pytest.mark.parametrize(("field", "value", "match"), [
+    ("ensemble", 0, "ensemble must be an integer >= 1"),
+    ("ensemble", 6, "needs at least ensemble \\+ 1 = 7 probing trials"),
+    ("references", "splines", "references must be 'mixed' or 'constant'"),
+    ("pi_start", "oracle", "pi_start must be 'rig' or 'model'"),
+    ("loop_rounds", -1, "loop_rounds must be an integer >= 0"),
+    ("lam", math.nan, "lam must be finite"),
+])
+def test_recipe_rejects_bad_options(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        RobustRecipe(**{field: value})
+
+
+def test_design_rejects_an_unknown_recipe():
+    from anodec.plants.suite import make_plant
+
+    with pytest.raises(ValueError, match="recipe must be 'paper', 'robust' or a RobustRecipe, got 'fast'"):
+        design(make_plant("dead_time"), recipe="fast")
+
+
+def test_reachable_band_is_inside_the_data_and_the_range():
+    phi = np.concatenate([np.full(10, -1.0), np.linspace(-0.5, 0.9, 500)])
+    lo, hi = reachable_band(phi, -1.0, 0.8)
+    assert -0.5 < lo < hi < 0.8
+    with pytest.raises(ValueError, match="span no band"):
+        reachable_band(np.zeros(100), -1.0, 1.0)
+
+
+def test_reference_pool_is_seeded_bounded_and_mixed():
+    a = reference_pool(-0.3, 0.6, 500, 16, seed=4)
+    assert np.array_equal(a, reference_pool(-0.3, 0.6, 500, 16, seed=4))
+    assert not np.array_equal(a, reference_pool(-0.3, 0.6, 500, 16, seed=5))
+    assert a.min() >= -0.3 and a.max() <= 0.6
+    constant_rows = sum(np.ptp(row) == 0 for row in a)
+    assert 0 < constant_rows < 16  # constants and moving references
+    assert all(np.ptp(row) == 0 for row in reference_pool(-0.3, 0.6, 500, 8, seed=4, kind="constant"))
+
+
+def test_needs_closed_loop_sees_a_trial_lying_on_a_stop():
+    t = np.linspace(0, 5, 500)
+    assert needs_closed_loop(np.where(t > 0.8, 1.0, 0.01), -1.0, 1.0)
+    assert not needs_closed_loop(0.7 * np.sin(t), -1.0, 1.0)
+
+
+def test_pi_controller_integrates_and_training_keeps_the_integrator():
+    c = pi_controller(2.0, 30.0, -6.0, 6.0, dtype=torch.float32)
+    rt = c.runtime(0.01)
+    rt.reset()
+    us = [rt.step(0.0, 0.01) for _ in range(200)]  # constant error 0.01 rad: u ramps like kp e + ki t e
+    assert 0.0 == us[0] and us[-1] > us[100] > us[10] > 0
+    assert us[-1] == pytest.approx(2.0 * 0.01 + 30.0 * 0.01 * 1.99, rel=0.05)
+    model = NeuralODEModel(9, seed=0, dtype=torch.float32).requires_grad_(False)
+    refs = torch.as_tensor(reference_pool(-0.5, 0.5, 100, 8, seed=0), dtype=torch.float32)
+    trained, fit = fit_controller_ensemble([model, model], c, refs, refs[:2], steps=5, batch_size=4, progress=False,
+                                           lr=1e-2)
+    assert fit.steps_done == 5
+    assert torch.equal(trained.A1[0], c.A1[0]) and torch.equal(trained.b1[0], c.b1[0])
+    assert not torch.equal(trained.A1[1:], c.A1[1:])
+
+
+def test_tiny_robust_design_counts_rig_time_and_keeps_the_best_candidate():
+    from anodec.plants.suite import make_plant
+
+    result = design(make_plant("dead_time", 0), seed=0, recipe=TINY, trial_duration=1.0, progress=False)
+    cfg = result.config
+    assert cfg["recipe"] == "robust" and cfg["identification"] == "open-loop" and len(result.ensemble) == 2
+    scores = {h["candidate"]: h["rig_rmse_deg"] for h in cfg["history"] if "candidate" in h}
+    chosen = next(h["chosen"] for h in cfg["history"] if "chosen" in h)
+    assert scores[chosen] == min(scores.values())
+    tuner = cfg["rig_time_s"] - (3 + len(scores)) * 1.0
+    assert 0 < tuner <= TINY.tune_trials * 1.0 + 6.0 + 1e-9  # tuner budget: max(tune_trials x T, 6 s)
+    assert isinstance(result.controller, NeuralODEController) or chosen == "start"
+
+
+def test_defaults_are_the_recipe():
+    assert ROBUST == RobustRecipe() and ROBUST.integral and ROBUST.ensemble == 3
