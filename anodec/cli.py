@@ -37,7 +37,7 @@ from typing import Any
 
 from ._version import __version__
 
-__all__ = ["SETUP_NOTEBOOKS", "TABLE_NOTEBOOK", "ArgumentError", "build_parser", "main", "run_notebook"]
+__all__ = ["SETUP_NOTEBOOKS", "TABLE_NOTEBOOK", "DEFAULT_RECIPE_NOTEBOOK", "ArgumentError", "build_parser", "main", "run_notebook"]
 
 SETUP_NOTEBOOKS = (
     "01_data.ipynb",
@@ -48,6 +48,8 @@ SETUP_NOTEBOOKS = (
     "07_more_probing_data.ipynb",
 )
 TABLE_NOTEBOOK = "06_table1.ipynb"
+#: run last (it reads the paper recipe's per-reference table); the robust recipe, beyond the paper
+DEFAULT_RECIPE_NOTEBOOK = "08_default_recipe.ipynb"
 #: the file names ``design`` writes under ``--out`` (checkpoints: ``.pt`` + ``.json``)
 DESIGN_FILES = ("model", "controller")
 
@@ -146,6 +148,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     if len(setups) == 2:
         _log(f"[both] {TABLE_NOTEBOOK} ...")
         timings[TABLE_NOTEBOOK] = round(run_notebook(TABLE_NOTEBOOK, params, output), 1)
+        _log(f"[both] {DEFAULT_RECIPE_NOTEBOOK} ...")
+        recipe_params = {k: v for k, v in params.items() if k in ("seed", "quick")}
+        timings[DEFAULT_RECIPE_NOTEBOOK] = round(run_notebook(DEFAULT_RECIPE_NOTEBOOK, recipe_params, output), 1)
     total = time.perf_counter() - start
     timings["total_s"] = round(total, 1)
     timings["forced"] = bool(args.force)
@@ -334,13 +339,19 @@ def _design(args: argparse.Namespace) -> int:
         dataset, unit = _load_data_dir(args.data)
         rig: Any = RecordedData(dataset.dt, dataset.u_min, dataset.u_max, dataset.phi_min, dataset.phi_max)
         where = f"recorded data in {args.data} ({dataset.u.shape[0]} trials of {dataset.duration:g} s)"
+        if args.recipe != "paper":
+            raise ArgumentError(f"--recipe {args.recipe} runs trials on the plant; it cannot design from --data {args.data} "
+                                "(use --recipe paper, or a plant)")
     else:
         dataset = None
         rig, where, unit = _plant(args)
-    _log(f"design: {where}; {args.model_steps:,} model steps, {args.controller_steps:,} controller steps, seed {args.seed}")
+    steps = (f"{args.model_steps:,} model steps, {args.controller_steps:,} controller steps" if args.recipe == "paper"
+             else "the robust recipe's defaults")
+    _log(f"design: {where}; {steps}, seed {args.seed}")
     try:
         result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps,
-                        trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress)
+                        trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress,
+                        recipe=args.recipe)
         data = result.dataset
         with torch.no_grad():
             prediction = simulate_model(result.model, torch.as_tensor(data.u).to(result.model.A1.dtype), dt=data.dt).double().numpy()
@@ -350,6 +361,9 @@ def _design(args: argparse.Namespace) -> int:
         _log(f"model fit: RMSE {train_rmse:.3f} {shown} on the {data.u.shape[0] - n_val} training trials, "
              f"{val_rmse:.3f} {shown} on the validation trial (best step {result.model_fit.best_step:,})")
         _log(f"controller: best closed-loop loss {result.controller_fit.best_val_loss:.4g} on the model (step {result.controller_fit.best_step:,})")
+        if args.recipe == "robust":
+            chosen = next((h["chosen"] for h in result.config["history"] if "chosen" in h), "round 0")
+            _log(f"robust recipe: kept {chosen!r} ({type(result.controller).__name__}); rig time {result.config['rig_time_s']:.0f} s")
         rows: list[dict] = []
         if args.eval_references:
             if isinstance(rig, RecordedData):
@@ -368,7 +382,18 @@ def _design(args: argparse.Namespace) -> int:
     extra = {**result.config, "plant": where, "unit": unit, "model_rmse": {"train": train_rmse, "validation": val_rmse, "unit": shown},
              "evaluation": rows, "pi": {"kp": args.pi_kp, "ki": args.pi_ki}}
     out.mkdir(parents=True, exist_ok=True)
+    from .controllers import PID
+
     for name, module in zip(DESIGN_FILES, (result.model, result.controller)):
+        if isinstance(module, PID):  # the robust recipe kept its tuned PI start: its gains, as JSON
+            from ._io import atomic_write
+
+            gains = {"type": "PID", "kp": module.kp, "ki": module.ki, "kd": module.kd, "u_min": module.u_min,
+                     "u_max": module.u_max, "anti_windup": module.anti_windup, "dt": data.dt}
+            atomic_write((out / name).with_suffix(".json"), (json.dumps({"pid": gains, "extra": extra}, indent=1,
+                                                                       default=float) + "\n").encode(),
+                         overwrite=args.overwrite)
+            continue
         checkpoint.save(module, out / name, seed=args.seed, data_hash=data.fingerprint(), extra=extra, dt=data.dt, ranges=ranges, overwrite=args.overwrite)
     _log(f"design: model and controller saved under {out} ({result.config['train_time_s']:.0f} s of training); "
          f"export with: anodec export {out / 'controller.pt'} --out {out / 'export'}")
@@ -599,6 +624,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "a short evaluation against a PI; save both checkpoints (with dt and ranges).")
     _plant_options(des, data=True)
     des.add_argument("--seed", type=int, default=0, help="seed of the probing inputs, initialisations, reference draws (and the twin's noise)")
+    des.add_argument("--recipe", choices=("paper", "robust"), default="paper",
+                     help="paper: the paper's Algorithm (default); robust: anodec.robust (PI start with integral action, "
+                          "ensemble, data in the loop; needs a plant to run, not --data; ignores the step counts)")
     des.add_argument("--model-steps", type=int, default=50_000, help="Adam steps of model learning (paper: 50,000)")
     des.add_argument("--controller-steps", type=int, default=12_000, help="Adam steps of controller learning (paper: 12,000)")
     des.add_argument("--trial-duration", type=float, default=5.0, help="length of each probing trial and the training horizon in s (paper: 5)")

@@ -19,7 +19,6 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
-from .controllers import NeuralODEController
 from .data import Recording, rounded
 from .metrics import rmse_deg
 from .models import NeuralODEModel
@@ -210,7 +209,9 @@ class DesignResult:
     Attributes
     ----------
     model : NeuralODEModel
-    controller : NeuralODEController
+    controller : NeuralODEController or PID
+        A :class:`~anodec.controllers.PID` only from ``recipe="robust"``, when its tuned PI start
+        beat every trained controller on the rig.
     dataset : ProbingData
     model_fit, controller_fit : FitResult
     config : dict
@@ -220,7 +221,7 @@ class DesignResult:
     """
 
     model: NeuralODEModel
-    controller: NeuralODEController
+    controller: Any
     dataset: ProbingData
     model_fit: FitResult
     controller_fit: FitResult

@@ -27,6 +27,9 @@ ARTEFACTS: dict[str, str] = {
     "table1_markdown": "table1.md",  # 06_table1
     "headline": "headline.json",  # 06_table1
     "more_probing": "more_probing_setup{setup}.csv",  # 07_more_probing_data
+    "default_recipe_per_reference": "default_recipe_per_reference.csv",  # 08_default_recipe
+    "default_recipe_table": "default_recipe_table1.md",  # 08_default_recipe
+    "default_recipe_figure": "fig5_setup{setup}_default_recipe",  # 08_default_recipe
     "timings": "reproduce_timings.json",  # python -m anodec reproduce
 }
 

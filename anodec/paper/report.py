@@ -13,6 +13,7 @@ The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->`
 | ``model-check`` | ``figures/model_closed_loop_setup{1,2}.csv`` | ``notebooks/03_controller_learning.ipynb`` |
 | ``disturbances`` | ``figures/disturbances_setup{1,2}.csv`` | ``notebooks/05_disturbances.ipynb`` |
 | ``more-probing`` | ``figures/more_probing_setup{1,2}.csv`` | ``notebooks/07_more_probing_data.ipynb`` |
+| ``default-recipe`` | ``figures/default_recipe_table1.md`` | ``notebooks/08_default_recipe.ipynb`` |
 | ``timings`` | ``figures/reproduce_timings.json`` | ``python -m anodec reproduce`` |
 | ``calibration`` | ``docs/twin.md`` | ``python -m anodec.paper.calibration --calibration-table`` |
 | ``benchmark`` | ``benchmarks/results.md`` | ``python benchmarks/train_speed.py --markdown benchmarks/results.md`` |
@@ -123,6 +124,10 @@ def _disturbances() -> str:
     return "\n".join(lines) + "\n"
 
 
+def _default_recipe() -> str:
+    return _read(repo_root() / "figures" / artefact("default_recipe_table"))
+
+
 def _timings() -> str:
     path = repo_root() / "figures" / artefact("timings")
     if not path.exists():
@@ -153,6 +158,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "model-check": _model_check,
     "disturbances": _disturbances,
     "more-probing": _more_probing,
+    "default-recipe": _default_recipe,
     "timings": _timings,
     "calibration": _calibration,
     "benchmark": _benchmark,

@@ -82,6 +82,9 @@ __all__ = [
     "run_evaluation",
     "recovery_errors",
     "model_closed_loop_check",
+    "robust_recipe",
+    "robust_design",
+    "run_robust_evaluation",
     # the paper's constants, defined in anodec.paper.setups (re-exported for the notebooks)
     "SETUPS",
     "SETUP_NAMES",
@@ -567,4 +570,84 @@ def model_closed_loop_check(setup: int, model: NeuralODEModel, data: ProbingData
         rows.append({"setup": setup, "reference": level, "pid_rmse_model": on_model.rmse_deg, "pid_rmse_twin": on_twin.rmse_deg,
                      "final_model": on_model.phi[-1], "final_twin": on_twin.phi[-1]})
     return pd.DataFrame(rows)
+
+
+#: first twin trial number of the robust recipe's own rig trials (probing, tuning, loop: none shared with the paper's)
+ROBUST_TRIAL_BASE = 5000
+
+
+def robust_recipe():
+    """The robust recipe of notebook 08: :data:`anodec.robust.ROBUST`, or a tiny one in quick mode."""
+    from ..robust import ROBUST, RobustRecipe
+
+    if quick_mode():
+        return RobustRecipe(ensemble=2, n_trials=3, model_steps=40, refit_steps=10, controller_steps=10,
+                            retrain_steps=5, batch_size=4, pool_size=16, loop_references=1)
+    return ROBUST
+
+
+def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True) -> tuple[Any, dict, bool]:
+    """Design a controller for the twin of ``setup`` with ``design(rig, recipe="robust")``, cached under ``cache/``.
+
+    The recipe probes and runs its loop trials on the twin itself (trial numbers from
+    ``ROBUST_TRIAL_BASE``), with the setup's trial length.
+
+    Returns
+    -------
+    controller : NeuralODEController or PID
+        What the recipe chose (a PID when the tuned PI start won on the rig).
+    config : dict
+        ``DesignResult.config`` (rig time, rounds, chosen candidate ...).
+    cached : bool
+        Whether it came from the cache.
+    """
+    from .. import PID, design
+    from .._io import atomic_write
+
+    setup = check_setup(setup)
+    recipe = robust_recipe()
+    key = {"kind": "robust", "setup": setup, "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
+           "first_trial": ROBUST_TRIAL_BASE, "version": __version__}
+    path, _ = _cache_paths("robust", key)
+    sidecar = path.with_suffix(".design.json")
+    if not force and sidecar.exists():
+        meta = json.loads(sidecar.read_text())
+        if meta.get("key") == key:
+            c = meta["controller"]
+            controller = PID(**c["pid"]) if c["type"] == "pid" else checkpoint.load(path)
+            return controller, meta["config"], True
+    print(f"Not in the cache: designing Setup {setup} with the robust recipe now "
+          f"({'quick mode' if quick_mode() else 'its default budget, a few minutes on one core'}).", flush=True)
+    rig = twin(setup, first_trial=ROBUST_TRIAL_BASE)
+    duration = float(TRIAL_DURATION[setup])
+    result = design(rig, seed=int(seed), recipe=recipe, trial_duration=duration, progress=progress)
+    controller = result.controller
+    if isinstance(controller, PID):
+        record = {"type": "pid", "pid": {"kp": controller.kp, "ki": controller.ki, "kd": controller.kd,
+                                         "u_min": controller.u_min, "u_max": controller.u_max}}
+    else:
+        record = {"type": "neural"}
+        checkpoint.save(controller, path, seed=int(seed), extra={"key": key}, dt=float(rig.dt), overwrite=True)
+    config = json.loads(json.dumps(result.config, default=float))
+    atomic_write(sidecar, (json.dumps({"key": key, "controller": record, "config": config}, indent=1, sort_keys=True)
+                           + "\n").encode())
+    return controller, config, False
+
+
+def run_robust_evaluation(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True):
+    """The robust recipe's controller and the PI (2, 30) on every committed reference of ``setup``.
+
+    Returns
+    -------
+    wide : pandas.DataFrame
+        ``setup, references, index, pid_rmse, anodec_rmse`` (``anodec_rmse``: the robust recipe),
+        the columns of ``figures/rmse_per_reference.csv``.
+    trials : dict
+        ``(family, index, name) -> Trial``.
+    config : dict
+        The design's ``config``.
+    """
+    controller, config, _ = robust_design(setup, seed, force=force, progress=progress)
+    rmse, trials = evaluate_references(setup, {"pid": baseline_pid(), "anodec": controller})
+    return wide_rmse(rmse), trials, config
 
