@@ -193,7 +193,16 @@ def _load_data_dir(folder: str) -> tuple[Any, str]:
     if len(csvs) < 2:
         raise ArgumentError(f"--data {folder}: found {len(csvs)} recordings (CSV + JSON sidecar); design needs at least 2 (the last one validates). "
                             "A plain CSV log can be converted with anodec.data.import_csv")
-    recs = [load_recording(p) for p in csvs]
+    loaded = [(p, load_recording(p)) for p in csvs]
+    skipped = [p.name for p, r in loaded if not {"u", "phi"} <= set(r.columns)]
+    loaded = [(p, r) for p, r in loaded if {"u", "phi"} <= set(r.columns)]
+    if skipped:
+        _log(f"--data {folder}: {len(skipped)} recording(s) without both u and phi columns skipped "
+             f"(e.g. reference files): {', '.join(skipped[:3])}{' ...' if len(skipped) > 3 else ''}")
+    if len(loaded) < 2:
+        raise ArgumentError(f"--data {folder}: found {len(loaded)} trial recordings with u and phi columns; design needs at least 2 "
+                            "(the last one validates)")
+    csvs, recs = [p for p, _ in loaded], [r for _, r in loaded]
     first = recs[0].meta
     for p, r in zip(csvs, recs):
         for key in ("sample_rate_hz", "u_min", "u_max", "phi_min", "phi_max"):
@@ -335,13 +344,13 @@ def _design(args: argparse.Namespace) -> int:
     from .metrics import rmse_in_unit
 
     out = Path(args.out)
+    if args.data and args.recipe != "paper":
+        raise ArgumentError(f"--recipe {args.recipe} runs trials on the plant; it cannot design from --data {args.data} "
+                            "(use --recipe paper, or a plant)")
     if args.data:
         dataset, unit = _load_data_dir(args.data)
         rig: Any = RecordedData(dataset.dt, dataset.u_min, dataset.u_max, dataset.phi_min, dataset.phi_max)
         where = f"recorded data in {args.data} ({dataset.u.shape[0]} trials of {dataset.duration:g} s)"
-        if args.recipe != "paper":
-            raise ArgumentError(f"--recipe {args.recipe} runs trials on the plant; it cannot design from --data {args.data} "
-                                "(use --recipe paper, or a plant)")
     else:
         dataset = None
         rig, where, unit = _plant(args)

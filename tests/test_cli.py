@@ -156,3 +156,12 @@ def test_design_on_a_mujoco_model(tmp_path, capsys):
     assert "MuJoCo model" in text and "model fit: RMSE" in text and (out / "controller.pt").exists()
     assert cli.main(["design", "--mujoco", str(TENDON_ELBOW_XML), "--actuator", "nope", "--out", str(tmp_path / "e")]) == 2
     assert "actuator 'nope' not in the model" in capsys.readouterr().err
+
+
+def test_design_from_a_data_folder_skips_reference_recordings(tmp_path, capsys):
+    # data/setup1 holds the probing trials and the evaluation references (no u column) side by side
+    out = tmp_path / "d"
+    assert cli.main(["design", "--data", str(paths.data_dir() / "setup1"), *TINY, "--eval-references", "0",
+                     "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "without both u and phi columns skipped" in text and "6 trials of 5 s" in text

@@ -94,3 +94,10 @@ def test_tiny_robust_design_counts_rig_time_and_keeps_the_best_candidate():
 
 def test_defaults_are_the_recipe():
     assert ROBUST == RobustRecipe() and ROBUST.integral and ROBUST.ensemble == 3
+
+
+def test_cli_refuses_the_robust_recipe_on_recorded_data(tmp_path, capsys):
+    from anodec import cli
+
+    assert cli.main(["design", "--recipe", "robust", "--data", str(tmp_path), "--no-progress"]) == 2
+    assert "--recipe robust runs trials on the plant; it cannot design from --data" in capsys.readouterr().err
