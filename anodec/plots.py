@@ -215,14 +215,22 @@ def plot_controller_learning(fit, t: np.ndarray, levels: Sequence[float], phi_ha
     return fig
 
 
-def plot_model_fit(t: np.ndarray, u: np.ndarray, measured: np.ndarray, predicted: np.ndarray, *, rmse_deg: float, title: str = "") -> plt.Figure:
-    """Validation trial: measured against predicted angle, with the input."""
+def plot_model_fit(t: np.ndarray, u: np.ndarray, measured: np.ndarray, predicted: np.ndarray, *, rmse_deg: float, title: str = "",
+                   spread: np.ndarray | None = None) -> plt.Figure:
+    """Validation trial: measured against predicted angle, with the input.
+
+    ``spread`` (the standard deviation of an ensemble's predictions, same shape as
+    ``predicted``) adds a band of ``predicted +- 2 spread``.
+    """
     with figure_style():
         fig, (ax_u, ax_phi) = plt.subplots(2, 1, figsize=(6.5, 3.6), sharex=True, height_ratios=(1, 2))
         ax_u.plot(t, u, color=COLORS["data"])
         ax_u.set_ylabel("u [bar]")
         ax_phi.plot(t, measured, color="black", label="measured")
         ax_phi.plot(t, predicted, color=COLORS["model"], ls="--", label=f"model (RMSE {rmse_deg:.2f}°)")
+        if spread is not None:
+            ax_phi.fill_between(t, predicted - 2 * spread, predicted + 2 * spread, color=COLORS["model"], alpha=0.25, lw=0,
+                                label="ensemble ± 2 std")
         ax_phi.set_ylabel(r"$\varphi$ [rad]")
         ax_phi.set_xlabel("t [s]")
         ax_phi.legend()

@@ -30,6 +30,7 @@ ARTEFACTS: dict[str, str] = {
     "default_recipe_per_reference": "default_recipe_per_reference.csv",  # 08_default_recipe
     "default_recipe_table": "default_recipe_table1.md",  # 08_default_recipe
     "default_recipe_figure": "fig5_setup{setup}_default_recipe",  # 08_default_recipe
+    "default_recipe_ensemble_figure": "ensemble_fit_setup{setup}",  # 08_default_recipe
     "timings": "reproduce_timings.json",  # python -m anodec reproduce
 }
 

@@ -84,6 +84,7 @@ __all__ = [
     "model_closed_loop_check",
     "robust_recipe",
     "robust_design",
+    "robust_ensemble",
     "run_robust_evaluation",
     # the paper's constants, defined in anodec.paper.setups (re-exported for the notebooks)
     "SETUPS",
@@ -612,7 +613,8 @@ def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: b
     sidecar = path.with_suffix(".design.json")
     if not force and sidecar.exists():
         meta = json.loads(sidecar.read_text())
-        if meta.get("key") == key:
+        members = [path.with_name(f"{path.name}-model{k}.json") for k in range(recipe.ensemble)]
+        if meta.get("key") == key and all(m.exists() for m in members):
             c = meta["controller"]
             controller = PID(**c["pid"]) if c["type"] == "pid" else checkpoint.load(path)
             return controller, meta["config"], True
@@ -628,10 +630,22 @@ def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: b
     else:
         record = {"type": "neural"}
         checkpoint.save(controller, path, seed=int(seed), extra={"key": key}, dt=float(rig.dt), overwrite=True)
+    for k, member in enumerate(result.ensemble):
+        checkpoint.save(member, path.with_name(f"{path.name}-model{k}"), seed=int(seed), extra={"key": key}, dt=float(rig.dt),
+                        overwrite=True)
     config = json.loads(json.dumps(result.config, default=float))
     atomic_write(sidecar, (json.dumps({"key": key, "controller": record, "config": config}, indent=1, sort_keys=True)
                            + "\n").encode())
     return controller, config, False
+
+
+def robust_ensemble(setup: int, seed: int = 0) -> list[NeuralODEModel]:
+    """The ensemble of models :func:`robust_design` fitted (from the cache; run that first)."""
+    recipe = robust_recipe()
+    key = {"kind": "robust", "setup": check_setup(setup), "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
+           "first_trial": ROBUST_TRIAL_BASE, "version": __version__}
+    path, _ = _cache_paths("robust", key)
+    return [checkpoint.load(path.with_name(f"{path.name}-model{k}")) for k in range(recipe.ensemble)]  # pyright: ignore[reportReturnType]
 
 
 def run_robust_evaluation(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True):

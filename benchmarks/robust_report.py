@@ -1,0 +1,128 @@
+"""The robust recipe's scoreboard: merge sweep folders, then tables against the tuned PI and the ablations.
+
+    python benchmarks/robust_report.py --inputs build/robust_a build/robust_b --out benchmarks/robust
+
+Each input folder is the ``--out`` of one ``python -m anodec.bench`` invocation
+(the sweep may be split by plants across processes); their CSVs are merged into
+``OUT/control_quality.csv`` and ``OUT/control_quality_designs.csv`` and the
+summary goes to ``OUT/summary.md``. ``--paper FILE`` adds the paper recipe's
+rows from another scoreboard CSV (for reference: another sweep, another budget).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ORDER = ["pi_paper", "pi_tuned", "pi_tuned_robust", "pi_oracle", "anodec_paper", "anodec_robust", "robust_no_loop",
+         "robust_single_model", "robust_no_integral", "robust_constant_refs"]
+
+
+def merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    quality = pd.concat([pd.read_csv(p / "control_quality.csv") for p in inputs], ignore_index=True)
+    designs = pd.concat([pd.read_csv(p / "control_quality_designs.csv") for p in inputs], ignore_index=True)
+    quality = quality.drop_duplicates(["plant", "seed", "method", "references", "index"], keep="last")
+    designs = designs.drop_duplicates(["plant", "seed", "method"], keep="last")
+    out.mkdir(parents=True, exist_ok=True)
+    quality.to_csv(out / "control_quality.csv", index=False)
+    designs.to_csv(out / "control_quality_designs.csv", index=False)
+    return quality, designs
+
+
+def _cell(values: np.ndarray) -> str:
+    return f"{values.mean():.2f} ± {values.std(ddof=0):.2f}" if values.size > 1 else f"{values.mean():.2f}"
+
+
+def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | None) -> str:
+    if paper is not None:
+        quality = pd.concat([quality, paper], ignore_index=True)
+    per_seed = quality.groupby(["plant", "method", "seed"], sort=False).rmse.mean().reset_index()
+    methods = [m for m in ORDER if m in set(per_seed.method)] + sorted(set(per_seed.method) - set(ORDER))
+    plants = list(dict.fromkeys(quality.plant))
+    seeds = sorted(set(per_seed.seed))
+    lines = ["Mean tracking RMSE over each plant's 16 evaluation references (deg), mean ± std over seeds "
+             f"({', '.join(map(str, seeds))}); in brackets: change of the mean against `pi_tuned_robust` "
+             "(the tuned PI given the robust recipe's rig time).", "",
+             "| plant | " + " | ".join(f"`{m}`" for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    base = per_seed[per_seed.method == "pi_tuned_robust"].groupby("plant").rmse.mean()
+    ratios: dict[str, list[float]] = {m: [] for m in methods}
+    for plant in plants:
+        cells = []
+        for m in methods:
+            v = per_seed[(per_seed.plant == plant) & (per_seed.method == m)].rmse.to_numpy()
+            if v.size == 0:
+                cells.append("–")
+                continue
+            rel = ""
+            if plant in base.index and m != "pi_tuned_robust":
+                r = v.mean() / base[plant]
+                ratios[m].append(r)
+                rel = f" ({100 * (r - 1):+.0f} %)"
+            cells.append(_cell(v) + rel)
+        lines.append(f"| {plant} | " + " | ".join(cells) + " |")
+    lines.append("| **mean ratio to `pi_tuned_robust`** | " + " | ".join(
+        f"{np.mean(ratios[m]):.2f} ({len(ratios[m])} plants)" if ratios[m] else "–" for m in methods) + " |")
+    lines.append("| **plants better than `pi_tuned_robust`** | " + " | ".join(
+        f"{sum(r < 1 for r in ratios[m])} of {len(ratios[m])}" if ratios[m] else "–" for m in methods) + " |")
+    # against the 30-s tuned PI as well
+    base30 = per_seed[per_seed.method == "pi_tuned"].groupby("plant").rmse.mean()
+    r30 = {m: [per_seed[(per_seed.plant == p) & (per_seed.method == m)].rmse.mean() / base30[p] for p in plants
+               if p in base30.index and len(per_seed[(per_seed.plant == p) & (per_seed.method == m)])] for m in methods}
+    lines.append("| mean ratio to `pi_tuned` (30 s) | " + " | ".join(
+        f"{np.mean(r30[m]):.2f}" if r30[m] else "–" for m in methods) + " |")
+    oracle = per_seed[per_seed.method == "pi_oracle"].groupby("plant").rmse.mean()
+    ro = {m: [per_seed[(per_seed.plant == p) & (per_seed.method == m)].rmse.mean() / oracle[p] for p in plants
+              if p in oracle.index and len(per_seed[(per_seed.plant == p) & (per_seed.method == m)])] for m in methods}
+    lines.append("| mean ratio to `pi_oracle` | " + " | ".join(f"{np.mean(ro[m]):.2f}" if ro[m] else "–" for m in methods) + " |")
+
+    # design cost and what the rig chose
+    lines += ["", "Design cost (mean over plants and seeds) and the candidate the rig trials kept:", "",
+              "| method | design time s (mean, max) | rig time s (mean) | kept: tuned PI start / trained controller | failed |",
+              "|---|---|---|---|---|"]
+    for m in methods:
+        d = designs[designs.method == m]
+        if d.empty:
+            continue
+        ok = d[d.status == "ok"]
+        kept = ""
+        if m.startswith(("anodec_robust", "robust_")):
+            chosen = [json.loads(i).get("chosen", "") for i in ok["info"]]
+            kept = f"{sum(c == 'start' for c in chosen)} / {sum(c != 'start' for c in chosen)}"
+        failed = int((d.status != "ok").sum())
+        lines.append(f"| `{m}` | {ok.design_time_s.mean():.0f}, {ok.design_time_s.max():.0f} | {ok.rig_time_s.mean():.0f} | "
+                     f"{kept or '–'} | {failed} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--inputs", nargs="+", type=Path, required=True, help="sweep folders (python -m anodec.bench --out)")
+    p.add_argument("--out", type=Path, default=Path("benchmarks/robust"))
+    p.add_argument("--paper", type=Path, default=None, help="scoreboard CSV with anodec_paper rows to show beside")
+    p.add_argument("--command", default="", help="the command lines that made the inputs (written into the summary)")
+    args = p.parse_args()
+    quality, designs = merge(args.inputs, args.out)
+    paper = None
+    if args.paper is not None:
+        paper = pd.read_csv(args.paper)
+        paper = paper[paper.method == "anodec_paper"]
+    text = "# The robust recipe on the plant suite\n\n"
+    if args.command:
+        text += f"Produced by {args.command}, then `python benchmarks/robust_report.py " + " ".join(
+            f"--inputs {' '.join(map(str, args.inputs))}".split()) + f" --out {args.out}" + (
+            f" --paper {args.paper}" if args.paper else "") + "`.\n\n"
+    if paper is not None:
+        text += (f"The `anodec_paper` column comes from `{args.paper}` (another sweep: 8,000 + 3,000 steps, before the "
+                 "kernel determinism fix), for reference.\n\n")
+    text += summary(quality, designs, paper)
+    (args.out / "summary.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
