@@ -14,6 +14,7 @@ The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->`
 | ``disturbances`` | ``figures/disturbances_setup{1,2}.csv`` | ``notebooks/05_disturbances.ipynb`` |
 | ``more-probing`` | ``figures/more_probing_setup{1,2}.csv`` | ``notebooks/07_more_probing_data.ipynb`` |
 | ``default-recipe`` | ``figures/default_recipe_table1.md`` | ``notebooks/08_default_recipe.ipynb`` |
+| ``robust-scoreboard`` | ``benchmarks/robust/summary.md`` | ``python benchmarks/robust_report.py`` |
 | ``timings`` | ``figures/reproduce_timings.json`` | ``python -m anodec reproduce`` |
 | ``calibration`` | ``docs/twin.md`` | ``python -m anodec.paper.calibration --calibration-table`` |
 | ``benchmark`` | ``benchmarks/results.md`` | ``python benchmarks/train_speed.py --markdown benchmarks/results.md`` |
@@ -128,6 +129,11 @@ def _default_recipe() -> str:
     return _read(repo_root() / "figures" / artefact("default_recipe_table"))
 
 
+def _robust_scoreboard() -> str:
+    text = _read(repo_root() / "benchmarks" / "robust" / "summary.md")
+    return text.split("\n", 2)[2] if text.startswith("# ") else text  # without its title
+
+
 def _timings() -> str:
     path = repo_root() / "figures" / artefact("timings")
     if not path.exists():
@@ -159,6 +165,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "disturbances": _disturbances,
     "more-probing": _more_probing,
     "default-recipe": _default_recipe,
+    "robust-scoreboard": _robust_scoreboard,
     "timings": _timings,
     "calibration": _calibration,
     "benchmark": _benchmark,
