@@ -5,8 +5,13 @@ Conventions (see ``docs/architecture.md``):
 * RK4 is the 3/8 rule, the tableau of torchdiffeq's fixed-grid ``rk4``, with
   stages at ``t_k + (0, 1/3, 2/3, 1) dt``.
 * Sampled signals (a recorded input ``u``, a reference) are linearly
-  interpolated between samples, so they are continuous and adaptive solvers
-  can integrate them too.
+  interpolated between samples by default (``hold="linear"``), so they are
+  continuous and adaptive solvers can integrate them too. ``hold="zoh"``
+  holds each sample over its period instead, as a plant or a rig applies its
+  input; the closed loop is then the sampled loop as deployed (controller
+  output, the angle it sees and the reference held over each step). The
+  torchdiffeq reference integrates a held signal one sample period at a time,
+  so the discontinuities fall on the integration interval ends.
 * Latent states start at zero.
 
 Backends
@@ -25,8 +30,12 @@ from typing import Callable
 
 import torch
 
+from ._hold import HOLDS
+from ._hold import check_hold as _check_hold
+
 __all__ = [
     "BACKENDS",
+    "HOLDS",
     "rk4_step",
     "rk4_solve",
     "linear_interpolant",
@@ -127,13 +136,35 @@ def _odeint(f, x0: torch.Tensor, n: int, dt: float, method: str, **odeint_kwargs
     return out
 
 
+def _odeint_held(f_of_step, x0: torch.Tensor, n: int, dt: float, method: str, **odeint_kwargs) -> torch.Tensor:
+    """:func:`torchdiffeq.odeint` over ``[t_k, t_k+1]`` one period at a time, ``f_of_step(k, x_k)`` the right-hand side there."""
+    from torchdiffeq import odeint
+
+    t = (torch.arange(n, dtype=torch.float64) * dt).to(x0.dtype)
+    xs = [x0]
+    for k in range(n - 1):
+        out = odeint(f_of_step(k, xs[-1]), xs[-1], t[k:k + 2], method=method, **odeint_kwargs)
+        assert isinstance(out, torch.Tensor)
+        xs.append(out[-1])
+    return torch.stack(xs)
+
+
+def _rk4_solve_held(f_of_step, x0: torch.Tensor, n_steps: int, dt: float) -> torch.Tensor:
+    """:func:`rk4_solve` with the right-hand side ``f_of_step(k, x_k)`` of each step (held signals)."""
+    states = [x0]
+    for k in range(n_steps):
+        states.append(rk4_step(f_of_step(k, states[-1]), k * dt, states[-1], dt))
+    return torch.stack(states)
+
+
 def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torch.Tensor, u: torch.Tensor,
-                              dt: float, *, method: str = "rk4", **odeint_kwargs) -> torch.Tensor:
+                              dt: float, *, method: str = "rk4", hold: str = "linear", **odeint_kwargs) -> torch.Tensor:
     """The model rollout by :func:`torchdiffeq.odeint`: the reference for :func:`anodec.kernels.model_rollout`.
 
     ``dxi/dt = tanh(A1 [xi; u(t)] + b1)``, ``phi_hat = A2 xi + b2``, ``xi(0) = 0``,
-    ``u`` linearly interpolated (:func:`linear_interpolant`). Plain autograd
-    through torchdiffeq.
+    ``u`` linearly interpolated (:func:`linear_interpolant`), or with
+    ``hold="zoh"`` held over each period (integrated one period at a time).
+    Plain autograd through torchdiffeq.
 
     Parameters
     ----------
@@ -145,6 +176,8 @@ def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tens
         Sample period (and RK4 step for ``method="rk4"``).
     method : str
         torchdiffeq solver.
+    hold : {"linear", "zoh"}
+        How ``u`` is applied between samples.
     **odeint_kwargs
         Extra arguments to :func:`torchdiffeq.odeint`.
 
@@ -153,18 +186,27 @@ def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tens
     torch.Tensor
         ``(B, N)`` outputs at the sample times.
     """
+    zoh = _check_hold(hold)
     batch, n = u.shape
+    x0 = torch.zeros(batch, A1.shape[0], dtype=A1.dtype)
+    if zoh:
+        def f_of_step(k, _x):
+            uk = u[:, k]
+            return lambda t, xi: torch.tanh(xi @ A1[:, :-1].T + uk[:, None] * A1[:, -1] + b1)
+
+        xs = _odeint_held(f_of_step, x0, n, dt, method, **odeint_kwargs)
+        return (xs @ A2.reshape(-1)).T + b2.reshape(-1)[0]
     u_of_t = linear_interpolant(u, dt)
 
     def f(t, xi):  # the same expression as NeuralODEModel.rhs
         return torch.tanh(xi @ A1[:, :-1].T + u_of_t(t)[:, None] * A1[:, -1] + b1)
 
-    xs = _odeint(f, torch.zeros(batch, A1.shape[0], dtype=A1.dtype), n, dt, method, **odeint_kwargs)
+    xs = _odeint(f, x0, n, dt, method, **odeint_kwargs)
     return (xs @ A2.reshape(-1)).T + b2.reshape(-1)[0]
 
 
 def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
-                                    u_min: float, u_max: float, *, method: str = "rk4",
+                                    u_min: float, u_max: float, *, method: str = "rk4", hold: str = "linear",
                                     **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
     """The closed loop by :func:`torchdiffeq.odeint`: the reference for :func:`anodec.kernels.closed_loop_rollout`.
 
@@ -172,12 +214,15 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
     ``u = (u_max-u_min)(0.5 tanh(cA2 xi_c + cb2) + 0.5) + u_min`` (clamped to
     the range against rounding), ``dxi_m/dt = tanh(mA1 [xi_m; u] + mb1)``,
     ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``, ref linearly interpolated.
+    With ``hold="zoh"``, the sampled loop: ``u`` and ``phi_hat`` at ``t_k``
+    and ``ref_k`` held over ``[t_k, t_k+1]`` (integrated one period at a time).
 
     Returns
     -------
     phi_hat, u : torch.Tensor
         ``(B, N)`` at the sample times.
     """
+    zoh = _check_hold(hold)
     batch, n = ref.shape
     lm = mA1.shape[0]
     lc = cA1.shape[0]
@@ -189,19 +234,32 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
         u = torch.clamp((u_max - u_min) * (0.5 * u_bar + 0.5) + u_min, u_min, u_max)
         return phi, u
 
-    def f(t, x):
-        phi, u = outputs(x)
+    def rhs(x, phi, u, r):
         dm = torch.tanh(x[:, :lm] @ mA1[:, :lm].T + u[:, None] * mA1[:, lm] + mb1)
         xc = x[:, lm:]
-        dc = xc @ cA1[:, :lc].T + phi[:, None] * cA1[:, lc] + r_of_t(t)[:, None] * cA1[:, lc + 1] + cb1
+        dc = xc @ cA1[:, :lc].T + phi[:, None] * cA1[:, lc] + r[:, None] * cA1[:, lc + 1] + cb1
         return torch.cat([dm, dc], dim=1)
 
-    xs = _odeint(f, torch.zeros(batch, lm + lc, dtype=mA1.dtype), n, dt, method, **odeint_kwargs)
+    def f(t, x):
+        phi, u = outputs(x)
+        return rhs(x, phi, u, r_of_t(t))
+
+    def f_of_step(k, xk):
+        phi, u = outputs(xk)
+        rk = ref[:, k]
+        return lambda t, x: rhs(x, phi, u, rk)
+
+    x0 = torch.zeros(batch, lm + lc, dtype=mA1.dtype)
+    if zoh:
+        xs = _odeint_held(f_of_step, x0, n, dt, method, **odeint_kwargs)
+    else:
+        xs = _odeint(f, x0, n, dt, method, **odeint_kwargs)
     phi, u = outputs(xs.reshape(-1, xs.shape[-1]))
     return phi.reshape(n, batch).T, u.reshape(n, batch).T
 
 
-def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4", **odeint_kwargs) -> torch.Tensor:
+def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4", hold: str = "linear",
+                   **odeint_kwargs) -> torch.Tensor:
     """Simulate a :class:`~anodec.models.NeuralODEModel` driven by sampled inputs.
 
     Parameters
@@ -209,13 +267,17 @@ def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "
     model : NeuralODEModel
         The model.
     u : torch.Tensor
-        ``(B, N)`` input samples at ``t_k = k dt``, linearly interpolated.
+        ``(B, N)`` input samples at ``t_k = k dt``.
     dt : float
         Sample period (s); also the RK4 step.
     backend : {"fast", "torch", "torchdiffeq"}
         Integrator.
     method : str
         torchdiffeq solver (``backend="torchdiffeq"`` only).
+    hold : {"linear", "zoh"}
+        ``u`` linearly interpolated between samples (the paper's recipe), or
+        held over each period (zero-order hold, as the plant applies it; the
+        last sample then has no effect).
     **odeint_kwargs
         Extra arguments to :func:`torchdiffeq.odeint` (``rtol``, ``atol``, ``options``).
 
@@ -225,31 +287,42 @@ def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "
         ``(B, N)`` predicted angles at the sample times.
     """
     _check_backend(backend)
+    zoh = _check_hold(hold)
     u = _check_signal("u", u).to(model.A1.dtype)
     batch, n = u.shape
     if backend == "fast":
         from .kernels import model_rollout
 
-        return model_rollout(model.A1, model.b1, model.A2, model.b2, u, dt)
+        return model_rollout(model.A1, model.b1, model.A2, model.b2, u, dt, hold=hold)
     u_of_t = linear_interpolant(u, dt)
 
     def f(t, xi):
         return model.rhs(xi, u_of_t(t))
 
     if backend == "torchdiffeq":
-        return model_rollout_torchdiffeq(model.A1, model.b1, model.A2, model.b2, u, dt, method=method, **odeint_kwargs)
-    xs = rk4_solve(f, torch.zeros(batch, model.latent_size, dtype=u.dtype), n - 1, dt)
+        return model_rollout_torchdiffeq(model.A1, model.b1, model.A2, model.b2, u, dt, method=method, hold=hold,
+                                         **odeint_kwargs)
+    x0 = torch.zeros(batch, model.latent_size, dtype=u.dtype)
+    if zoh:
+        xs = _rk4_solve_held(lambda k, _x: (lambda t, xi: model.rhs(xi, u[:, k])), x0, n - 1, dt)
+    else:
+        xs = rk4_solve(f, x0, n - 1, dt)
     return model.output(xs.reshape(-1, model.latent_size)).reshape(n, batch).T
 
 
 def simulate_closed_loop(
-    model, controller, reference: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4", **odeint_kwargs
+    model, controller, reference: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4",
+    hold: str = "linear", **odeint_kwargs
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Simulate the closed loop of a model and a neural-ODE controller.
 
-    The joint state ``[xi_m; xi_c]`` starts at zero; ``u`` is a continuous
-    function of the controller state and the reference is linearly
-    interpolated between samples.
+    The joint state ``[xi_m; xi_c]`` starts at zero. With ``hold="linear"``
+    (the paper's recipe) ``u`` is a continuous function of the controller
+    state and the reference is linearly interpolated between samples. With
+    ``hold="zoh"`` the loop is sampled exactly as deployed
+    (:class:`~anodec.controllers.NeuralControllerRuntime` on a plant that
+    holds its input): ``u_k`` and ``phi_hat_k`` at ``t_k`` and ``ref_k`` are
+    held over each RK4 step.
 
     Parameters
     ----------
@@ -265,6 +338,8 @@ def simulate_closed_loop(
         Integrator.
     method : str
         torchdiffeq solver (``backend="torchdiffeq"`` only).
+    hold : {"linear", "zoh"}
+        Continuous loop or sampled loop (see above).
     **odeint_kwargs
         Extra arguments to :func:`torchdiffeq.odeint`.
 
@@ -274,6 +349,7 @@ def simulate_closed_loop(
         ``(B, N)`` predicted angles and commands at the sample times.
     """
     _check_backend(backend)
+    zoh = _check_hold(hold)
     reference = _check_signal("reference", reference).to(controller.A1.dtype)
     batch, n = reference.shape
     if backend == "fast":
@@ -282,7 +358,7 @@ def simulate_closed_loop(
         return closed_loop_rollout(
             model.A1, model.b1, model.A2, model.b2,
             controller.A1, controller.b1, controller.A2, controller.b2,
-            reference, dt, controller.u_min, controller.u_max,
+            reference, dt, controller.u_min, controller.u_max, hold=hold,
         )
     ref_of_t = linear_interpolant(reference, dt)
     lm = model.latent_size
@@ -297,9 +373,17 @@ def simulate_closed_loop(
         return closed_loop_rollout_torchdiffeq(
             model.A1, model.b1, model.A2, model.b2,
             controller.A1, controller.b1, controller.A2, controller.b2,
-            reference, dt, controller.u_min, controller.u_max, method=method, **odeint_kwargs,
+            reference, dt, controller.u_min, controller.u_max, method=method, hold=hold, **odeint_kwargs,
         )
-    xs = rk4_solve(f, torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype), n - 1, dt)
+    x0 = torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype)
+    if zoh:
+        def f_of_step(k, xk):
+            u, phi, r = controller.output(xk[:, lm:]), model.output(xk[:, :lm]), reference[:, k]
+            return lambda t, x: torch.cat([model.rhs(x[:, :lm], u), controller.rhs(x[:, lm:], phi, r)], dim=1)
+
+        xs = _rk4_solve_held(f_of_step, x0, n - 1, dt)
+    else:
+        xs = rk4_solve(f, x0, n - 1, dt)
     flat = xs.reshape(-1, xs.shape[-1])
     phi = model.output(flat[:, :lm]).reshape(n, batch).T
     u = controller.output(flat[:, lm:]).reshape(n, batch).T

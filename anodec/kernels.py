@@ -13,7 +13,11 @@ Conventions (binding, ``docs/architecture.md``):
 
 * RK4 is the 3/8 rule (torchdiffeq's ``rk4`` / ``rk4_alt_step_func``), stages at
   ``t_k + (0, 1/3, 2/3, 1) dt``.
-* Sampled signals (``u``, ``ref``) are linearly interpolated at stage times.
+* Sampled signals (``u``, ``ref``) are linearly interpolated at stage times
+  (``hold="linear"``), or held at sample k over step k (``hold="zoh"``: the
+  interpolation weights in the constant vector are all zero; in the closed
+  loop, ``u`` and ``phi`` are then also held at their stage-0 values, the
+  sampled loop as deployed). Both holds run the same compiled entry points.
 * Latent states start at zero; outputs are returned at the grid points.
 
 Implementation notes
@@ -80,6 +84,8 @@ from numba.core.typed_passes import NativeLowering
 from numba.extending import overload
 
 from ._folding import fold_linear_rk4  # re-exported: the deployed controller step lives there
+from ._hold import HOLDS
+from ._hold import check_hold as _check_hold
 
 
 def _writable(folder: str) -> bool:
@@ -133,6 +139,7 @@ __all__ = [
     "get_num_threads",
     "warmup",
     "LANES",
+    "HOLDS",
 ]
 
 
@@ -200,20 +207,25 @@ LANES = 8
 
 # Layout of the per-call constant vector ``cs`` (cast to the input dtype so
 # float32 kernels never promote to float64 through Python float literals).
-_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO = range(12)
-_NCS = 12
+# ``_F0.._F3`` are the interpolation weights of sample k+1 at the four stages
+# (the stage times / dt for linear interpolation, all zero for a zero-order
+# hold); ``_HOLD`` is 1 in the sampled closed loop (controller output and the
+# angle it sees held over the step, see :func:`closed_loop_rollout`), else 0.
+_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD = range(13)
+_NCS = 13
 
-
-def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0) -> np.ndarray:
+def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: bool = False) -> np.ndarray:
     cs = np.zeros(_NCS, dtype=np.float64)
     cs[_H] = dt
     cs[_H3] = dt / 3.0
     cs[_H8] = dt / 8.0
     cs[_H38] = 3.0 * dt / 8.0
-    cs[_F0], cs[_F1], cs[_F2], cs[_F3] = 0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0  # stage times / dt
+    if not zoh:  # zoh: all zero, every stage sees sample k
+        cs[_F0], cs[_F1], cs[_F2], cs[_F3] = 0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0  # stage times / dt
     cs[_ONE] = 1.0
     cs[_C0] = c0
     cs[_C1] = c1
+    cs[_HOLD] = 1.0 if zoh else 0.0
     return cs.astype(dtype)
 
 
@@ -294,7 +306,7 @@ def _stage_input(Xc, Kc, k, s, y, nx, cs, nl):
 
 @njit(**_INLINE)
 def _interp(sT, k, s, out, cs, nl):
-    """Signal at t_k + f_s dt, linear between samples k and k+1; sT (N, W)."""
+    """Signal at t_k + f_s dt, linear between samples k and k+1 (f_s = 0: held); sT (N, W)."""
     f = cs[_F0 + s]
     g = cs[_ONE] - f
     for b in range(nl):
@@ -566,6 +578,7 @@ def _make_cl_fwd(fixed: int):
         nx = L + Lc
         c0 = cs[_C0]
         c1 = cs[_C1]
+        held = cs[_HOLD] != cs[_ZERO]
         for c in range(c_lo, c_hi):
             Xc = X[c]
             Kc = K[c]
@@ -578,7 +591,8 @@ def _make_cl_fwd(fixed: int):
             for k in range(N - 1):
                 for s in range(4):
                     _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
-                    _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
+                    if s == 0 or not held:  # held: ph, tn, us keep their stage-0 (x_k) values
+                        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
                     _interp(rc, k, s, rs, cs, nl)
                     for b in range(nl):
                         TNc[k, s, b] = tn[b]
@@ -645,6 +659,7 @@ def _make_cl_bwd(fixed: int):
         zero = cs[_ZERO]
         c0 = cs[_C0]
         c1 = cs[_C1]
+        held = cs[_HOLD] != zero
         for c in range(c_lo, c_hi):
             Xc = X[c]
             Kc = K[c]
@@ -727,6 +742,43 @@ def _make_cl_bwd(fixed: int):
                                     gcWc[i, j, b] += gk[s, L + i, b] * y[L + j, b]
                         if want_r:
                             _interp_adj(grc, k, s, gr, cs, nl)
+                        if held and s > 0:
+                            # sampled loop: phi and u of this stage are those of x_k
+                            # (stage 0), so their cotangents go to x_k, not to y
+                            if want_m:
+                                for b in range(nl):
+                                    gmb2c[b] += gp[b]
+                                for i in range(L):
+                                    for b in range(nl):
+                                        gma2c[i, b] += gp[b] * Xc[k, i, b]
+                            for b in range(nl):
+                                t = TNc[k, s, b]
+                                gs[b] = gu[b] * c1 * (one - t * t)
+                                gcb2c[b] += gs[b]
+                            for i in range(Lc):
+                                for b in range(nl):
+                                    gca2c[i, b] += gs[b] * Xc[k, L + i, b]
+                            for j in range(L):
+                                aj = ma2[j]
+                                for b in range(nl):
+                                    gx[j, b] += aj * gp[b]
+                                    v[b] = zero
+                                for i in range(L):
+                                    wij = mW[i, j]
+                                    for b in range(nl):
+                                        v[b] += wij * dz[i, b]
+                                _push(gx, gk, j, s, v, cs, nl)
+                            for j in range(Lc):
+                                aj = ca2[j]
+                                for b in range(nl):
+                                    gx[L + j, b] += aj * gs[b]
+                                    v[b] = zero
+                                for i in range(Lc):
+                                    wij = cW[i, j]
+                                    for b in range(nl):
+                                        v[b] += wij * gk[s, L + i, b]
+                                _push(gx, gk, L + j, s, v, cs, nl)
+                            continue
                         if want_m:
                             for b in range(nl):
                                 gmb2c[b] += gp[b]
@@ -881,13 +933,13 @@ def _scratch(npd, *shapes):
 # --------------------------------------------------------------------------
 class _ModelRollout(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, A1, b1, A2, b2, u, dt):
+    def forward(ctx, A1, b1, A2, b2, u, dt, zoh):
         B, N = u.shape
         L = A1.shape[0]
         W, bb1, a2, bb2 = _np(A1), _np(b1), _np(A2).reshape(-1), _np(b2).reshape(-1)
         npd = W.dtype
         nch, w = _layout(B)
-        cs = _consts(dt, npd)
+        cs = _consts(dt, npd, zoh=zoh)
         uL = _to_lanes(u.detach().numpy(), nch, w)
         lease = _Lease(("m", L, N, nch, w, npd.str), lambda: (
             np.empty((nch, N, L, w), npd), np.empty((nch, max(N - 1, 0), 4, L, w), npd)))
@@ -926,12 +978,12 @@ class _ModelRollout(torch.autograd.Function):
             return torch.from_numpy(_lane_sum(g)).to(dtp).reshape(shape) if ni[i] else None
 
         return (out(0, gW, A1.shape), out(1, gb1, b1.shape), out(2, ga2, A2.shape), out(3, gb2, b2.shape),
-                _from_lanes(gu, B) if want_u else None, None)
+                _from_lanes(gu, B) if want_u else None, None, None)
 
 
 class _ClosedLoopRollout(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max):
+    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max, zoh):
         B, N = ref.shape
         L, Lc = mA1.shape[0], cA1.shape[0]
         nx = L + Lc
@@ -939,7 +991,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
         npd = mW.dtype
         nch, w = _layout(B)
-        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min))
+        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min), zoh=zoh)
         rL = _to_lanes(ref.detach().numpy(), nch, w)
         n1 = max(N - 1, 0)
         lease = _Lease(("c", L, Lc, N, nch, w, npd.str), lambda: (
@@ -990,18 +1042,20 @@ class _ClosedLoopRollout(torch.autograd.Function):
         shapes = (mA1.shape, mb1.shape, mA2.shape, mb2.shape, cA1.shape, cb1.shape, cA2.shape, cb2.shape)
         grads = [torch.from_numpy(np.asarray(_lane_sum(a))).to(dtp).reshape(s) if ni[i] else None
                  for i, (a, s) in enumerate(zip(accs, shapes))]
-        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None)
+        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None, None)
 
 
 # --------------------------------------------------------------------------
 # public API
 # --------------------------------------------------------------------------
 def model_rollout(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torch.Tensor,
-                  u: torch.Tensor, dt: float) -> torch.Tensor:
+                  u: torch.Tensor, dt: float, hold: str = "linear") -> torch.Tensor:
     """Roll out the neural-ODE model on sampled inputs (fused RK4, fast backward).
 
     ``dxi/dt = tanh(A1 [xi; u(t)] + b1)``, ``phi_hat = A2 xi + b2``,
-    ``xi(0) = 0``; u linearly interpolated, 3/8-rule RK4 with step ``dt``.
+    ``xi(0) = 0``; u linearly interpolated (``hold="linear"``) or held at
+    ``u_k`` over ``[t_k, t_k+1)`` (``hold="zoh"``, as a plant or rig applies
+    it), 3/8-rule RK4 with step ``dt``.
 
     Parameters
     ----------
@@ -1017,6 +1071,9 @@ def model_rollout(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torc
         ``(B, N)`` input samples at ``t_k = k dt``.
     dt : float
         Sample period and RK4 step.
+    hold : {"linear", "zoh"}
+        How ``u`` is applied between samples (with ``"zoh"`` the last sample
+        has no effect).
 
     Returns
     -------
@@ -1024,24 +1081,32 @@ def model_rollout(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torc
         ``(B, N)`` outputs at the grid points (``phi_hat[:, 0] == b2``).
         Differentiable w.r.t. ``A1, b1, A2, b2`` and ``u``.
     """
+    zoh = _check_hold(hold)
     _check_dtype(A1, b1, A2, b2, u)
     if u.dim() != 2:
         raise ValueError(f"u must be (B, N), got shape {tuple(u.shape)}")
     L = A1.shape[0]
     if A1.shape != (L, L + 1) or b1.numel() != L or A2.numel() != L or b2.numel() != 1:
         raise ValueError("model tensors must be A1 (L, L+1), b1 (L,), A2 (1, L), b2 (1,)")
-    return _ModelRollout.apply(A1, b1, A2, b2, u, float(dt))
+    return _ModelRollout.apply(A1, b1, A2, b2, u, float(dt), zoh)
 
 
 def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
-                        u_min: float, u_max: float) -> tuple[torch.Tensor, torch.Tensor]:
+                        u_min: float, u_max: float, hold: str = "linear") -> tuple[torch.Tensor, torch.Tensor]:
     """Roll out the closed loop of model and neural-ODE controller (fused RK4).
 
     Joint ODE in ``[xi_m; xi_c]`` from zero:
     ``phi_hat = mA2 xi_m + mb2``,
     ``u = (u_max-u_min)(0.5 tanh(cA2 xi_c + cb2) + 0.5) + u_min``,
     ``dxi_m/dt = tanh(mA1 [xi_m; u] + mb1)``,
-    ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``, ref linearly interpolated.
+    ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``.
+
+    With ``hold="linear"`` this is one continuous ODE (``u`` and ``phi_hat``
+    evaluated at every RK4 stage, ref linearly interpolated). With
+    ``hold="zoh"`` it is the sampled loop as deployed
+    (:class:`~anodec.controllers.NeuralControllerRuntime` on a plant that
+    holds its input): in each step, ``u_k``, ``phi_hat_k`` (both at ``t_k``)
+    and ``ref_k`` are held over the four stages.
 
     Parameters
     ----------
@@ -1055,6 +1120,8 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
         Sample period and RK4 step.
     u_min, u_max : float
         Command range.
+    hold : {"linear", "zoh"}
+        Continuous loop or sampled loop (see above).
 
     Returns
     -------
@@ -1062,6 +1129,7 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
         ``(B, N)`` at the grid points. Differentiable w.r.t. all eight
         parameter tensors (each only if it requires grad) and ``ref``.
     """
+    zoh = _check_hold(hold)
     _check_dtype(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref)
     if ref.dim() != 2:
         raise ValueError(f"ref must be (B, N), got shape {tuple(ref.shape)}")
@@ -1071,7 +1139,7 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
     if cA1.shape != (Lc, Lc + 2) or cb1.numel() != Lc or cA2.numel() != Lc or cb2.numel() != 1:
         raise ValueError("controller tensors must be A1 (Lc, Lc+2), b1 (Lc,), A2 (1, Lc), b2 (1,)")
     return _ClosedLoopRollout.apply(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, float(dt),
-                                    float(u_min), float(u_max))
+                                    float(u_min), float(u_max), zoh)
 
 
 def warmup(dtypes=(np.float32,), model_batches=(5,), closed_loop_batches=(50,)) -> None:

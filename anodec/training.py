@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ._hold import check_hold
 from .controllers import NeuralODEController
 from .integration import simulate_closed_loop, simulate_model
 from .models import NeuralODEModel
@@ -54,16 +55,18 @@ class FitResult:
     steps_done: int = 0
 
 
-def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str) -> torch.Tensor:
-    """Mean squared prediction error over all trials and time points."""
-    return torch.mean((simulate_model(model, u, dt=dt, backend=backend) - phi) ** 2)
+def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str,
+               hold: str = "linear") -> torch.Tensor:
+    """Mean squared prediction error over all trials and time points (``hold``: see :func:`simulate_model`)."""
+    return torch.mean((simulate_model(model, u, dt=dt, backend=backend, hold=hold) - phi) ** 2)
 
 
 def controller_loss(
-    model: NeuralODEModel, controller: NeuralODEController, reference: torch.Tensor, dt: float, backend: str, lam: float
+    model: NeuralODEModel, controller: NeuralODEController, reference: torch.Tensor, dt: float, backend: str, lam: float,
+    hold: str = "linear",
 ) -> torch.Tensor:
-    """Mean squared tracking error plus ``lam * ||theta_c||_2``."""
-    phi_hat, _ = simulate_closed_loop(model, controller, reference, dt=dt, backend=backend)
+    """Mean squared tracking error plus ``lam * ||theta_c||_2`` (``hold``: see :func:`simulate_closed_loop`)."""
+    phi_hat, _ = simulate_closed_loop(model, controller, reference, dt=dt, backend=backend, hold=hold)
     norm = torch.sqrt(sum(torch.sum(p**2) for p in controller.parameters()))  # pyright: ignore[reportArgumentType]
     return torch.mean((reference - phi_hat) ** 2) + lam * norm
 
@@ -141,6 +144,7 @@ def fit_model(
     backend: str = "fast",
     dtype: torch.dtype = torch.float32,
     progress: bool = True,
+    hold: str = "linear",
 ) -> tuple[NeuralODEModel, FitResult]:
     """Learn the neural-ODE model from input-output trials (paper Sec. III-B).
 
@@ -175,6 +179,10 @@ def fit_model(
         with the float64 reference to about 1e-5).
     progress : bool
         Show a tqdm bar.
+    hold : {"linear", "zoh"}
+        How the model sees the recorded input between samples: linearly
+        interpolated (the paper's recipe) or held over each period, as the
+        plant applied it (see :func:`~anodec.integration.simulate_model`).
 
     Returns
     -------
@@ -183,6 +191,7 @@ def fit_model(
     result : FitResult
         Loss history and stop reason.
     """
+    check_hold(hold)
     u_tr, y_tr = _as_tensor("u_train", u_train, dtype), _as_tensor("phi_train", phi_train, dtype)
     u_va, y_va = _as_tensor("u_val", u_val, dtype), _as_tensor("phi_val", phi_val, dtype)
     if u_tr.shape != y_tr.shape:
@@ -196,11 +205,11 @@ def fit_model(
     params = list(model.parameters())
 
     def step_fn() -> float:
-        return _adam_step(opt, params, clip, lambda: model_loss(model, u_tr, y_tr, dt, backend))
+        return _adam_step(opt, params, clip, lambda: model_loss(model, u_tr, y_tr, dt, backend, hold))
 
     def val_fn() -> float:
         with torch.no_grad():
-            return float(model_loss(model, u_va, y_va, dt, backend))
+            return float(model_loss(model, u_va, y_va, dt, backend, hold))
 
     result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), model.state_dict, progress, "model")
     model.load_state_dict(best)
@@ -228,6 +237,7 @@ def fit_controller(
     n_val: int = 25,
     backend: str = "fast",
     progress: bool = True,
+    hold: str = "linear",
 ) -> tuple[NeuralODEController, FitResult]:
     """Learn the neural-ODE controller in closed loop with a frozen model (Sec. III-C).
 
@@ -266,12 +276,17 @@ def fit_controller(
         Integrator backend.
     progress : bool
         Show a tqdm bar.
+    hold : {"linear", "zoh"}
+        Train on the continuous closed loop (the paper's recipe) or on the
+        sampled loop exactly as deployed: ``u_k``, ``phi_k`` and the reference
+        held over each period (see :func:`~anodec.integration.simulate_closed_loop`).
 
     Returns
     -------
     controller : NeuralODEController
     result : FitResult
     """
+    check_hold(hold)
     if not phi_min < phi_max:
         raise ValueError(f"phi_min must be < phi_max, got phi_min={phi_min!r}, phi_max={phi_max!r}")
     if int(steps) != steps or steps < 1:
@@ -288,11 +303,11 @@ def fit_controller(
     def step_fn() -> float:
         levels = phi_min + (phi_max - phi_min) * torch.rand(batch_size, 1, generator=gen, dtype=torch.float64)
         reference = levels.to(dtype).expand(batch_size, n).contiguous()
-        return _adam_step(opt, params, clip, lambda: controller_loss(frozen, controller, reference, dt, backend, lam))
+        return _adam_step(opt, params, clip, lambda: controller_loss(frozen, controller, reference, dt, backend, lam, hold))
 
     def val_fn() -> float:
         with torch.no_grad():
-            return float(controller_loss(frozen, controller, val_ref, dt, backend, lam))
+            return float(controller_loss(frozen, controller, val_ref, dt, backend, lam, hold))
 
     result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), controller.state_dict, progress, "controller")
     controller.load_state_dict(best)
