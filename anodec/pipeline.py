@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
+from ._hold import HOLDS, check_hold
 from .controllers import NeuralODEController
 from .data import Recording, rounded
 from .metrics import rmse_deg
@@ -388,6 +389,7 @@ def design(
     progress: bool = True,
     record_to: str | os.PathLike | None = None,
     on_interrupt: str = "raise",
+    hold: str | tuple[str, str] = "linear",
 ) -> DesignResult:
     """Design a feedback controller for ``rig`` from input-output data alone (ANODEC).
 
@@ -427,6 +429,13 @@ def design(
         learning) does: ``"raise"`` (default) raises :class:`DesignInterrupted`;
         ``"continue"`` keeps the best snapshot so far, goes on (a controller is then
         trained on a model whose ``model_fit.stopped == "interrupted"``) and returns.
+    hold : {"linear", "zoh"} or (model_hold, controller_hold)
+        ``"linear"`` (the paper's recipe): the model sees the recorded input linearly
+        interpolated and the controller is trained on the continuous closed loop.
+        ``"zoh"``: the model sees the input held over each sample (as the rig applied
+        it) and the controller is trained on the sampled loop exactly as deployed.
+        A pair sets the two separately (``hold=`` of :func:`~anodec.fit_model` and
+        :func:`~anodec.fit_controller`).
 
     Returns
     -------
@@ -457,6 +466,7 @@ def design(
         raise ValueError(f"trial_duration={trial_duration} s is shorter than two samples (rig.dt={rig.dt} s)")
     if on_interrupt not in ("raise", "continue"):
         raise ValueError(f"on_interrupt must be 'raise' or 'continue', got {on_interrupt!r}")
+    holds = _holds(hold)
     seed = int(seed)
     folder = None
     if record_to is not None and dataset is None:
@@ -478,10 +488,20 @@ def design(
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, model_lr, controller_lr,
-                       dataset, backend, dtype, progress, folder, on_interrupt, got)
+                       dataset, backend, dtype, progress, folder, on_interrupt, got, holds)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _holds(hold) -> tuple[str, str]:
+    """``(model_hold, controller_hold)`` from :func:`design`'s ``hold``, checked."""
+    pair = (hold, hold) if isinstance(hold, str) else hold
+    if not (isinstance(pair, (tuple, list)) and len(pair) == 2):
+        raise ValueError(f"hold must be one of {HOLDS} or a pair (model_hold, controller_hold) of them, got {hold!r}")
+    for h in pair:
+        check_hold(h, "hold")
+    return str(pair[0]), str(pair[1])
 
 
 def _probing_recording(rig, trial: Trial, index: int, n_trials: int, seed: int):
@@ -497,7 +517,7 @@ def _probing_recording(rig, trial: Trial, index: int, n_trials: int, seed: int):
 
 
 def _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, model_lr, controller_lr, dataset,
-            backend, dtype, progress, folder, on_interrupt, got) -> DesignResult:
+            backend, dtype, progress, folder, on_interrupt, got, holds=("linear", "linear")) -> DesignResult:
     trials: list[Trial] = []
     recordings: list = []
     if dataset is None:
@@ -523,7 +543,8 @@ def _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, 
     kept = dict(trials=trials, recordings=recordings, dataset=dataset)
     try:
         model, model_fit = fit_model(
-            u_tr, y_tr, u_va, y_va, dt=dataset.dt, steps=model_steps, lr=model_lr, seed=seed, backend=backend, dtype=dtype, progress=progress
+            u_tr, y_tr, u_va, y_va, dt=dataset.dt, steps=model_steps, lr=model_lr, seed=seed, backend=backend, dtype=dtype, progress=progress,
+            hold=holds[0],
         )
     except KeyboardInterrupt as exc:  # e.g. during the first validation, before the loop catches it
         raise DesignInterrupted("model", got["signal"], **kept) from exc
@@ -543,6 +564,7 @@ def _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, 
             seed=seed,
             backend=backend,
             progress=progress,
+            hold=holds[1],
         )
     except KeyboardInterrupt as exc:
         raise DesignInterrupted("controller", got["signal"], model=model, model_fit=model_fit, **kept) from exc
@@ -559,6 +581,7 @@ def _design(rig, seed, model_steps, controller_steps, trial_duration, n_trials, 
         "n_trials": int(dataset.u.shape[0]),
         "backend": backend,
         "dtype": str(dtype).removeprefix("torch."),
+        "hold": holds[0] if holds[0] == holds[1] else list(holds),
         "train_time_s": time.perf_counter() - start,
     }
     return DesignResult(model, controller, dataset, model_fit, controller_fit, config)

@@ -162,3 +162,40 @@ def test_fit_with_zoh_trains_and_differs_from_linear():
     cl, _ = fit_controller(mz, phi_min=-0.2, phi_max=0.2, u_min=-6, u_max=6, duration=0.5, steps=5, batch_size=4,
                            n_val=3, val_every=5, progress=False, latent_size=3)
     assert fz.steps_done == 5 and not torch.equal(cz.A1, cl.A1)
+
+
+def _toy_design(hold, **kw):
+    from anodec.pipeline import ProbingData, design
+
+    model, _ = _model_and_controller()
+    rig = ModelRig(model, DT, -6.0, 6.0, -0.5, 0.5)
+    g = torch.Generator().manual_seed(7)
+    u = _smooth(3, 40, torch.float64, g).numpy()
+    phi = np.stack([run_trial(rig, row).phi for row in u])
+    data = ProbingData(u=u, phi=phi, dt=DT, u_min=-6.0, u_max=6.0, phi_min=-0.5, phi_max=0.5)
+    return design(rig, dataset=data, model_steps=3, controller_steps=2, progress=False, hold=hold, **kw)
+
+
+def test_design_threads_hold_through(monkeypatch):
+    import anodec.pipeline as P
+
+    seen = []
+    for name in ("fit_model", "fit_controller"):
+        real = getattr(P, name)
+
+        def spy(*a, _real=real, _name=name, **k):
+            seen.append((_name, k.get("hold")))
+            return _real(*a, **k)
+
+        monkeypatch.setattr(P, name, spy)
+    assert _toy_design("linear").config["hold"] == "linear"
+    assert _toy_design("zoh").config["hold"] == "zoh"
+    assert _toy_design(("zoh", "linear")).config["hold"] == ["zoh", "linear"]
+    assert seen == [("fit_model", "linear"), ("fit_controller", "linear"), ("fit_model", "zoh"), ("fit_controller", "zoh"),
+                    ("fit_model", "zoh"), ("fit_controller", "linear")]
+
+
+@pytest.mark.parametrize("hold", ["cubic", ("zoh",), ("zoh", "cubic"), 3])
+def test_design_rejects_a_bad_hold(hold):
+    with pytest.raises(ValueError, match=r"hold must be one of \('linear', 'zoh'\)"):
+        _toy_design(hold)
