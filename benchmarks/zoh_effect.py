@@ -30,6 +30,7 @@ Usage (one core, one process; about 15-25 min per setup)::
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/zoh_effect.py [--setups 1 2] [--seed 0]
     PYTHONPATH=. python benchmarks/zoh_effect.py --check     # the shortcut equals design(), few steps
     PYTHONPATH=. python benchmarks/zoh_effect.py --report    # only rewrite the markdown from the CSV
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/zoh_effect.py --seeds 1 2   # more seeds, all three variants
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import torch
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CSV = HERE / "zoh_effect_per_reference.csv"
+SEEDS_CSV = HERE / "zoh_effect_seeds.csv"
 RUNS = HERE / "zoh_effect_runs.json"
 MD = HERE / "zoh_effect.md"
 COMMITTED = ROOT / "figures" / "rmse_per_reference.csv"
@@ -72,6 +74,28 @@ def _fit_controller_args(data, seed: int, steps: int) -> dict:
     """What ``design(rig, dataset=data, seed=seed, controller_steps=steps)`` passes to ``fit_controller``."""
     return dict(phi_min=data.phi_min, phi_max=data.phi_max, u_min=data.u_min, u_max=data.u_max, duration=data.duration,
                 dt=data.dt, steps=steps, lr=1e-3, seed=seed, backend="fast", progress=False)
+
+
+def _linear_run(setup: int, seed: int, model_steps: int, controller_steps: int) -> tuple[pd.DataFrame, dict]:
+    """Variant (a) trained here (for the seeds beyond 0, which have no committed figures)."""
+    from anodec.paper import reproduce as rp
+    from anodec.training import fit_controller, fit_model
+
+    data = rp.probing_data(setup)
+    args, kwargs = _fit_model_args(data, seed, model_steps)
+    t0 = time.perf_counter()
+    model, mfit = fit_model(*args, **kwargs)
+    t_model = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    controller, cfit = fit_controller(model, **_fit_controller_args(data, seed, controller_steps))
+    t_ctrl = time.perf_counter() - t0
+    wide = rp.wide_rmse(rp.evaluate_references(setup, {"pid": rp.baseline_pid(), "anodec": controller})[0])
+    wide.insert(0, "variant", "a_linear")
+    print(f"seed {seed} setup {setup} a_linear: model best step {mfit.best_step}, mean RMSE ANODEC "
+          f"{wide.anodec_rmse.mean():.2f} deg", flush=True)
+    return wide, {"model": {"hold": "linear", "best_step": mfit.best_step, "best_val_loss": mfit.best_val_loss,
+                            "train_s": t_model},
+                  "a_linear": {"best_step": cfit.best_step, "best_val_loss": cfit.best_val_loss, "train_s": t_ctrl}}
 
 
 def run_setup(setup: int, seed: int, model_steps: int, controller_steps: int) -> tuple[pd.DataFrame, dict]:
@@ -196,12 +220,87 @@ def report(seed: int) -> str:
         machine = runs.get("machine")
         if machine:
             lines += ["", f"Machine: {machine}."]
+    if SEEDS_CSV.exists():
+        lines += _seeds_report(allv, runs)
     if CSV.exists():
         chk = pd.read_csv(CSV).merge(committed, on=["setup", "references", "index"], suffixes=("", "_committed"))
         dev = float(np.max(np.abs(chk.pid_rmse - chk.pid_rmse_committed))) if len(chk) else float("nan")
         lines += ["", f"Check: the PI RMSE recomputed in this run differs from the committed CSV by at most {dev:.4f}° "
                   "(the CSV has 4 decimals), so (a) and (b)/(c) are evaluated on the same trials."]
     return "\n".join(lines) + "\n"
+
+
+def _seeds_report(seed0: pd.DataFrame, runs: dict) -> list[str]:
+    """Mean RMSE and references won per seed and variant (seed 0 from the tables above)."""
+    from anodec.paper import reproduce as rp
+
+    more = pd.read_csv(SEEDS_CSV)
+    allv = pd.concat([seed0.assign(seed=0), more], ignore_index=True)
+    seeds = sorted(allv.seed.unique())
+    lines = ["", "## More seeds", "",
+             "Beyond the one seed asked for: the same three variants with seeds "
+             + ", ".join(str(s) for s in seeds if s) + " (variant (a) trained here, "
+             "`--seeds ...`). Per cell: mean RMSE over all references of the setup (degrees) and references won "
+             "against the PI; the last column is mean ± std over the seeds (`ddof=0`) of the mean RMSE. "
+             "Seed 0 of (a) is the committed figure.", "",
+             "| setup | variant | " + " | ".join(f"seed {s}" for s in seeds) + " | over seeds |",
+             "|---|---|" + "---|" * (len(seeds) + 1)]
+    for setup in sorted(allv.setup.unique()):
+        pid = allv[(allv.setup == setup) & (allv.variant == "a_linear") & (allv.seed == 0)].pid_rmse.mean()
+        for v in VARIANTS:
+            cells, means = [], []
+            for sd in seeds:
+                sel = allv[(allv.variant == v) & (allv.setup == setup) & (allv.seed == sd)]
+                if not len(sel):
+                    cells.append("–")
+                    continue
+                h = rp.headline(sel)[f"setup{setup}"]
+                means.append(h["mean_rmse_anodec"])
+                cells.append(f"{h['mean_rmse_anodec']:.2f}° ({h['anodec_wins']}/{h['n']})")
+            over = f"{np.mean(means):.2f} ± {np.std(means):.2f}" if len(means) > 1 else "–"
+            lines.append(f"| {setup} | {VARIANTS[v].replace(' (committed)', '')} | " + " | ".join(cells) + f" | {over} |")
+        lines.append(f"| {setup} | PI (2, 30) | " + " | ".join(f"{pid:.2f}°" for _ in seeds) + f" | {pid:.2f} |")
+    lines += ["", "Per seed, change of the setup's mean RMSE (degrees; negative: better):", "",
+              "| setup | change | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |", "|---|---|" + "---|" * (len(seeds) + 1)]
+    for setup in sorted(allv.setup.unique()):
+        m = {(v, sd): allv[(allv.variant == v) & (allv.setup == setup) & (allv.seed == sd)].anodec_rmse.mean()
+             for v in VARIANTS for sd in seeds}
+        for label, (x, y) in {"(b) - (a): ZOH model": ("b_zoh_model", "a_linear"),
+                              "(c) - (b): sampled controller": ("c_zoh_sampled", "b_zoh_model"),
+                              "(c) - (a): both": ("c_zoh_sampled", "a_linear")}.items():
+            d = [m[(x, sd)] - m[(y, sd)] for sd in seeds]
+            lines.append(f"| {setup} | {label} | " + " | ".join("–" if np.isnan(v) else f"{v:+.2f}" for v in d)
+                         + f" | {np.nanmean(d):+.2f} |")
+    steps = []
+    for key in sorted(runs):
+        if key.startswith("seed"):
+            r = runs[key]
+            steps.append(f"{key}: linear model best step {r['a']['model']['best_step']}, ZOH model best step "
+                         f"{r['bc']['model']['best_step']}")
+    if steps:
+        lines += ["", "Early-stopping snapshots of the models: " + "; ".join(steps) + "."]
+    return lines
+
+
+def run_seeds(seeds: list[int], setups: list[int], model_steps: int, controller_steps: int) -> None:
+    done = pd.read_csv(SEEDS_CSV) if SEEDS_CSV.exists() else None
+    runs = json.loads(RUNS.read_text()) if RUNS.exists() else {}
+    for seed in seeds:
+        for setup in setups:
+            if done is not None and ((done.setup == setup) & (done.seed == seed)).any():
+                print(f"seed {seed} setup {setup}: already in {SEEDS_CSV.name}, skipped")
+                continue
+            wa, ia = _linear_run(setup, seed, model_steps, controller_steps)
+            wbc, ibc = run_setup(setup, seed, model_steps, controller_steps)
+            wide = pd.concat([wa, wbc], ignore_index=True)
+            wide.insert(0, "seed", seed)
+            done = wide if done is None else pd.concat([done, wide], ignore_index=True)
+            tmp = SEEDS_CSV.with_suffix(".tmp")
+            done.to_csv(tmp, index=False, float_format="%.4f")
+            os.replace(tmp, SEEDS_CSV)
+            runs[f"seed{seed}_setup{setup}"] = {"a": ia, "bc": ibc}
+            RUNS.with_suffix(".tmp").write_text(json.dumps(runs, indent=2, sort_keys=True) + "\n")
+            os.replace(RUNS.with_suffix(".tmp"), RUNS)
 
 
 def main() -> None:
@@ -212,12 +311,17 @@ def main() -> None:
     ap.add_argument("--controller-steps", type=int, default=12_000)
     ap.add_argument("--check", action="store_true", help="verify the shared-model shortcut against design() and exit")
     ap.add_argument("--report", action="store_true", help="only rewrite the markdown from the CSV")
+    ap.add_argument("--seeds", type=int, nargs="+", help="more seeds (>= 1): all three variants, (a) trained here")
     a = ap.parse_args()
     torch.set_num_threads(1)
     if a.check:
         check(a.seed)
         return
-    if not a.report:
+    if a.seeds:
+        if 0 in a.seeds or (a.model_steps, a.controller_steps) != (50_000, 12_000):
+            raise SystemExit("--seeds: seeds >= 1 at paper scale (seed 0 is the main run)")
+        run_seeds(a.seeds, a.setups, a.model_steps, a.controller_steps)
+    elif not a.report:
         if (a.model_steps, a.controller_steps, a.seed) != (50_000, 12_000, 0):
             raise SystemExit("this benchmark records the paper-scale, seed-0 run only (see --check for a quick test)")
         done = pd.read_csv(CSV) if CSV.exists() else None
