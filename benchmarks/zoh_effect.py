@@ -171,9 +171,10 @@ def report(seed: int) -> str:
         "with the controller also trained on the sampled loop exactly as deployed (c). RMSE in degrees on the "
         "twin, mean ± std over the references of each family (`anodec.paper.reproduce.table1`); PI is the "
         "paper's PI (2, 30). One seed: a single training run per cell, so differences of a few tenths of a "
-        "degree are within what another seed could change.",
+        "degree are within what another seed could change (section \"More seeds\").",
         "",
-        f"Command: `{COMMAND}` (then `--report` rewrites this file from `{CSV.name}`).",
+        f"Command: `{COMMAND}`; the section \"More seeds\" below: `{COMMAND.replace('--seed 0', '--seeds 1 2')}` "
+        f"(`--report` rewrites this file from `{CSV.name}` and `{SEEDS_CSV.name}`).",
         "",
         "| setup | references | N | PI (2, 30) | " + " | ".join(VARIANTS[v] for v in present) + " |",
         "|---|---|---|---|" + "---|" * len(present),
@@ -271,7 +272,9 @@ def _seeds_report(seed0: pd.DataFrame, runs: dict) -> list[str]:
             d = [m[(x, sd)] - m[(y, sd)] for sd in seeds]
             lines.append(f"| {setup} | {label} | " + " | ".join("–" if np.isnan(v) else f"{v:+.2f}" for v in d)
                          + f" | {np.nanmean(d):+.2f} |")
-    steps = []
+    lines += _reading(allv, seeds)
+    steps = [f"seed0_setup{st}: ZOH model best step {runs[f'setup{st}']['model']['best_step']}"
+             for st in sorted(allv.setup.unique()) if f"setup{st}" in runs]
     for key in sorted(runs):
         if key.startswith("seed"):
             r = runs[key]
@@ -280,6 +283,37 @@ def _seeds_report(seed0: pd.DataFrame, runs: dict) -> list[str]:
     if steps:
         lines += ["", "Early-stopping snapshots of the models: " + "; ".join(steps) + "."]
     return lines
+
+
+def _reading(allv: pd.DataFrame, seeds: list) -> list[str]:
+    """A short reading of the per-seed changes (every number computed here)."""
+    def mean(v, setup, sd):
+        return allv[(allv.variant == v) & (allv.setup == setup) & (allv.seed == sd)].anodec_rmse.mean()
+
+    setups = sorted(allv.setup.unique())
+    db = {(st, sd): mean("b_zoh_model", st, sd) - mean("a_linear", st, sd) for st in setups for sd in seeds}
+    dc = {(st, sd): mean("c_zoh_sampled", st, sd) - mean("b_zoh_model", st, sd) for st in setups for sd in seeds}
+    db = {k: v for k, v in db.items() if not np.isnan(v)}
+    dc = {k: v for k, v in dc.items() if not np.isnan(v)}
+    if not db:
+        return []
+    worst = max(db, key=lambda k: -db[k])
+    rest = [v for k, v in db.items() if k != worst]
+    text = (f"Reading: the ZOH model lowers the setup's mean RMSE in {sum(v < 0 for v in db.values())} of {len(db)} "
+            f"(setup, seed) runs. The largest change, {db[worst]:+.2f}° (Setup {worst[0]}, seed {worst[1]}), is far "
+            "beyond the others, which change by "
+            f"{min(rest):+.2f}° to {max(rest):+.2f}°: one early-stopping snapshot can move a closed loop that much "
+            "(issue 11: the linear model that Setup 2's 50,000-step run keeps gives a wrong closed loop), so it is "
+            "not the typical effect of the hold." if rest else "")
+    for st in setups:
+        vals = [v for (s2, _), v in dc.items() if s2 == st]
+        if vals:
+            text += (f" Training the controller on the sampled loop changes Setup {st} by {min(vals):+.2f}° to "
+                     f"{max(vals):+.2f}° (worse in {sum(v > 0 for v in vals)} of {len(vals)} seeds).")
+    text += (" Where (c) is worse than (b), it is kept as measured: the sampled-loop training is the deployed loop, "
+             "but at 12,000 steps the controller's validation loss is still falling (best step at or near the "
+             "last), so the comparison is between two unconverged optimisations.")
+    return ["", text]
 
 
 def run_seeds(seeds: list[int], setups: list[int], model_steps: int, controller_steps: int) -> None:
