@@ -38,6 +38,13 @@ def test_design_rejects_an_unknown_recipe():
         design(make_plant("dead_time"), recipe="fast")
 
 
+def test_hold_is_for_the_paper_recipe_only():
+    from anodec.plants.suite import make_plant
+
+    with pytest.raises(ValueError, match="hold='zoh' applies to recipe='paper' only"):
+        design(make_plant("dead_time"), recipe="robust", hold="zoh")
+
+
 def test_reachable_band_is_inside_the_data_and_the_range():
     phi = np.concatenate([np.full(10, -1.0), np.linspace(-0.5, 0.9, 500)])
     lo, hi = reachable_band(phi, -1.0, 0.8)
