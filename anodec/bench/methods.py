@@ -146,13 +146,12 @@ def _pi_paper(task: Task) -> Design:
     return Design(PID(kp=2.0, ki=30.0, kd=0.0, u_min=float(rig.u_min), u_max=float(rig.u_max)), info={"kp": 2.0, "ki": 30.0})
 
 
-@register_method("pi_tuned")
-def _pi_tuned(task: Task) -> Design:
+def _tuned_design(task: Task, budget_s: float) -> Design:
+    """:func:`anodec.tune_pid` on a fresh rig of ``task`` with ``budget_s`` of rig time."""
     from ..plants.suite import make_plant
     from ..tuning import tune_pid
 
     rig = make_plant(task.plant, task.seed)
-    budget_s = anodec_rig_time(task.plant, task.budget)
     start = time.perf_counter()
     pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)
     r = pid.tuning
@@ -160,6 +159,12 @@ def _pi_tuned(task: Task) -> Design:
     info = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "trials": r.trials, "aborted": r.aborted, "rule": r.rule,
             "ku": r.ku, "tu": r.tu, "train_rmse": r.best_cost}
     return Design(pid, rig_time_s=r.rig_time_s, design_time_s=time.perf_counter() - start, info=info)
+
+
+@register_method("pi_tuned")
+def _pi_tuned(task: Task) -> Design:
+    """:func:`anodec.tune_pid` given the rig time of ``anodec_paper`` (its probing trials)."""
+    return _tuned_design(task, anodec_rig_time(task.plant, task.budget))
 
 
 def _grid_cost(task: Task, refs, kp: float, ki: float) -> float:
@@ -309,15 +314,4 @@ for _name, _changes in ROBUST_VARIANTS.items():
 @register_method("pi_tuned_robust")
 def _pi_tuned_robust(task: Task) -> Design:
     """:func:`anodec.tune_pid` given the rig time of ``anodec_robust`` (the fair baseline for that recipe)."""
-    from ..plants.suite import make_plant
-    from ..tuning import tune_pid
-
-    rig = make_plant(task.plant, task.seed)
-    budget_s = robust_rig_time(task.plant, task.budget)
-    start = time.perf_counter()
-    pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)
-    r = pid.tuning
-    assert r is not None, "tune_pid attaches its TuneResult"
-    info = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "trials": r.trials, "aborted": r.aborted,
-            "train_rmse": r.best_cost}
-    return Design(pid, rig_time_s=r.rig_time_s, design_time_s=time.perf_counter() - start, info=info)
+    return _tuned_design(task, robust_rig_time(task.plant, task.budget))
