@@ -587,6 +587,13 @@ def robust_recipe():
     return ROBUST
 
 
+def _robust_cache(setup: int, seed: int, recipe) -> tuple[dict, Path]:
+    """Cache key and path stem of a robust-recipe design of the twin."""
+    key = {"kind": "robust", "setup": setup, "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
+           "first_trial": ROBUST_TRIAL_BASE, "version": __version__}
+    return key, _cache_paths("robust", key)[0]
+
+
 def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True) -> tuple[Any, dict, bool]:
     """Design a controller for the twin of ``setup`` with ``design(rig, recipe="robust")``, cached under ``cache/``.
 
@@ -607,9 +614,7 @@ def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: b
 
     setup = check_setup(setup)
     recipe = robust_recipe()
-    key = {"kind": "robust", "setup": setup, "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
-           "first_trial": ROBUST_TRIAL_BASE, "version": __version__}
-    path, _ = _cache_paths("robust", key)
+    key, path = _robust_cache(setup, seed, recipe)
     sidecar = path.with_suffix(".design.json")
     if not force and sidecar.exists():
         meta = json.loads(sidecar.read_text())
@@ -642,9 +647,7 @@ def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: b
 def robust_ensemble(setup: int, seed: int = 0) -> list[NeuralODEModel]:
     """The ensemble of models :func:`robust_design` fitted (from the cache; run that first)."""
     recipe = robust_recipe()
-    key = {"kind": "robust", "setup": check_setup(setup), "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
-           "first_trial": ROBUST_TRIAL_BASE, "version": __version__}
-    path, _ = _cache_paths("robust", key)
+    _, path = _robust_cache(check_setup(setup), seed, recipe)
     return [checkpoint.load(path.with_name(f"{path.name}-model{k}")) for k in range(recipe.ensemble)]  # pyright: ignore[reportReturnType]
 
 
