@@ -12,8 +12,17 @@ trials 6, 12, 24, 48; trial length 5, 10, 20 s (model data and controller horizo
 together); references per batch 10, 50, 200. "per design" is projected from the
 measured step costs: 50,000 M + 12,000 C steps (the paper's), validation passes
 and probing not included. The exponent is the least-squares slope of log cost
-against log size (1 = linear). Ensemble size is not swept: anodec has no model
-ensemble yet.
+against log size (1 = linear).
+
+Ensemble size K = 1, 4, 16 (the robust recipe, ``anodec.robust``): its K models
+are K *separate* fits (``_fit_ensemble`` calls ``fit_model`` once per model), so
+"M step" there is one Adam step of each of the K models (K independent optimizers,
+batch 5 trials each); "C step" is one step of ``fit_controller_ensemble``'s loss
+(a PI-started controller, ``batch_size = 16`` references, the tracking MSE
+averaged over the K frozen models plus the distance to the start), i.e. K
+closed-loop rollouts and their backward passes. "per design" for the ensemble
+rows is projected with the recipe's step counts (K x 3,000 M + 1,500 C steps;
+refits, retraining rounds and validation not included).
 
 Two cores: the largest batches are also run with ``kernels.set_num_threads(2)``
 (the lanes are cut into 64-lane chunks that the threads share, so only batches
@@ -48,8 +57,10 @@ import torch  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from anodec import kernels  # noqa: E402
-from anodec.controllers import NeuralODEController  # noqa: E402
+from anodec.controllers import NeuralODEController, pi_controller  # noqa: E402
+from anodec.integration import simulate_closed_loop  # noqa: E402
 from anodec.models import NeuralODEModel  # noqa: E402
+from anodec.robust import ROBUST  # noqa: E402
 from anodec.training import controller_loss, model_loss  # noqa: E402
 
 torch.set_num_threads(1)
@@ -57,6 +68,7 @@ DT = 0.01
 PAPER_M, PAPER_C = 50_000, 12_000
 BASE = dict(trials=6, duration=5.0, refs=50)
 SWEEPS = {"trials": [6, 12, 24, 48], "duration": [5.0, 10.0, 20.0], "refs": [10, 50, 200]}
+ENSEMBLE = [1, 4, 16]
 
 
 def _min_ms(step, n: int, warm: int = 2, clock=time.process_time) -> float:
@@ -110,6 +122,39 @@ def controller_step(refs: int, duration: float):
     return _adam_step(params, torch.optim.Adam(params, lr=1e-3), loss)
 
 
+def ensemble_model_step(k: int, trials: int = BASE["trials"], duration: float = BASE["duration"]):
+    """One Adam step of each of ``k`` separately fitted models (as ``anodec.robust._fit_ensemble``)."""
+    steps = [model_step(trials, duration) for _ in range(k)]
+
+    def step():
+        for s in steps:
+            s()
+
+    return step
+
+
+def ensemble_controller_step(k: int, duration: float = BASE["duration"], batch: int = ROBUST.batch_size):
+    """One step of ``fit_controller_ensemble``'s loss on ``k`` frozen models (mean over models)."""
+    n = int(round(duration / DT))
+    models = [NeuralODEModel(9, seed=1 + j, dtype=torch.float32).requires_grad_(False) for j in range(k)]
+    ctl = pi_controller(1.0, 2.0, -6.0, 6.0, seed=0, dtype=torch.float32)
+    anchor = {name: p.detach().clone() for name, p in ctl.named_parameters()}
+    for name, mask in ctl.structural.items():
+        getattr(ctl, name).register_hook(lambda g, m=mask.to(torch.float32): g * m)
+    gen = torch.Generator().manual_seed(1)
+    params = list(ctl.parameters())
+
+    def loss():
+        ref = (torch.rand(batch, 1, generator=gen, dtype=torch.float64) * 1.2 - 0.6).to(torch.float32)
+        ref = ref.expand(batch, n).contiguous()
+        losses = torch.stack([torch.mean((ref - simulate_closed_loop(m, ctl, ref, dt=DT, backend="fast")[0]) ** 2)
+                              for m in models])
+        dist = torch.sqrt(sum(torch.sum((p - anchor[name]) ** 2) for name, p in ctl.named_parameters()) + 1e-12)
+        return losses.mean() + ROBUST.lam * dist
+
+    return _adam_step(params, torch.optim.Adam(params, lr=1e-3), loss)
+
+
 def _grads_bits(threads: int, refs: int, duration: float) -> list[bytes]:
     """Controller gradients of one closed-loop loss with ``threads`` threads (for the bit-identity check)."""
     kernels.set_num_threads(threads)
@@ -139,6 +184,13 @@ def run(quick: bool) -> dict:
             rows.append(dict(axis=axis, value=v, model_batch=p["trials"] - 1, refs=p["refs"],
                              steps=int(round(p["duration"] / DT)), model_ms=m, controller_ms=c,
                              design_min=(PAPER_M * m + PAPER_C * c) / 1e3 / 60.0))
+    ens = []
+    for k in ENSEMBLE:
+        m = _min_ms(ensemble_model_step(k), max(3, n // max(1, k // 2)))
+        c = _min_ms(ensemble_controller_step(k), max(3, n // max(1, k // 2)))
+        ens.append(dict(k=k, model_batch=BASE["trials"] - 1, refs=ROBUST.batch_size,
+                        steps=int(round(BASE["duration"] / DT)), model_ms=m, controller_ms=c,
+                        design_min=(ROBUST.model_steps * m + ROBUST.controller_steps * c) / 1e3 / 60.0))
     exps = {}
     for axis in SWEEPS:
         sel = [r for r in rows if r["axis"] == axis]
@@ -146,6 +198,10 @@ def run(quick: bool) -> dict:
         exps[axis] = dict(model=exponent(xs, [r["model_ms"] for r in sel]),
                           controller=exponent(xs, [r["controller_ms"] for r in sel]),
                           design=exponent(xs, [r["design_min"] for r in sel]))
+    ks = [r["k"] for r in ens]
+    exps["ensemble"] = dict(model=exponent(ks, [r["model_ms"] for r in ens]),
+                            controller=exponent(ks, [r["controller_ms"] for r in ens]),
+                            design=exponent(ks, [r["design_min"] for r in ens]))
     # two cores, same run: the largest closed-loop batch and the paper's batch
     cores = []
     try:
@@ -164,7 +220,7 @@ def run(quick: bool) -> dict:
             identical = _grads_bits(1, refs, 5.0) == _grads_bits(2, refs, 5.0)
             cores.append(dict(refs=refs, chunks=kernels._layout(refs)[0], one_ms=one, two_ms=two, speedup=one / two,
                               bit_identical=identical))
-    return dict(rows=rows, exponents=exps, cores=cores, repeats=n, machine=machine_info(), quick=quick)
+    return dict(rows=rows, ensemble=ens, exponents=exps, cores=cores, repeats=n, machine=machine_info(), quick=quick)
 
 
 def machine_info() -> dict:
@@ -185,8 +241,8 @@ def markdown(res: dict, cmd: str) -> str:
              f"{m['load_before']:.1f} before, {os.getloadavg()[0]:.1f} after), torch {m['torch']}, numba {m['numba']}. "
              f"float32, one thread unless stated, minimum of {res['repeats']} steps (process CPU time; wall time for "
              "the thread comparison). "
-             "\"design\" = 50,000 M + 12,000 C steps projected from the step costs (validation and probing excluded). "
-             "Ensemble size: not measured, anodec has no model ensemble yet.", "",
+             "\"design\" = 50,000 M + 12,000 C steps projected from the step costs (validation and probing excluded).",
+             "",
              "| swept | value | model batch | refs/step | RK4 steps | M ms/step | C ms/step | design min |",
              "|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
@@ -200,6 +256,16 @@ def markdown(res: dict, cmd: str) -> str:
                   f"{len(base)} measurements span M {min(r['model_ms'] for r in base):.2f}-"
                   f"{max(r['model_ms'] for r in base):.2f} ms and C {min(r['controller_ms'] for r in base):.2f}-"
                   f"{max(r['controller_ms'] for r in base):.2f} ms in this run."]
+    if res.get("ensemble"):
+        lines += ["", f"Ensemble size K (the robust recipe): M = one Adam step of each of the K models, which are "
+                  f"K separate fits (batch {BASE['trials'] - 1} trials, 500 RK4 steps each); C = one step of "
+                  f"`fit_controller_ensemble`'s loss (PI-started controller, {ROBUST.batch_size} references, mean "
+                  f"over the K models: K closed-loop rollouts); design = K x {ROBUST.model_steps:,} M + "
+                  f"{ROBUST.controller_steps:,} C steps (the recipe's first fit and training; refits and "
+                  "validation excluded).", "",
+                  "| K models | M ms/step (all K) | C ms/step | design min |", "|---|---|---|---|"]
+        for r in res["ensemble"]:
+            lines.append(f"| {r['k']} | {r['model_ms']:.2f} | {r['controller_ms']:.2f} | {r['design_min']:.1f} |")
     lines += ["", "Fitted exponents (cost ~ size^k; 1 = linear):", "",
               "| swept | M step | C step | design |", "|---|---|---|---|"]
     for axis, e in res["exponents"].items():
@@ -220,11 +286,17 @@ def figure(res: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
-    labels = {"trials": "probing trials", "duration": "trial length / horizon (s)", "refs": "references per step"}
-    for ax, axis in zip(axes, SWEEPS):
-        sel = [r for r in res["rows"] if r["axis"] == axis]
-        xs = [r["value"] for r in sel]
+    axes_names = list(SWEEPS) + (["ensemble"] if res.get("ensemble") else [])
+    fig, axes = plt.subplots(1, len(axes_names), figsize=(3.7 * len(axes_names), 3.4))
+    labels = {"trials": "probing trials", "duration": "trial length / horizon (s)", "refs": "references per step",
+              "ensemble": "ensemble size K (models)"}
+    for ax, axis in zip(axes, axes_names):
+        if axis == "ensemble":
+            sel = res["ensemble"]
+            xs = [r["k"] for r in sel]
+        else:
+            sel = [r for r in res["rows"] if r["axis"] == axis]
+            xs = [r["value"] for r in sel]
         e = res["exponents"][axis]
         ax.loglog(xs, [r["model_ms"] for r in sel], "o-", label=f"M step (k={e['model']:.2f})")
         ax.loglog(xs, [r["controller_ms"] for r in sel], "s-", label=f"C step (k={e['controller']:.2f})")
