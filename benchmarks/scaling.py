@@ -21,7 +21,8 @@ batch 5 trials each); "C step" is one step of ``fit_controller_ensemble``'s loss
 (a PI-started controller, ``batch_size = 16`` references, the tracking MSE
 averaged over the K frozen models plus the distance to the start), i.e. K
 closed-loop rollouts and their backward passes. "per design" for the ensemble
-rows is projected with the recipe's step counts (K x 3,000 M + 1,500 C steps;
+rows is projected with the recipe's step counts (3,000 M steps, i.e. 3,000 Adam steps of
+each of the K models, + 1,500 C steps;
 refits, retraining rounds and validation not included).
 
 Two cores: the largest batches are also run with ``kernels.set_num_threads(2)``
@@ -260,7 +261,8 @@ def markdown(res: dict, cmd: str) -> str:
         lines += ["", f"Ensemble size K (the robust recipe): M = one Adam step of each of the K models, which are "
                   f"K separate fits (batch {BASE['trials'] - 1} trials, 500 RK4 steps each); C = one step of "
                   f"`fit_controller_ensemble`'s loss (PI-started controller, {ROBUST.batch_size} references, mean "
-                  f"over the K models: K closed-loop rollouts); design = K x {ROBUST.model_steps:,} M + "
+                  f"over the K models: K closed-loop rollouts); design = {ROBUST.model_steps:,} M (each model's "
+                  f"{ROBUST.model_steps:,} steps) + "
                   f"{ROBUST.controller_steps:,} C steps (the recipe's first fit and training; refits and "
                   "validation excluded).", "",
                   "| K models | M ms/step (all K) | C ms/step | design min |", "|---|---|---|---|"]
@@ -285,6 +287,7 @@ def figure(res: dict, path: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     axes_names = list(SWEEPS) + (["ensemble"] if res.get("ensemble") else [])
     fig, axes = plt.subplots(1, len(axes_names), figsize=(3.7 * len(axes_names), 3.4))
@@ -303,6 +306,7 @@ def figure(res: dict, path: str) -> None:
         ax.set_xlabel(labels[axis])
         ax.set_xticks(xs)
         ax.set_xticklabels([f"{x:g}" for x in xs])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     axes[0].set_ylabel("ms per optimizer step")
