@@ -214,7 +214,21 @@ LANES = 8
 _H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD = range(13)
 _NCS = 13
 
+_CONSTS: dict = {}
+
+
 def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: bool = False) -> np.ndarray:
+    """The constant vector of a rollout (cached: the kernels only read it)."""
+    key = (dt, np.dtype(dtype).str, c0, c1, bool(zoh))
+    cs = _CONSTS.get(key)
+    if cs is None:
+        if len(_CONSTS) >= 256:
+            _CONSTS.clear()
+        cs = _CONSTS[key] = _make_consts(dt, dtype, c0, c1, zoh)
+    return cs
+
+
+def _make_consts(dt: float, dtype: np.dtype, c0: float, c1: float, zoh: bool) -> np.ndarray:
     cs = np.zeros(_NCS, dtype=np.float64)
     cs[_H] = dt
     cs[_H3] = dt / 3.0
@@ -892,9 +906,14 @@ def _np(t: torch.Tensor) -> np.ndarray:
 def _to_lanes(x: np.ndarray, nch: int, w: int) -> np.ndarray:
     """(B, N) -> (C, N, w) contiguous, zero-padded to C*w trajectories."""
     B, N = x.shape
-    out = np.zeros((nch * w, N), dtype=x.dtype)
-    out[:B] = x
-    return np.ascontiguousarray(out.reshape(nch, w, N).transpose(0, 2, 1))
+    out = np.zeros((nch, N, w), dtype=x.dtype)
+    full = B // w
+    if full:
+        out[:full] = x[:full * w].reshape(full, w, N).transpose(0, 2, 1)
+    rest = B - full * w
+    if rest:
+        out[full, :, :rest] = x[full * w:].T
+    return out
 
 
 def _from_lanes(a: np.ndarray, B: int) -> torch.Tensor:
@@ -914,12 +933,12 @@ def _lane_sum(a: np.ndarray) -> np.ndarray:
 
 def _check_dtype(*ts: torch.Tensor) -> torch.dtype:
     dt = ts[0].dtype
-    if dt not in (torch.float32, torch.float64):
+    if dt is not torch.float32 and dt is not torch.float64:
         raise TypeError(f"fast kernels support float32 and float64, got {dt}")
     for t in ts:
-        if t.dtype != dt:
+        if t.dtype is not dt:
             raise TypeError(f"all tensors must share one dtype ({dt}), got {t.dtype}")
-        if t.device.type != "cpu":
+        if not t.is_cpu:
             raise ValueError("fast kernels run on CPU tensors only")
     return dt
 
@@ -949,16 +968,15 @@ class _ModelRollout(torch.autograd.Function):
         _run_chunks(lambda lo, hi: fn(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi,
                                       *_scratch(npd, (L, w), w, L * w)), nch)
         ctx.save_for_backward(A1, b1, A2, b2)
-        ctx.state = (lease, uL, cs, B, N, L, nch)
+        ctx.state = (lease, uL, cs, B, N, L, nch, W, a2)
         return _from_lanes(phiL, B)
 
     @staticmethod
     def backward(ctx, gphi):
-        A1, b1, A2, b2 = ctx.saved_tensors
-        lease, uL, cs, B, N, L, nch = ctx.state
+        A1, b1, A2, b2 = ctx.saved_tensors  # (autograd's check that they were not modified in place)
+        lease, uL, cs, B, N, L, nch, W, a2 = ctx.state  # the forward's arrays of A1, A2
         X, K = lease.bufs
         w = X.shape[3]
-        W, a2 = _np(A1), _np(A2).reshape(-1)
         npd = W.dtype
         dtp = A1.dtype
         ni = ctx.needs_input_grad
@@ -974,8 +992,8 @@ class _ModelRollout(torch.autograd.Function):
                                       *_scratch(npd, (L, w), (L, w), (4, L, w), (L, w), (L, w), w, w, w)), nch)
         _prefetch_closed_loop(dtp)  # after this compile: numba compiles under one global lock
 
-        def out(i, g, shape):
-            return torch.from_numpy(_lane_sum(g)).to(dtp).reshape(shape) if ni[i] else None
+        def out(i, g, shape):  # float64 sums rounded to the dtype (numpy's cast: the same rounding as torch's)
+            return torch.from_numpy(_lane_sum(g).astype(npd).reshape(shape)) if ni[i] else None
 
         return (out(0, gW, A1.shape), out(1, gb1, b1.shape), out(2, ga2, A2.shape), out(3, gb2, b2.shape),
                 _from_lanes(gu, B) if want_u else None, None, None)
