@@ -56,7 +56,9 @@ Implementation notes
 * Compilation is lazy: an entry point is built and compiled the first time a
   rollout needs its (kind, lane width, dtype); numba's on-disk cache keeps
   it (``cache=True``). When the package folder is not writable, the cache
-  goes to a user cache folder (see :func:`_ensure_cache_dir`).
+  goes to a user cache folder (see :func:`_ensure_cache_dir`). The
+  closed-loop kernels of a design are prepared while its model trains
+  (:func:`_prefetch_closed_loop`).
 * Weight gradients are accumulated per lane and reduced once at the end (in
   float64, over chunks and lanes in a fixed order).
 * Chunks can be split over threads (:func:`set_num_threads`, default 1); the
@@ -1207,6 +1209,8 @@ _PREFETCH_THREADS: list = []
 _PREFETCH_PROCS: list = []
 _PREFETCHED: set = set()
 _EARLY: set = set()
+#: What ``ANODEC_KERNEL_PREFETCH=1`` (the default) means: "process" or "thread" (see :func:`_prefetch_closed_loop`).
+_PREFETCH_DEFAULT = "thread"
 #: How long a closed-loop rollout waits for a compile process before compiling itself (s).
 _PREFETCH_WAIT_S = 600.0
 
@@ -1235,29 +1239,36 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False) -> None:
     batch 50 and validation batch 25: one 64-lane chunk) are compiled or loaded
     meanwhile, so that the controller phase does not wait for them:
 
-    * ``early`` (a model's first forward pass): when numba's cache holds no
-      closed-loop kernel (a fresh environment), a separate Python process
-      compiles them into the cache (on the second core, and without sharing
-      this process's GIL, which a compiling thread holds for long stretches
-      and so slows the model's training steps); the first closed-loop rollout
-      waits for that process and then loads the kernels from the cache.
-    * otherwise (after the model's first backward pass, since numba compiles
-      under one global lock), a background thread compiles or loads them in
-      this process (loading from the cache takes a fraction of a second).
+    * ``thread`` (the default, after the model's first backward pass, since
+      numba compiles under one global lock): a background thread compiles or
+      loads them in this process (loading from the cache takes a fraction of
+      a second).
+    * ``process`` (``ANODEC_KERNEL_PREFETCH=process``; decided at a model's
+      first forward pass): when numba's cache holds no closed-loop kernel (a
+      fresh environment), a separate Python process compiles them into the
+      cache, on another core and without sharing this process's GIL (a
+      compiling thread holds it for long stretches and so slows the model's
+      training steps); the first closed-loop rollout waits for that process
+      and loads the kernels from the cache. With a filled cache, the thread.
+      It costs about 2 s more CPU (the process imports torch and anodec): on
+      the shared 2-core machine under load it made the first design() slower
+      than the thread (``benchmarks/first_run.py``), so it is not the default.
 
-    ``ANODEC_KERNEL_PREFETCH=0`` switches both off, ``ANODEC_KERNEL_PREFETCH=thread``
-    keeps the thread only. The entry points are self-contained, so compiled
-    here, in the background or in the other process, the code and the results
-    are the same (``tests/test_determinism.py``).
+    ``ANODEC_KERNEL_PREFETCH=0`` switches both off. The entry points are
+    self-contained, so compiled here, in the background or in the other
+    process, the code and the results are the same
+    (``tests/test_determinism.py``).
     """
     mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
+    if mode == "1":
+        mode = _PREFETCH_DEFAULT
     if td in _PREFETCHED or mode == "0":
         return
     if early:
         if td in _EARLY:
             return
         _EARLY.add(td)
-        if mode == "thread" or not _closed_loop_cache_empty():
+        if mode != "process" or not _closed_loop_cache_empty():
             return
         try:
             proc = subprocess.Popen(

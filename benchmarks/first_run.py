@@ -11,12 +11,13 @@ that process), "cached" reuses the cache the cold run filled. Reported:
   CPU time of the main thread (which excludes the background prefetch and is
   far less sensitive to other processes on a shared machine);
 * total CPU seconds numba spent compiling in the ``design()`` process
-  (foreground plus a background thread, if any; with an empty cache the
-  closed-loop kernels compile in a separate process, see
-  ``anodec.kernels._prefetch_closed_loop``, which is not counted).
+  (foreground plus the background thread that compiles the closed-loop
+  kernels while the model trains).
 
-``ANODEC_KERNEL_PREFETCH=thread`` (or ``0``) in the environment measures the
-in-process background thread (or no background compilation) instead.
+``ANODEC_KERNEL_PREFETCH=process`` in the environment measures the separate
+compile process instead (see ``anodec.kernels._prefetch_closed_loop``; its
+compile time is then not in the CPU-seconds line), ``=0`` no background
+compilation.
 
 Usage::
 
@@ -123,11 +124,14 @@ def main(argv=None) -> dict:
              "design_main_thread_cpu_s": "design(), main-thread CPU"}
     lines += [f"| {names[k]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |" for k in keys]
     prefetch = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
-    how = {"1": "with an empty cache, a separate Python process compiles the closed-loop kernels into the cache "
-                "while the model trains, and the first closed-loop rollout loads them from there",
+    how = {"process": "with an empty cache, a separate Python process compiles the closed-loop kernels into the "
+                      "cache while the model trains, and the first closed-loop rollout loads them from there "
+                      "(`ANODEC_KERNEL_PREFETCH=process`)",
            "thread": "the closed-loop kernels compile in a background thread of the design() process while the "
-                     "model trains (`ANODEC_KERNEL_PREFETCH=thread`)",
-           "0": "no background compilation (`ANODEC_KERNEL_PREFETCH=0`)"}.get(prefetch, prefetch)
+                     "model trains",
+           "0": "no background compilation (`ANODEC_KERNEL_PREFETCH=0`)"}
+    how["1"] = how["thread"]  # the default
+    how = how.get(prefetch, prefetch)
     lines += ["", "The main-thread CPU row is the least sensitive to other processes: its difference is the "
               f"compilation done in the foreground ({how}; a wait for them would show in the controller phase's "
               "wall time)."]

@@ -73,6 +73,6 @@ def test_closed_loop_compiled_in_a_separate_process_same_bits(tmp_path):
     """Fresh cache, default prefetch: a separate process compiles the closed-loop kernels into the cache while the
     model trains, the probe loads them from there; same bits as compiled in the probe's own process."""
     own = _probe(tmp_path / "own", "--controller")
-    child = _probe(tmp_path / "child", "--controller", prefetch="1")
+    child = _probe(tmp_path / "child", "--controller", prefetch="process")
     assert own["loaded"] == 0 and child["loaded"] > 0, "the closed loop must come from the other process's cache"
     assert (child["model"], child["controller"]) == (own["model"], own["controller"])
