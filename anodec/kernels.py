@@ -217,21 +217,7 @@ LANES = 8
 _H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD = range(13)
 _NCS = 13
 
-_CONSTS: dict = {}
-
-
 def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: bool = False) -> np.ndarray:
-    """The constant vector of a rollout (cached: the kernels only read it)."""
-    key = (dt, np.dtype(dtype).str, c0, c1, bool(zoh))
-    cs = _CONSTS.get(key)
-    if cs is None:
-        if len(_CONSTS) >= 256:
-            _CONSTS.clear()
-        cs = _CONSTS[key] = _make_consts(dt, dtype, c0, c1, zoh)
-    return cs
-
-
-def _make_consts(dt: float, dtype: np.dtype, c0: float, c1: float, zoh: bool) -> np.ndarray:
     cs = np.zeros(_NCS, dtype=np.float64)
     cs[_H] = dt
     cs[_H3] = dt / 3.0
