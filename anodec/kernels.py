@@ -56,9 +56,7 @@ Implementation notes
 * Compilation is lazy: an entry point is built and compiled the first time a
   rollout needs its (kind, lane width, dtype); numba's on-disk cache keeps
   it (``cache=True``). When the package folder is not writable, the cache
-  goes to a user cache folder (see :func:`_ensure_cache_dir`). The
-  closed-loop kernels of a design are prepared while its model trains
-  (:func:`_prefetch_closed_loop`).
+  goes to a user cache folder (see :func:`_ensure_cache_dir`).
 * Weight gradients are accumulated per lane and reduced once at the end (in
   float64, over chunks and lanes in a fixed order).
 * Chunks can be split over threads (:func:`set_num_threads`, default 1); the
@@ -71,7 +69,6 @@ from __future__ import annotations
 import atexit
 import math
 import os
-import subprocess
 import sys
 import tempfile
 import threading
@@ -949,8 +946,6 @@ class _ModelRollout(torch.autograd.Function):
         nch, w = _layout(B)
         cs = _consts(dt, npd, zoh=zoh)
         uL = _to_lanes(u.detach().numpy(), nch, w)
-        if u.dtype not in _EARLY:  # first model rollout: an empty cache gets a compile process now
-            _prefetch_closed_loop(u.dtype, early=True)
         lease = _Lease(("m", L, N, nch, w, npd.str), lambda: (
             np.empty((nch, N, L, w), npd), np.empty((nch, max(N - 1, 0), 4, L, w), npd)))
         X, K = lease.bufs
@@ -1147,8 +1142,6 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
         raise ValueError("model tensors must be A1 (L, L+1), b1 (L,), A2 (1, L), b2 (1,)")
     if cA1.shape != (Lc, Lc + 2) or cb1.numel() != Lc or cA2.numel() != Lc or cb2.numel() != 1:
         raise ValueError("controller tensors must be A1 (Lc, Lc+2), b1 (Lc,), A2 (1, Lc), b2 (1,)")
-    if _PREFETCH_PROCS:  # a compile process is filling the cache: load from it instead of compiling twice
-        _wait_prefetch_procs()
     return _ClosedLoopRollout.apply(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, float(dt),
                                     float(u_min), float(u_max), zoh)
 
@@ -1192,80 +1185,22 @@ def _warm_closed_loop(td: torch.dtype, batch: int) -> None:
 
 
 _PREFETCH_THREADS: list = []
-_PREFETCH_PROCS: list = []
 _PREFETCHED: set = set()
-_EARLY: set = set()
-#: What ``ANODEC_KERNEL_PREFETCH=1`` (the default) means: "process" or "thread" (see :func:`_prefetch_closed_loop`).
-_PREFETCH_DEFAULT = "thread"
-#: How long a closed-loop rollout waits for a compile process before compiling itself (s).
-_PREFETCH_WAIT_S = 600.0
-
-_CHILD = (
-    "import sys; sys.path.insert(0, sys.argv[1]); import torch; torch.set_num_threads(1); "
-    "from anodec import kernels; kernels._warm_closed_loop(getattr(torch, sys.argv[2]), 50)"
-)
 
 
-def _closed_loop_cache_empty() -> bool:
-    """Whether numba's on-disk cache holds no closed-loop entry point at all (a fresh environment).
+def _prefetch_closed_loop(td: torch.dtype) -> None:
+    """Compile the closed-loop kernels of a controller design in a background thread.
 
-    Reads numba's cache index (numba internals: False, i.e. "maybe cached",
-    when they cannot be read).
+    Called when a model is first trained with the fast kernels (a model's
+    first backward pass): ``design()`` trains a controller next, and its
+    kernels (training batch 50 and validation batch 25: one 64-lane chunk)
+    then compile on the second core while the model trains, instead of
+    blocking the controller phase. Loading from numba's cache instead takes
+    a fraction of a second. Set ``ANODEC_KERNEL_PREFETCH=0`` to switch it
+    off. Numba compiles under a global lock, and the entry points are
+    self-contained, so the code is the same as compiled in the foreground.
     """
-    try:
-        return not _MAKERS["cf"](_WIDE)._cache._cache_file._load_index()
-    except Exception:
-        return False
-
-
-def _prefetch_closed_loop(td: torch.dtype, early: bool = False) -> None:
-    """Prepare the closed-loop kernels of a controller design while a model trains.
-
-    ``design()`` trains a controller after the model; its kernels (training
-    batch 50 and validation batch 25: one 64-lane chunk) are compiled or loaded
-    meanwhile, so that the controller phase does not wait for them:
-
-    * ``thread`` (the default, after the model's first backward pass, since
-      numba compiles under one global lock): a background thread compiles or
-      loads them in this process (loading from the cache takes a fraction of
-      a second).
-    * ``process`` (``ANODEC_KERNEL_PREFETCH=process``; decided at a model's
-      first forward pass): when numba's cache holds no closed-loop kernel (a
-      fresh environment), a separate Python process compiles them into the
-      cache, on another core and without sharing this process's GIL (a
-      compiling thread holds it for long stretches and so slows the model's
-      training steps); the first closed-loop rollout waits for that process
-      and loads the kernels from the cache. With a filled cache, the thread.
-      It costs about 2 s more CPU (the process imports torch and anodec): on
-      the shared 2-core machine under load it made the first design() slower
-      than the thread (``benchmarks/first_run.py``), so it is not the default.
-
-    ``ANODEC_KERNEL_PREFETCH=0`` switches both off. The entry points are
-    self-contained, so compiled here, in the background or in the other
-    process, the code and the results are the same
-    (``tests/test_determinism.py``).
-    """
-    mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
-    if mode == "1":
-        mode = _PREFETCH_DEFAULT
-    if td in _PREFETCHED or mode == "0":
-        return
-    if early:
-        if td in _EARLY:
-            return
-        _EARLY.add(td)
-        if mode != "process" or not _closed_loop_cache_empty():
-            return
-        try:
-            proc = subprocess.Popen(
-                [sys.executable, "-c", _CHILD, os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                 str(td).split(".")[-1]],
-                env=dict(os.environ, ANODEC_KERNEL_PREFETCH="0", OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1"),
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        except OSError:
-            return  # no process: the thread (or the foreground) does it
-        _PREFETCHED.add(td)
-        _PREFETCH_PROCS.append(proc)
+    if td in _PREFETCHED or os.environ.get("ANODEC_KERNEL_PREFETCH", "1") == "0":
         return
     _PREFETCHED.add(td)
 
@@ -1280,25 +1215,11 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False) -> None:
     t.start()
 
 
-def _wait_prefetch_procs() -> None:
-    """Wait for the compile processes (at most ``_PREFETCH_WAIT_S`` in all; a failed one is only lost time)."""
-    while _PREFETCH_PROCS:
-        proc = _PREFETCH_PROCS[0]
-        try:
-            proc.wait(timeout=_PREFETCH_WAIT_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        if _PREFETCH_PROCS and _PREFETCH_PROCS[0] is proc:
-            _PREFETCH_PROCS.pop(0)
-
-
 @atexit.register
 def _join_prefetch() -> None:
     """Wait for background compilations (never leave numba mid-compile at exit)."""
     while _PREFETCH_THREADS:
         _PREFETCH_THREADS.pop().join()
-    _wait_prefetch_procs()
 
 
 # --------------------------------------------------------------------------

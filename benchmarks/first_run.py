@@ -10,14 +10,8 @@ that process), "cached" reuses the cache the cold run filled. Reported:
   compilation, the number the 5 s goal is about), in wall time per phase and in
   CPU time of the main thread (which excludes the background prefetch and is
   far less sensitive to other processes on a shared machine);
-* total CPU seconds numba spent compiling in the ``design()`` process
-  (foreground plus the background thread that compiles the closed-loop
-  kernels while the model trains).
-
-``ANODEC_KERNEL_PREFETCH=process`` in the environment measures the separate
-compile process instead (see ``anodec.kernels._prefetch_closed_loop``; its
-compile time is then not in the CPU-seconds line), ``=0`` no background
-compilation.
+* total CPU seconds numba spent compiling (foreground plus the background
+  prefetch of the closed-loop kernels, which overlaps model training).
 
 Usage::
 
@@ -112,31 +106,20 @@ def main(argv=None) -> dict:
     best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
     wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
     cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
-    env_prefix = (f"ANODEC_KERNEL_PREFETCH={os.environ['ANODEC_KERNEL_PREFETCH']} "
-                  if "ANODEC_KERNEL_PREFETCH" in os.environ else "")
     lines = [f"First `design()` on the README's `Tank`, {a.model_steps} model + {a.controller_steps} controller steps, "
              f"float32, 1 thread, fresh subprocesses; minimum over {a.repeats} cold/cached pairs; load average "
              f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 cores, shared). Command: "
-             f"`{env_prefix}python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
+             f"`python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
              f"--repeats {a.repeats}`.", "",
              "| phase | cold cache s | cached s | compile wait s |", "|---|---|---|---|"]
     names = {"model_s": "model phase (wall)", "controller_s": "controller phase (wall)", "design_s": "design() (wall)",
              "design_main_thread_cpu_s": "design(), main-thread CPU"}
     lines += [f"| {names[k]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |" for k in keys]
-    prefetch = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
-    how = {"process": "with an empty cache, a separate Python process compiles the closed-loop kernels into the "
-                      "cache while the model trains, and the first closed-loop rollout loads them from there "
-                      "(`ANODEC_KERNEL_PREFETCH=process`)",
-           "thread": "the closed-loop kernels compile in a background thread of the design() process while the "
-                     "model trains",
-           "0": "no background compilation (`ANODEC_KERNEL_PREFETCH=0`)"}
-    how["1"] = how["thread"]  # the default
-    how = how.get(prefetch, prefetch)
     lines += ["", "The main-thread CPU row is the least sensitive to other processes: its difference is the "
-              f"compilation done in the foreground ({how}; a wait for them would show in the controller phase's "
-              "wall time)."]
-    lines += ["", f"CPU seconds in numba's compile pipelines of the design() process (foreground + background "
-              f"thread, if any; not the separate compile process): {cpu:.1f}."]
+              "compilation done in the foreground (the closed-loop kernels compile in a background thread while "
+              "the model trains; a wait for them would show in the controller phase's wall time)."]
+    lines += ["", f"CPU seconds in numba's compile pipelines (foreground + background prefetch of the closed loop, "
+              f"which overlaps model training): {cpu:.1f}."]
     text = "\n".join(lines) + "\n"
     print(text)
     if a.markdown:

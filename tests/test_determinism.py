@@ -23,12 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBE = Path(__file__).with_name("determinism_probe.py")
 
 
-def _probe(cache: Path, *args: str, prefetch: str | None = None) -> dict:
-    # the model-only case switches off the background compile of the closed loop (it would only add time);
-    # with the controller, the in-process background thread by default, so that a cold run compiles every kernel
-    # in the probe's own process (the separate compile process is checked on its own below)
-    if prefetch is None:
-        prefetch = "thread" if "--controller" in args else "0"
+def _probe(cache: Path, *args: str) -> dict:
+    # the model-only case switches off the background compile of the closed loop (it would only add time)
+    prefetch = "1" if "--controller" in args else "0"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), OMP_NUM_THREADS="1", NUMBA_DEBUG_CACHE="1",
                ANODEC_KERNEL_PREFETCH=prefetch,
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
@@ -66,13 +63,3 @@ def test_design_training_bit_identical_cold_and_cached_and_threads(tmp_path):
     one = _probe(tmp_path / "numba-cache", "--controller")
     two = _probe(tmp_path / "numba-cache", "--controller", "--threads", "2")
     assert (one["model"], one["controller"]) == (two["model"], two["controller"])
-
-
-@pytest.mark.slow
-def test_closed_loop_compiled_in_a_separate_process_same_bits(tmp_path):
-    """Fresh cache, default prefetch: a separate process compiles the closed-loop kernels into the cache while the
-    model trains, the probe loads them from there; same bits as compiled in the probe's own process."""
-    own = _probe(tmp_path / "own", "--controller")
-    child = _probe(tmp_path / "child", "--controller", prefetch="process")
-    assert own["loaded"] == 0 and child["loaded"] > 0, "the closed loop must come from the other process's cache"
-    assert (child["model"], child["controller"]) == (own["model"], own["controller"])
