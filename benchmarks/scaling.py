@@ -42,6 +42,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -141,7 +142,7 @@ def ensemble_controller_step(k: int, duration: float = BASE["duration"], batch: 
     ctl = pi_controller(1.0, 2.0, -6.0, 6.0, seed=0, dtype=torch.float32)
     anchor = {name: p.detach().clone() for name, p in ctl.named_parameters()}
     for name, mask in ctl.structural.items():
-        getattr(ctl, name).register_hook(lambda g, m=mask.to(torch.float32): g * m)
+        getattr(ctl, name).register_hook(functools.partial(torch.mul, other=mask.to(torch.float32)))
     gen = torch.Generator().manual_seed(1)
     params = list(ctl.parameters())
 
