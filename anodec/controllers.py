@@ -30,6 +30,13 @@ class NeuralODEController(nn.Module):
     ``u = (u_max - u_min) (0.5 tanh(A2 xi + b2) + 0.5) + u_min``, so ``u`` lies
     in ``[u_min, u_max]`` by construction. With latent size 5: 46 parameters.
 
+    Beyond the paper, ``anti_windup > 0`` adds back-calculation on state 0:
+    ``dxi_0/dt += anti_windup (tanh(v) - v)`` with ``v = A2 xi + b2``. The term
+    vanishes where the output is linear (``tanh(v) = v`` to first order) and,
+    when state 0 is an integrator (:func:`pi_controller`), pulls it back while
+    the output saturates, like the clipped PID's anti-windup. It is a fixed
+    hyperparameter, not trained.
+
     Parameters
     ----------
     latent_size : int
@@ -40,6 +47,8 @@ class NeuralODEController(nn.Module):
         Seed of the parameter initialisation.
     dtype : torch.dtype
         Floating-point type of the parameters.
+    anti_windup : float
+        Back-calculation gain on state 0 (1/s); 0 (default) is the paper's class.
 
     Attributes
     ----------
@@ -58,8 +67,13 @@ class NeuralODEController(nn.Module):
         *,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
+        anti_windup: float = 0.0,
     ) -> None:
         super().__init__()
+        if isinstance(anti_windup, bool) or not isinstance(anti_windup, (int, float)) \
+                or not math.isfinite(anti_windup) or anti_windup < 0:
+            raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
+        self.anti_windup = float(anti_windup)
         if int(latent_size) != latent_size or latent_size < 1:
             raise ValueError(f"latent_size must be a positive integer, got {latent_size!r}")
         if not (math.isfinite(u_min) and math.isfinite(u_max)) or u_min >= u_max:
@@ -74,10 +88,23 @@ class NeuralODEController(nn.Module):
         self.b2 = init_uniform((1,), n, gen, dtype)
         self.structural = {}
 
-    def rhs(self, xi: torch.Tensor, phi: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-        """Time derivative of the controller state, ``(B, Lc)``."""
+    def rhs(self, xi: torch.Tensor, phi: torch.Tensor, reference: torch.Tensor,
+            pre: torch.Tensor | None = None) -> torch.Tensor:
+        """Time derivative of the controller state, ``(B, Lc)``.
+
+        ``pre`` is the output pre-activation the anti-windup term uses
+        (default: that of ``xi``; the sampled loop passes the one held from ``t_k``).
+        """
         n = self.latent_size
-        return xi @ self.A1[:, :n].T + phi[:, None] * self.A1[:, n] + reference[:, None] * self.A1[:, n + 1] + self.b1
+        d = xi @ self.A1[:, :n].T + phi[:, None] * self.A1[:, n] + reference[:, None] * self.A1[:, n + 1] + self.b1
+        if self.anti_windup:
+            v = self.preactivation(xi) if pre is None else pre
+            d = torch.cat([d[:, :1] + (self.anti_windup * (torch.tanh(v) - v))[:, None], d[:, 1:]], dim=1)
+        return d
+
+    def preactivation(self, xi: torch.Tensor) -> torch.Tensor:
+        """``v = A2 xi + b2``, shape ``(B,)``: ``u`` is an affine map of ``tanh(v)``."""
+        return xi @ self.A2[0] + self.b2[0]
 
     def output(self, xi: torch.Tensor) -> torch.Tensor:
         """Bounded command ``u``, shape ``(B,)``."""
@@ -92,12 +119,15 @@ class NeuralODEController(nn.Module):
 
     def hyperparameters(self) -> dict:
         """Constructor arguments, for the checkpoint sidecar."""
-        return {
+        hp = {
             "latent_size": self.latent_size,
             "u_min": self.u_min,
             "u_max": self.u_max,
             "dtype": str(self.A1.dtype).removeprefix("torch."),
         }
+        if self.anti_windup:  # absent for the paper's class: its sidecars stay as they were
+            hp["anti_windup"] = self.anti_windup
+        return hp
 
 
 def pi_controller(
@@ -110,6 +140,8 @@ def pi_controller(
     tau: float = 0.005,
     seed: int = 0,
     dtype: torch.dtype = torch.float64,
+    anti_windup: bool = False,
+    tracking_time: float | None = None,
 ) -> NeuralODEController:
     """A :class:`NeuralODEController` that starts as a PI controller with an integrator state.
 
@@ -139,6 +171,12 @@ def pi_controller(
         Seed of the extra states' input weights.
     dtype : torch.dtype
         Floating-point type.
+    anti_windup : bool
+        Back-calculation anti-windup on the integrator (see
+        :class:`NeuralODEController`): ``dxi_0/dt = e + (u - u_lin) / (ki T_t)``
+        with ``u_lin`` the unsaturated command, i.e. gain ``half / (ki T_t)``.
+    tracking_time : float or None
+        ``T_t`` (s); default ``kp / ki`` (the integral time), or 0.1 s if ``kp`` is 0.
 
     Returns
     -------
@@ -157,9 +195,15 @@ def pi_controller(
     for name, value in (("kp", kp), ("ki", ki), ("tau", tau)):
         if not math.isfinite(value) or value < 0 or (name == "tau" and value == 0):
             raise ValueError(f"{name} must be finite and >= 0 (tau > 0), got {value!r}")
-    c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype)
     n = int(latent_size)
     half = 0.5 * (float(u_max) - float(u_min))
+    aw = 0.0
+    if anti_windup and ki > 0:
+        tt = (kp / ki if kp > 0 else 0.1) if tracking_time is None else float(tracking_time)
+        if not math.isfinite(tt) or tt <= 0:
+            raise ValueError(f"tracking_time must be a finite time > 0 (s), got {tracking_time!r}")
+        aw = half / (ki * tt)
+    c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype, anti_windup=aw)
     gen = torch.Generator().manual_seed(int(seed) + 7)
     A1 = torch.zeros(n, n + 2, dtype=torch.float64)
     A1[0, n], A1[0, n + 1] = -1.0, 1.0  # integrator of e = ref - phi
@@ -187,7 +231,9 @@ class NeuralControllerRuntime:
 
     At ``t_k`` it returns ``u_k`` computed from ``xi(t_k)``, then advances ``xi``
     by one RK4 step with ``phi_k`` and ``phi_ref,k`` held. The step is folded
-    into ``xi <- M xi + N [phi, ref, 1]`` (see :func:`fold_linear_rk4`).
+    into ``xi <- M xi + N [phi, ref, 1]`` (see :func:`fold_linear_rk4`); with
+    anti-windup, ``N`` has a fourth column for the held term
+    ``anti_windup (tanh(v_k) - v_k)``.
 
     Parameters
     ----------
@@ -201,13 +247,16 @@ class NeuralControllerRuntime:
         n = controller.latent_size
         A1 = controller.A1.detach().double().numpy()
         b1 = controller.b1.detach().double().numpy()
-        B = np.column_stack([A1[:, n], A1[:, n + 1], b1])
-        self.M, self.N = fold_linear_rk4(A1[:, :n], B, float(dt))
+        self.anti_windup = controller.anti_windup
+        cols = [A1[:, n], A1[:, n + 1], b1]
+        if self.anti_windup:  # a fourth held input: aw (tanh(v_k) - v_k) into state 0
+            cols.append(np.eye(n)[0])
+        self.M, self.N = fold_linear_rk4(A1[:, :n], np.column_stack(cols), float(dt))
         self.a2 = controller.A2.detach().double().numpy()[0].copy()
         self.b2 = float(controller.b2.detach()[0])
         self.u_min, self.u_max = controller.u_min, controller.u_max
         self.xi = np.zeros(n)
-        self._w = np.ones(3)
+        self._w = np.ones(len(cols))
 
     def reset(self) -> None:
         """Zero the controller state (start of a trial)."""
@@ -215,10 +264,13 @@ class NeuralControllerRuntime:
 
     def step(self, phi: float, reference: float) -> float:
         """Return ``u_k`` and advance the state by one period."""
-        u_bar = math.tanh(float(self.a2 @ self.xi) + self.b2)
+        v = float(self.a2 @ self.xi) + self.b2
+        u_bar = math.tanh(v)
         u = min(max((self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min, self.u_min), self.u_max)
         self._w[0] = phi
         self._w[1] = reference
+        if self.anti_windup:
+            self._w[3] = self.anti_windup * (u_bar - v)
         self.xi = self.M @ self.xi + self.N @ self._w
         return u
 

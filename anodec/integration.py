@@ -207,7 +207,7 @@ def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tens
 
 def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
                                     u_min: float, u_max: float, *, method: str = "rk4", hold: str = "linear",
-                                    **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
+                                    anti_windup: float = 0.0, **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
     """The closed loop by :func:`torchdiffeq.odeint`: the reference for :func:`anodec.kernels.closed_loop_rollout`.
 
     Joint state ``[xi_m; xi_c]`` from zero, ``phi_hat = mA2 xi_m + mb2``,
@@ -216,6 +216,8 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
     ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``, ref linearly interpolated.
     With ``hold="zoh"``, the sampled loop: ``u`` and ``phi_hat`` at ``t_k``
     and ``ref_k`` held over ``[t_k, t_k+1]`` (integrated one period at a time).
+    ``anti_windup`` adds ``anti_windup (tanh(v) - v)`` to controller state 0,
+    ``v = cA2 xi_c + cb2`` (held from ``t_k`` with ``"zoh"``).
 
     Returns
     -------
@@ -234,20 +236,26 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
         u = torch.clamp((u_max - u_min) * (0.5 * u_bar + 0.5) + u_min, u_min, u_max)
         return phi, u
 
-    def rhs(x, phi, u, r):
+    def rhs(x, phi, u, r, v):
         dm = torch.tanh(x[:, :lm] @ mA1[:, :lm].T + u[:, None] * mA1[:, lm] + mb1)
         xc = x[:, lm:]
         dc = xc @ cA1[:, :lc].T + phi[:, None] * cA1[:, lc] + r[:, None] * cA1[:, lc + 1] + cb1
+        if anti_windup:
+            dc = torch.cat([dc[:, :1] + (anti_windup * (torch.tanh(v) - v))[:, None], dc[:, 1:]], dim=1)
         return torch.cat([dm, dc], dim=1)
+
+    def pre(x):
+        return x[:, lm:] @ cA2[0] + cb2[0]
 
     def f(t, x):
         phi, u = outputs(x)
-        return rhs(x, phi, u, r_of_t(t))
+        return rhs(x, phi, u, r_of_t(t), pre(x))
 
     def f_of_step(k, xk):
         phi, u = outputs(xk)
         rk = ref[:, k]
-        return lambda t, x: rhs(x, phi, u, rk)
+        vk = pre(xk)
+        return lambda t, x: rhs(x, phi, u, rk, vk)
 
     x0 = torch.zeros(batch, lm + lc, dtype=mA1.dtype)
     if zoh:
@@ -359,6 +367,7 @@ def simulate_closed_loop(
             model.A1, model.b1, model.A2, model.b2,
             controller.A1, controller.b1, controller.A2, controller.b2,
             reference, dt, controller.u_min, controller.u_max, hold=hold,
+            anti_windup=getattr(controller, "anti_windup", 0.0),
         )
     ref_of_t = linear_interpolant(reference, dt)
     lm = model.latent_size
@@ -373,13 +382,15 @@ def simulate_closed_loop(
         return closed_loop_rollout_torchdiffeq(
             model.A1, model.b1, model.A2, model.b2,
             controller.A1, controller.b1, controller.A2, controller.b2,
-            reference, dt, controller.u_min, controller.u_max, method=method, hold=hold, **odeint_kwargs,
+            reference, dt, controller.u_min, controller.u_max, method=method, hold=hold,
+            anti_windup=getattr(controller, "anti_windup", 0.0), **odeint_kwargs,
         )
     x0 = torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype)
     if zoh:
         def f_of_step(k, xk):
             u, phi, r = controller.output(xk[:, lm:]), model.output(xk[:, :lm]), reference[:, k]
-            return lambda t, x: torch.cat([model.rhs(x[:, :lm], u), controller.rhs(x[:, lm:], phi, r)], dim=1)
+            v = controller.preactivation(xk[:, lm:])
+            return lambda t, x: torch.cat([model.rhs(x[:, :lm], u), controller.rhs(x[:, lm:], phi, r, v)], dim=1)
 
         xs = _rk4_solve_held(f_of_step, x0, n - 1, dt)
     else:

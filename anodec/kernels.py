@@ -211,10 +211,13 @@ LANES = 8
 # (the stage times / dt for linear interpolation, all zero for a zero-order
 # hold); ``_HOLD`` is 1 in the sampled closed loop (controller output and the
 # angle it sees held over the step, see :func:`closed_loop_rollout`), else 0.
-_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD = range(13)
-_NCS = 13
+# ``_AW`` is the back-calculation anti-windup gain on the controller's state 0
+# (``dxi_0/dt += aw (tanh(v) - v)``, ``v`` the output pre-activation; 0: off).
+_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD, _AW = range(14)
+_NCS = 14
 
-def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: bool = False) -> np.ndarray:
+def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: bool = False,
+            aw: float = 0.0) -> np.ndarray:
     cs = np.zeros(_NCS, dtype=np.float64)
     cs[_H] = dt
     cs[_H3] = dt / 3.0
@@ -226,6 +229,7 @@ def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: b
     cs[_C0] = c0
     cs[_C1] = c1
     cs[_HOLD] = 1.0 if zoh else 0.0
+    cs[_AW] = aw
     return cs.astype(dtype)
 
 
@@ -403,8 +407,8 @@ def _tanh_layer(W, bias, y, us, Kc, k, s, L, z, nl):
 
 
 @njit(**_INLINE)
-def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl):
-    """phi, tanh(controller pre-activation) and u at a stage input y (one chunk)."""
+def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, pv, cs, nl):
+    """phi, tanh(controller pre-activation) (pre-activation in pv) and u at a stage input y (one chunk)."""
     c0 = cs[_C0]
     c1 = cs[_C1]
     for b in range(nl):
@@ -418,6 +422,8 @@ def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl):
         ci = ca2[i]
         for b in range(nl):
             tn[b] += ci * y[L + i, b]
+    for b in range(nl):
+        pv[b] = tn[b]
     for b in range(nl):
         tn[b] = _tanh(tn[b])
     for b in range(nl):
@@ -560,7 +566,7 @@ def _make_cl_fwd(fixed: int):
     """Build the forward closed-loop rollout entry point for lane width ``fixed`` (0: runtime width)."""
 
     def cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
-            y, z, rs, ph, tn, us):
+            y, z, rs, ph, tn, us, pv):
         """Forward closed-loop rollout of chunks [c_lo, c_hi).
 
         rT (C, N, W) references; fills X (C, N, L+Lc, W) grid states,
@@ -579,6 +585,8 @@ def _make_cl_fwd(fixed: int):
         c0 = cs[_C0]
         c1 = cs[_C1]
         held = cs[_HOLD] != cs[_ZERO]
+        aw = cs[_AW]
+        use_aw = aw != cs[_ZERO]
         for c in range(c_lo, c_hi):
             Xc = X[c]
             Kc = K[c]
@@ -592,7 +600,7 @@ def _make_cl_fwd(fixed: int):
                 for s in range(4):
                     _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
                     if s == 0 or not held:  # held: ph, tn, us keep their stage-0 (x_k) values
-                        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
+                        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, pv, cs, nl)
                     _interp(rc, k, s, rs, cs, nl)
                     for b in range(nl):
                         TNc[k, s, b] = tn[b]
@@ -609,6 +617,9 @@ def _make_cl_fwd(fixed: int):
                             wij = cW[i, j]
                             for b in range(nl):
                                 z[b] += wij * y[L + j, b]
+                        if i == 0 and use_aw:  # back-calculation: pulls xi_0 back while tanh saturates
+                            for b in range(nl):
+                                z[b] += aw * (tn[b] - pv[b])
                         for b in range(nl):
                             Kc[k, s, L + i, b] = z[b]
                 _rk4_combine(Xc, Kc, k, nx, cs, nl)
@@ -625,7 +636,7 @@ def _make_cl_fwd(fixed: int):
             for i in range(nx):
                 for b in range(nl):
                     y[i, b] = Xl[i, b]
-            _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, cs, nl)
+            _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, pv, cs, nl)
             for b in range(nl):
                 pc[N - 1, b] = ph[b]
                 tg[N - 1, b] = tn[b]
@@ -660,6 +671,8 @@ def _make_cl_bwd(fixed: int):
         c0 = cs[_C0]
         c1 = cs[_C1]
         held = cs[_HOLD] != zero
+        aw = cs[_AW]
+        use_aw = aw != zero
         for c in range(c_lo, c_hi):
             Xc = X[c]
             Kc = K[c]
@@ -751,10 +764,16 @@ def _make_cl_bwd(fixed: int):
                                 for i in range(L):
                                     for b in range(nl):
                                         gma2c[i, b] += gp[b] * Xc[k, i, b]
-                            for b in range(nl):
-                                t = TNc[k, s, b]
-                                gs[b] = gu[b] * c1 * (one - t * t)
-                                gcb2c[b] += gs[b]
+                            if use_aw:  # d/dv aw (tanh v - v) = -aw tanh(v)^2
+                                for b in range(nl):
+                                    t = TNc[k, s, b]
+                                    gs[b] = gu[b] * c1 * (one - t * t) - aw * t * t * gk[s, L, b]
+                                    gcb2c[b] += gs[b]
+                            else:
+                                for b in range(nl):
+                                    t = TNc[k, s, b]
+                                    gs[b] = gu[b] * c1 * (one - t * t)
+                                    gcb2c[b] += gs[b]
                             for i in range(Lc):
                                 for b in range(nl):
                                     gca2c[i, b] += gs[b] * Xc[k, L + i, b]
@@ -786,10 +805,16 @@ def _make_cl_bwd(fixed: int):
                                 for b in range(nl):
                                     gma2c[i, b] += gp[b] * y[i, b]
                         # u = c0 + c1 tanh(a2 . xi_c + b2)
-                        for b in range(nl):
-                            t = TNc[k, s, b]
-                            gs[b] = gu[b] * c1 * (one - t * t)
-                            gcb2c[b] += gs[b]
+                        if use_aw:
+                            for b in range(nl):
+                                t = TNc[k, s, b]
+                                gs[b] = gu[b] * c1 * (one - t * t) - aw * t * t * gk[s, L, b]
+                                gcb2c[b] += gs[b]
+                        else:
+                            for b in range(nl):
+                                t = TNc[k, s, b]
+                                gs[b] = gu[b] * c1 * (one - t * t)
+                                gcb2c[b] += gs[b]
                         for i in range(Lc):
                             for b in range(nl):
                                 gca2c[i, b] += gs[b] * y[L + i, b]
@@ -983,7 +1008,7 @@ class _ModelRollout(torch.autograd.Function):
 
 class _ClosedLoopRollout(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max, zoh):
+    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max, zoh, aw):
         B, N = ref.shape
         L, Lc = mA1.shape[0], cA1.shape[0]
         nx = L + Lc
@@ -991,7 +1016,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
         npd = mW.dtype
         nch, w = _layout(B)
-        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min), zoh=zoh)
+        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min), zoh=zoh, aw=aw)
         rL = _to_lanes(ref.detach().numpy(), nch, w)
         n1 = max(N - 1, 0)
         lease = _Lease(("c", L, Lc, N, nch, w, npd.str), lambda: (
@@ -1002,7 +1027,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         uL = np.empty((nch, N, w), npd)
         fn = _entry("cf", w)
         _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, rL, cs, X, K, TN, PH, phiL, uL, TG,
-                                      lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w)), nch)
+                                      lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w, w)), nch)
         ctx.save_for_backward(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2)
         ctx.state = (lease, rL, cs, B, N, L, Lc, nch)
         return _from_lanes(phiL, B), _from_lanes(uL, B)
@@ -1042,7 +1067,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         shapes = (mA1.shape, mb1.shape, mA2.shape, mb2.shape, cA1.shape, cb1.shape, cA2.shape, cb2.shape)
         grads = [torch.from_numpy(np.asarray(_lane_sum(a))).to(dtp).reshape(s) if ni[i] else None
                  for i, (a, s) in enumerate(zip(accs, shapes))]
-        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None, None)
+        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None, None, None)
 
 
 # --------------------------------------------------------------------------
@@ -1092,14 +1117,18 @@ def model_rollout(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torc
 
 
 def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
-                        u_min: float, u_max: float, hold: str = "linear") -> tuple[torch.Tensor, torch.Tensor]:
+                        u_min: float, u_max: float, hold: str = "linear",
+                        anti_windup: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll out the closed loop of model and neural-ODE controller (fused RK4).
 
     Joint ODE in ``[xi_m; xi_c]`` from zero:
     ``phi_hat = mA2 xi_m + mb2``,
     ``u = (u_max-u_min)(0.5 tanh(cA2 xi_c + cb2) + 0.5) + u_min``,
     ``dxi_m/dt = tanh(mA1 [xi_m; u] + mb1)``,
-    ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``.
+    ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``, plus
+    ``anti_windup (tanh(v) - v)`` on the controller's state 0 with
+    ``v = cA2 xi_c + cb2`` (back-calculation: with ``anti_windup > 0`` an
+    integrator in state 0 stops winding up while the output saturates).
 
     With ``hold="linear"`` this is one continuous ODE (``u`` and ``phi_hat``
     evaluated at every RK4 stage, ref linearly interpolated). With
@@ -1122,6 +1151,8 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
         Command range.
     hold : {"linear", "zoh"}
         Continuous loop or sampled loop (see above).
+    anti_windup : float
+        Back-calculation gain on controller state 0 (1/s; 0: none, the paper's class).
 
     Returns
     -------
@@ -1138,8 +1169,11 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
         raise ValueError("model tensors must be A1 (L, L+1), b1 (L,), A2 (1, L), b2 (1,)")
     if cA1.shape != (Lc, Lc + 2) or cb1.numel() != Lc or cA2.numel() != Lc or cb2.numel() != 1:
         raise ValueError("controller tensors must be A1 (Lc, Lc+2), b1 (Lc,), A2 (1, Lc), b2 (1,)")
+    aw = float(anti_windup)
+    if not math.isfinite(aw) or aw < 0:
+        raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
     return _ClosedLoopRollout.apply(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, float(dt),
-                                    float(u_min), float(u_max), zoh)
+                                    float(u_min), float(u_max), zoh, aw)
 
 
 def warmup(dtypes=(np.float32,), model_batches=(5,), closed_loop_batches=(50,)) -> None:

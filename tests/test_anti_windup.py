@@ -1,0 +1,111 @@
+"""Back-calculation anti-windup in the controller class: kernels against references, runtime, PI start."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from anodec import kernels as K
+from anodec.controllers import NeuralODEController, pi_controller
+from anodec.integration import closed_loop_rollout_torchdiffeq, simulate_closed_loop
+from anodec.models import NeuralODEModel
+from anodec.pipeline import evaluate
+from anodec.plants.model_rig import ModelRig
+
+from .test_kernels import TOL, _ctrl_params, _model_params, _rel, _smooth
+
+DT = 0.01
+AW = 3.0
+
+
+def _cl_case(dtype, hold, aw, B=11, N=80, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    mp = _model_params(9, dtype, g)
+    cp = _ctrl_params(5, dtype, g)
+    with torch.no_grad():
+        cp[2].mul_(4.0)  # drive the output into saturation, where the term acts
+    ref = (torch.rand(B, 1, generator=g, dtype=dtype) - 0.5).expand(B, N).contiguous() + 0.2 * _smooth(B, N, dtype, g, 0.5)
+    ref.requires_grad_()
+    wrt = [*mp, *cp, ref]
+    out = []
+    for f in (K.closed_loop_rollout, closed_loop_rollout_torchdiffeq):
+        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0, hold=hold, anti_windup=aw)
+        loss = ((phi - ref) ** 2).mean() + 1e-3 * (u**2).mean()
+        out.append((phi.detach(), u.detach(), torch.autograd.grad(loss, wrt)))
+    return out
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+def test_anti_windup_kernel_parity(dtype, hold):
+    (pf, uf, gf), (pr, ur, gr) = _cl_case(dtype, hold, AW)
+    assert _rel(pf, pr) <= TOL[dtype] and _rel(uf, ur) <= TOL[dtype]
+    for a, b in zip(gf, gr):
+        assert a.shape == b.shape and a.dtype == dtype
+        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+
+
+def test_anti_windup_changes_the_loop_and_zero_is_the_paper_class():
+    (p0, u0, g0), _ = _cl_case(torch.float64, "linear", 0.0)
+    (pa, ua, ga), _ = _cl_case(torch.float64, "linear", AW)
+    assert _rel(pa, p0) > 1e-4  # a real effect in saturation
+    g = torch.Generator().manual_seed(1)
+    mp, cp = _model_params(9, torch.float64, g), _ctrl_params(5, torch.float64, g)
+    ref = torch.zeros(3, 40, dtype=torch.float64) + 0.2
+    a = K.closed_loop_rollout(*mp, *cp, ref, DT, -6.0, 6.0)
+    b = K.closed_loop_rollout(*mp, *cp, ref, DT, -6.0, 6.0, anti_windup=0.0)
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_bad_anti_windup_is_rejected(bad):
+    with pytest.raises(ValueError, match="anti_windup must be a finite gain >= 0"):
+        NeuralODEController(5, anti_windup=bad)
+    g = torch.Generator().manual_seed(0)
+    mp, cp = _model_params(9, torch.float64, g), _ctrl_params(5, torch.float64, g)
+    with pytest.raises(ValueError, match="anti_windup must be a finite gain >= 0"):
+        K.closed_loop_rollout(*mp, *cp, torch.zeros(2, 10, dtype=torch.float64), DT, -6.0, 6.0, anti_windup=bad)
+
+
+def test_sampled_loop_with_anti_windup_is_the_deployed_loop():
+    """hold="zoh" with anti-windup is NeuralControllerRuntime on the model as a plant, for every backend."""
+    model = NeuralODEModel(9, seed=2, dtype=torch.float64)
+    controller = pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=True)
+    assert controller.anti_windup > 0
+    ref = np.concatenate([np.full(60, 1.5), np.linspace(1.5, -1.0, 60)])  # far: the output saturates
+    rig = ModelRig(model, DT, -6.0, 6.0, -30.0, 30.0)
+    trial = evaluate(rig, controller, ref)
+    assert np.mean(np.abs(trial.u) > 5.9) > 0.2
+    r = torch.as_tensor(ref)[None]
+    for backend in ("fast", "torch", "torchdiffeq"):
+        with torch.no_grad():
+            phi, u = simulate_closed_loop(model, controller, r, dt=DT, backend=backend, hold="zoh")
+        assert np.max(np.abs(phi[0].numpy() - trial.phi)) <= 1e-10, backend
+        assert np.max(np.abs(u[0].numpy() - trial.u)) <= 1e-10, backend
+
+
+def test_anti_windup_stops_the_integrator_winding_up():
+    """On a saturating reference, the integrator of the anti-windup PI stays bounded; without it, it grows."""
+    model = NeuralODEModel(9, seed=2, dtype=torch.float64)
+    ref = np.full(300, 50.0)  # unreachable: the output saturates throughout
+    states = {}
+    for aw in (False, True):
+        rt = pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=aw).runtime(DT)
+        rt.reset()
+        rig = ModelRig(model, DT, -6.0, 6.0, -1e6, 1e6)
+        phi = rig.reset()
+        for r in ref:
+            phi = rig.step(rt.step(phi, float(r)))
+        states[aw] = abs(rt.xi[0])
+    assert states[False] > 10 * states[True]
+
+
+def test_anti_windup_survives_the_checkpoint(tmp_path):
+    from anodec.checkpoint import load, save
+
+    c = pi_controller(2.0, 30.0, -6.0, 6.0, anti_windup=True)
+    save(c, tmp_path / "c", seed=0)
+    back = load(tmp_path / "c")
+    assert back.anti_windup == c.anti_windup
+    assert "anti_windup" not in NeuralODEController(5).hyperparameters()
