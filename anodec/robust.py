@@ -69,6 +69,9 @@ class RobustRecipe:
     integral : bool
         Start the controller as a PI with an integrator state (False: the paper's
         random start, and the pull goes towards that start).
+    anti_windup : bool
+        Back-calculation anti-windup on that integrator (``pi_controller(anti_windup=True)``,
+        tracking time ``kp / ki``); False: the integrator winds up while the output saturates.
     references : {"mixed", "constant"}
         Training references: constants, steps and splines in the reachable band,
         or the paper's constants over ``[phi_min, phi_max]``.
@@ -104,6 +107,7 @@ class RobustRecipe:
     ensemble: int = 3
     worst_case: bool = False
     integral: bool = True
+    anti_windup: bool = True
     references: str = "mixed"
     loop_rounds: int = 1
     loop_references: int = 2
@@ -280,7 +284,8 @@ def _model_cost(models, controller: NeuralODEController, refs: torch.Tensor, dt:
     return c if math.isfinite(c) else math.inf
 
 
-def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, refs: torch.Tensor, dt: float):
+def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, refs: torch.Tensor, dt: float,
+                    anti_windup: bool = False):
     """PI gains minimising the ensemble's closed-loop MSE on ``refs``: a log grid, then two 3 x 3 refinements."""
     scale = (u_max - u_min) / (hi - lo)
     dtype = models[0].A1.dtype
@@ -289,7 +294,8 @@ def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, re
     def cost(kp, ki):
         key = (round(math.log(kp), 9), round(math.log(ki), 9))
         if key not in costs:
-            costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype), refs, dt), kp, ki)
+            costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype, anti_windup=anti_windup),
+                                         refs, dt), kp, ki)
         return costs[key][0]
 
     for kp in scale * np.geomspace(0.03, 30.0, 7):

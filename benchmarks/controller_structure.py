@@ -4,8 +4,8 @@
 
 The robust recipe starts its neural controller as a PI (``anodec.controllers.pi_controller``):
 an integrator state, the error low-passed with time constant ``tau`` as the proportional
-path, and ``u = mid + half tanh(.)``. The class has no direct feedthrough and no
-anti-windup, and its deployed runtime computes ``u_k`` from the state before it has seen
+path, and ``u = mid + half tanh(.)``. The paper's class has no direct feedthrough and no
+anti-windup (``pi_controller(anti_windup=True)`` adds back-calculation on the integrator), and its deployed runtime computes ``u_k`` from the state before it has seen
 ``phi_k`` (one sample of delay the continuous training loop does not have). This script
 scores, with the same gains (the ``pi_tuned`` gains of seed 0 in the scoreboard CSV given),
 on each plant's 16 evaluation references:
@@ -13,7 +13,9 @@ on each plant's 16 evaluation references:
 - ``PID``: :class:`anodec.PID` (conditional-integration anti-windup), and without anti-windup;
 - ``neural, tau``: ``pi_controller`` deployed as the paper's runtime does (output, then update);
 - ``neural, update first``: the same controller, the state advanced with ``phi_k`` before ``u_k``
-  is computed (a deployment variant, not what ``NeuralControllerRuntime`` does).
+  is computed (a deployment variant, not what ``NeuralControllerRuntime`` does);
+- ``neural, tau 5 ms, anti-windup``: ``pi_controller(anti_windup=True)``, tracking time
+  ``T_t = kp / ki`` (and a quarter of it).
 """
 
 from __future__ import annotations
@@ -61,6 +63,9 @@ def main() -> int:
             "neural, tau 20 ms": pi_controller(kp, ki, lo, hi, tau=0.02),
             "neural, tau 5 ms": pi_controller(kp, ki, lo, hi, tau=0.005),
             "neural, tau 5 ms, update first": _UpdateFirst(pi_controller(kp, ki, lo, hi, tau=0.005), float(rig.dt)),
+            "neural, tau 5 ms, anti-windup": pi_controller(kp, ki, lo, hi, tau=0.005, anti_windup=True),
+            "neural, tau 5 ms, anti-windup T_t/4": pi_controller(kp, ki, lo, hi, tau=0.005, anti_windup=True,
+                                                                 tracking_time=0.25 * kp / ki if ki > 0 else None),
         }
         row = {"plant": plant, "kp": kp, "ki": ki}
         for name, c in variants.items():

@@ -246,6 +246,7 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_no_loop": {"loop_rounds": 0},
     "robust_single_model": {"ensemble": 1},
     "robust_no_integral": {"integral": False},
+    "robust_no_anti_windup": {"anti_windup": False},
     "robust_constant_refs": {"references": "constant"},
 }
 
