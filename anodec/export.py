@@ -16,7 +16,9 @@
     with exactly the semantics of
     :meth:`anodec.controllers.NeuralControllerRuntime.step`: return
     ``u_k = clamp(u_min + (u_max - u_min) (tanh(a2 xi_k + b2) / 2 + 1/2))``,
-    then ``xi_{k+1} = M xi_k + N [phi_k, ref_k, 1]``. Constants are printed
+    then ``xi_{k+1} = M xi_k + N [phi_k, ref_k, 1]`` (plus, for a controller
+    with anti-windup, ``n_aw * anti_windup * (tanh(v_k) - v_k)``,
+    ``v_k = a2 xi_k + b2``). Constants are printed
     with ``%.17g``, so a double build reproduces the Python runtime to
     rounding.
 
@@ -77,6 +79,11 @@ class FoldedController:
         Output range.
     dt : float
         Sample period (s).
+    anti_windup : float
+        Back-calculation gain (0: none, the paper's class).
+    n_aw : numpy.ndarray or None
+        ``(nx,)`` input column of the held term ``anti_windup (tanh(v) - v)``
+        (None without anti-windup).
     """
 
     M: np.ndarray
@@ -86,6 +93,8 @@ class FoldedController:
     u_min: float
     u_max: float
     dt: float
+    anti_windup: float = 0.0
+    n_aw: np.ndarray | None = None
 
     @property
     def nx(self) -> int:
@@ -127,8 +136,10 @@ def folded_controller(controller: NeuralODEController, dt: float | None) -> Fold
     if not isinstance(controller, NeuralODEController):
         raise ExportError(f"can export a NeuralODEController, got {type(controller).__name__}")
     rt = NeuralControllerRuntime(controller, dt)
-    folded = FoldedController(rt.M.copy(), rt.N.copy(), rt.a2.copy(), float(rt.b2), float(rt.u_min), float(rt.u_max), dt)
-    for name in ("M", "N", "a2", "b2"):
+    aw = float(rt.anti_windup)
+    folded = FoldedController(rt.M.copy(), rt.N[:, :3].copy(), rt.a2.copy(), float(rt.b2), float(rt.u_min),
+                              float(rt.u_max), dt, aw, rt.N[:, 3].copy() if aw else None)
+    for name in ("M", "N", "a2", "b2") + (("n_aw",) if aw else ()):
         if not np.all(np.isfinite(getattr(folded, name))):
             raise ExportError(f"controller matrix {name} is not finite at dt={dt}; refusing to export it")
     return folded
@@ -142,6 +153,21 @@ def _json_dict(controller: NeuralODEController, folded: FoldedController, ranges
     def arr(t) -> Any:
         return np.asarray(t.detach().double().numpy() if hasattr(t, "detach") else t, float).tolist()
 
+    discrete: dict[str, Any] = {
+        "nx": folded.nx,
+        "inputs": ["phi", "reference", "1"],
+        "M": folded.M.tolist(),
+        "N": folded.N.tolist(),
+        "a2": folded.a2.tolist(),
+        "b2": folded.b2,
+        "step": "u = min(max(u_min + (u_max - u_min) * (0.5 * tanh(a2 . xi + b2) + 0.5), u_min), u_max); "
+                "then xi = M xi + N [phi, reference, 1]; xi = 0 at reset",
+    }
+    if folded.n_aw is not None:
+        discrete["anti_windup"] = folded.anti_windup
+        discrete["n_aw"] = folded.n_aw.tolist()
+        discrete["step"] = ("v = a2 . xi + b2; u = min(max(u_min + (u_max - u_min) * (0.5 * tanh(v) + 0.5), u_min), u_max); "
+                            "then xi = M xi + N [phi, reference, 1] + n_aw * anti_windup * (tanh(v) - v); xi = 0 at reset")
     return {
         "format": _JSON_FORMAT,
         "format_version": _JSON_VERSION,
@@ -150,16 +176,7 @@ def _json_dict(controller: NeuralODEController, folded: FoldedController, ranges
         "ranges": dict(ranges),
         "hyperparameters": controller.hyperparameters(),
         "weights": {"A1": arr(controller.A1), "b1": arr(controller.b1), "A2": arr(controller.A2), "b2": arr(controller.b2)},
-        "discrete": {
-            "nx": folded.nx,
-            "inputs": ["phi", "reference", "1"],
-            "M": folded.M.tolist(),
-            "N": folded.N.tolist(),
-            "a2": folded.a2.tolist(),
-            "b2": folded.b2,
-            "step": "u = min(max(u_min + (u_max - u_min) * (0.5 * tanh(a2 . xi + b2) + 0.5), u_min), u_max); "
-                    "then xi = M xi + N [phi, reference, 1]; xi = 0 at reset",
-        },
+        "discrete": discrete,
         "provenance": dict(provenance),
     }
 
@@ -230,6 +247,16 @@ double anodec_controller_step(anodec_controller_state *s, double phi, double ref
 
 #endif /* ANODEC_CONTROLLER_H */
 """
+    if folded.n_aw is None:
+        aw_decl, aw_next = "", ""
+        aw_out = "    u = (ANODEC_U_MAX - ANODEC_U_MIN) * (0.5 * tanh(z + anodec_b2) + 0.5) + ANODEC_U_MIN;"
+    else:  # back-calculation anti-windup: a held input anti_windup (tanh(v) - v) into the state
+        aw_decl = (f"/* anti-windup: xi_{{k+1}} += n_aw * ANODEC_AW * (tanh(v_k) - v_k), v_k = a2 xi_k + b2 */\n"
+                   f"#define ANODEC_AW {_g(folded.anti_windup)}\n"
+                   f"static const double anodec_n_aw[ANODEC_NX] = {{{', '.join(_g(v) for v in folded.n_aw)}}};\n")
+        aw_out = ("    v = z + anodec_b2;\n    t = tanh(v);\n    w = ANODEC_AW * (t - v);\n"
+                  "    u = (ANODEC_U_MAX - ANODEC_U_MIN) * (0.5 * t + 0.5) + ANODEC_U_MIN;")
+        aw_next = " + anodec_n_aw[i] * w"
     source = f"""/* ANODEC neural-ODE controller, generated by anodec.export (see anodec_controller.h). */
 #include <math.h>
 
@@ -240,7 +267,7 @@ static const double anodec_M[ANODEC_NX][ANODEC_NX] = {_c_matrix(folded.M)};
 static const double anodec_N[ANODEC_NX][3] = {_c_matrix(folded.N)};
 static const double anodec_a2[ANODEC_NX] = {{{", ".join(_g(v) for v in folded.a2)}}};
 static const double anodec_b2 = {_g(folded.b2)};
-
+{aw_decl}
 void anodec_controller_reset(anodec_controller_state *s)
 {{
     int i;
@@ -251,12 +278,12 @@ void anodec_controller_reset(anodec_controller_state *s)
 
 double anodec_controller_step(anodec_controller_state *s, double phi, double reference)
 {{
-    double z = 0.0, u, next[ANODEC_NX];
+    double z = 0.0, u, next[ANODEC_NX]{", v, t, w" if folded.n_aw is not None else ""};
     int i, j;
     for (j = 0; j < ANODEC_NX; ++j) {{
         z += anodec_a2[j] * s->xi[j];
     }}
-    u = (ANODEC_U_MAX - ANODEC_U_MIN) * (0.5 * tanh(z + anodec_b2) + 0.5) + ANODEC_U_MIN;
+{aw_out}
     if (u < ANODEC_U_MIN) {{
         u = ANODEC_U_MIN;
     }}
@@ -268,7 +295,7 @@ double anodec_controller_step(anodec_controller_state *s, double phi, double ref
         for (j = 0; j < ANODEC_NX; ++j) {{
             acc += anodec_M[i][j] * s->xi[j];
         }}
-        next[i] = acc + (anodec_N[i][0] * phi + anodec_N[i][1] * reference + anodec_N[i][2]);
+        next[i] = acc + (anodec_N[i][0] * phi + anodec_N[i][1] * reference + anodec_N[i][2]){aw_next};
     }}
     for (i = 0; i < ANODEC_NX; ++i) {{
         s->xi[i] = next[i];
@@ -301,7 +328,9 @@ def to_statespace(controller: NeuralODEController, *, dt: float):
 
     ``xi_{k+1} = M xi_k + N [phi_k, ref_k, 1]``, ``z_k = a2 xi_k + b2 * 1``
     (inputs ``phi``, ``reference`` and the constant ``1``; output ``z``),
-    then ``u_k = output_map(z_k)``.
+    then ``u_k = output_map(z_k)``. A controller with anti-windup has a fourth
+    input ``aw``, to be fed back as ``anti_windup * (tanh(z_k) - z_k)``
+    (``FoldedController.anti_windup``): the linear part then no longer is the whole controller.
 
     Parameters
     ----------
@@ -325,8 +354,10 @@ def to_statespace(controller: NeuralODEController, *, dt: float):
         import control
     except ImportError:  # pragma: no cover - exercised without the extra
         raise ImportError("to_statespace needs python-control: pip install 'anodec[control]'") from None
-    D = np.array([[0.0, 0.0, folded.b2]])
-    sys_ = control.ss(folded.M, folded.N, folded.a2[None, :], D, folded.dt, inputs=["phi", "reference", "one"], outputs=["z"],
+    B, D, inputs = folded.N, np.array([[0.0, 0.0, folded.b2]]), ["phi", "reference", "one"]
+    if folded.n_aw is not None:  # the anti-windup term enters as a fourth input, fed back from z
+        B, D, inputs = np.column_stack([B, folded.n_aw]), np.array([[0.0, 0.0, folded.b2, 0.0]]), inputs + ["aw"]
+    sys_ = control.ss(folded.M, B, folded.a2[None, :], D, folded.dt, inputs=inputs, outputs=["z"],
                       states=[f"xi{i}" for i in range(folded.nx)], name="anodec_controller")
     return sys_, OutputMap(folded.u_min, folded.u_max)
 

@@ -212,3 +212,54 @@ def test_cli_without_dt_is_refused(tmp_path, controller, capsys):
     assert not (tmp_path / "out").exists()
     assert main([str(tmp_path / "controller"), "--out", str(tmp_path / "out"), "--dt", "0.01"]) == 0
     assert json.loads((tmp_path / "out" / "anodec_controller.json").read_text())["dt"] == 0.01
+
+
+def make_aw_controller() -> NeuralODEController:
+    from anodec.controllers import pi_controller
+
+    return pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=True).requires_grad_(False)
+
+
+@pytest.mark.skipif(CC is None, reason="no system C compiler (cc)")
+def test_c_export_with_anti_windup_matches_python_runtime(tmp_path):
+    c = make_aw_controller()
+    paths = export(c, tmp_path / "out", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0})
+    assert "ANODEC_AW" in paths["c"].read_text()
+    doc = json.loads(paths["json"].read_text())
+    assert doc["discrete"]["anti_windup"] == c.anti_windup and len(doc["discrete"]["n_aw"]) == 5
+    (tmp_path / "out" / "driver.c").write_text(DRIVER)
+    exe = tmp_path / "driver"
+    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe),
+                    "driver.c", "anodec_controller.c", "-lm"], cwd=tmp_path / "out", check=True, capture_output=True, text=True)
+    phi, ref = signals(3000, seed=5)
+    ref = 3.0 * ref  # far references: the PI saturates and the anti-windup term acts
+    lines = "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi, ref))
+    out = subprocess.run([str(exe)], input=lines, capture_output=True, text=True, check=True).stdout.split()
+    u_c, u_py = np.array([float(v) for v in out]), python_run(c, phi, ref)
+    assert np.max(np.abs(u_c - u_py)) <= 1e-9
+    assert (np.abs(u_py) > 5.9).mean() > 0.1
+
+
+def test_plain_controller_c_source_has_no_anti_windup(controller):
+    from anodec.export import c_sources
+
+    _, src = c_sources(folded_controller(controller, DT), {}, {})
+    assert "anodec_n_aw" not in src and "double z = 0.0, u, next[ANODEC_NX];" in src
+
+
+def test_statespace_with_anti_windup_has_the_feedback_input():
+    control = pytest.importorskip("control")
+    c = make_aw_controller()
+    sys_, out_map = to_statespace(c, dt=DT)
+    assert sys_.ninputs == 4
+    phi, ref = signals(800, seed=2)
+    ref = 3.0 * ref
+    x = np.zeros(5)
+    A, B, C, D = (np.asarray(m) for m in (sys_.A, sys_.B, sys_.C, sys_.D))
+    us = []
+    for p, r in zip(phi, ref):  # close the aw input around the linear part by hand
+        z = float((C @ x + D[:, :3] @ np.array([p, r, 1.0]))[0])
+        w = c.anti_windup * (np.tanh(z) - z)
+        us.append(float(out_map(z)))
+        x = A @ x + B @ np.array([p, r, 1.0, w])
+    np.testing.assert_allclose(us, python_run(c, phi, ref), atol=1e-10, rtol=0)
