@@ -37,6 +37,11 @@ class NeuralODEController(nn.Module):
     the output saturates, like the clipped PID's anti-windup. It is a fixed
     hyperparameter, not trained.
 
+    ``feedthrough=True`` adds direct feedthrough: ``v = A2 xi + D [phi; phi_ref] + b2``
+    with a trained ``D`` of shape ``(1, 2)`` (48 parameters at latent size 5),
+    so ``u_k`` reacts to the angle measured at ``t_k`` without the one-sample
+    delay of the state path (a PID's proportional term).
+
     Parameters
     ----------
     latent_size : int
@@ -49,6 +54,8 @@ class NeuralODEController(nn.Module):
         Floating-point type of the parameters.
     anti_windup : float
         Back-calculation gain on state 0 (1/s); 0 (default) is the paper's class.
+    feedthrough : bool
+        Direct feedthrough of ``[phi; phi_ref]`` to the output (False: the paper's class).
 
     Attributes
     ----------
@@ -68,8 +75,12 @@ class NeuralODEController(nn.Module):
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
         anti_windup: float = 0.0,
+        feedthrough: bool = False,
     ) -> None:
         super().__init__()
+        if not isinstance(feedthrough, (bool, np.bool_)):
+            raise ValueError(f"feedthrough must be True or False, got {feedthrough!r}")
+        self.feedthrough = bool(feedthrough)
         if isinstance(anti_windup, bool) or not isinstance(anti_windup, (int, float)) \
                 or not math.isfinite(anti_windup) or anti_windup < 0:
             raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
@@ -86,6 +97,8 @@ class NeuralODEController(nn.Module):
         self.b1 = init_uniform((n,), n + 2, gen, dtype)
         self.A2 = init_uniform((1, n), n, gen, dtype)
         self.b2 = init_uniform((1,), n, gen, dtype)
+        if self.feedthrough:  # after the paper's draws: its parameters do not depend on the option
+            self.D = nn.Parameter(torch.zeros(1, 2, dtype=dtype))
         self.structural = {}
 
     def rhs(self, xi: torch.Tensor, phi: torch.Tensor, reference: torch.Tensor,
@@ -98,17 +111,27 @@ class NeuralODEController(nn.Module):
         n = self.latent_size
         d = xi @ self.A1[:, :n].T + phi[:, None] * self.A1[:, n] + reference[:, None] * self.A1[:, n + 1] + self.b1
         if self.anti_windup:
-            v = self.preactivation(xi) if pre is None else pre
+            v = self.preactivation(xi, phi, reference) if pre is None else pre
             d = torch.cat([d[:, :1] + (self.anti_windup * (torch.tanh(v) - v))[:, None], d[:, 1:]], dim=1)
         return d
 
-    def preactivation(self, xi: torch.Tensor) -> torch.Tensor:
-        """``v = A2 xi + b2``, shape ``(B,)``: ``u`` is an affine map of ``tanh(v)``."""
-        return xi @ self.A2[0] + self.b2[0]
+    def preactivation(self, xi: torch.Tensor, phi: torch.Tensor | None = None,
+                      reference: torch.Tensor | None = None) -> torch.Tensor:
+        """``v = A2 xi (+ D [phi; ref]) + b2``, shape ``(B,)``: ``u`` is an affine map of ``tanh(v)``.
 
-    def output(self, xi: torch.Tensor) -> torch.Tensor:
-        """Bounded command ``u``, shape ``(B,)``."""
-        u_bar = torch.tanh(xi @ self.A2[0] + self.b2[0])
+        ``phi`` and ``reference`` (``(B,)``, at the same instant) are needed with feedthrough only.
+        """
+        v = xi @ self.A2[0] + self.b2[0]
+        if self.feedthrough:
+            if phi is None or reference is None:
+                raise ValueError("a controller with feedthrough needs phi and reference for its output")
+            v = v + self.D[0, 0] * phi + self.D[0, 1] * reference
+        return v
+
+    def output(self, xi: torch.Tensor, phi: torch.Tensor | None = None,
+               reference: torch.Tensor | None = None) -> torch.Tensor:
+        """Bounded command ``u``, shape ``(B,)`` (``phi``, ``reference``: see :meth:`preactivation`)."""
+        u_bar = torch.tanh(self.preactivation(xi, phi, reference))
         u = (self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min
         # The clamp is the identity in exact arithmetic; it removes 1-ulp rounding past the bounds.
         return torch.clamp(u, self.u_min, self.u_max)
@@ -127,6 +150,8 @@ class NeuralODEController(nn.Module):
         }
         if self.anti_windup:  # absent for the paper's class: its sidecars stay as they were
             hp["anti_windup"] = self.anti_windup
+        if self.feedthrough:
+            hp["feedthrough"] = True
         return hp
 
 
@@ -142,6 +167,7 @@ def pi_controller(
     dtype: torch.dtype = torch.float64,
     anti_windup: bool = False,
     tracking_time: float | None = None,
+    feedthrough: bool = False,
 ) -> NeuralODEController:
     """A :class:`NeuralODEController` that starts as a PI controller with an integrator state.
 
@@ -177,6 +203,10 @@ def pi_controller(
         with ``u_lin`` the unsaturated command, i.e. gain ``half / (ki T_t)``.
     tracking_time : float or None
         ``T_t`` (s); default ``kp / ki`` (the integral time), or 0.1 s if ``kp`` is 0.
+    feedthrough : bool
+        The proportional path as direct feedthrough, ``D = kp / half [-1, 1]``
+        (no low-pass, no sample of delay); state 1 then starts as the same
+        low-pass with zero output weight.
 
     Returns
     -------
@@ -203,7 +233,8 @@ def pi_controller(
         if not math.isfinite(tt) or tt <= 0:
             raise ValueError(f"tracking_time must be a finite time > 0 (s), got {tracking_time!r}")
         aw = half / (ki * tt)
-    c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype, anti_windup=aw)
+    c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype, anti_windup=aw,
+                            feedthrough=feedthrough)
     gen = torch.Generator().manual_seed(int(seed) + 7)
     A1 = torch.zeros(n, n + 2, dtype=torch.float64)
     A1[0, n], A1[0, n + 1] = -1.0, 1.0  # integrator of e = ref - phi
@@ -212,12 +243,14 @@ def pi_controller(
         A1[j, j] = -1.0
         A1[j, n:] = torch.rand(2, generator=gen, dtype=torch.float64) * 2 - 1
     A2 = torch.zeros(1, n, dtype=torch.float64)
-    A2[0, 0], A2[0, 1] = ki / half, kp / half
+    A2[0, 0], A2[0, 1] = ki / half, (0.0 if feedthrough else kp / half)
     with torch.no_grad():
         c.A1.copy_(A1.to(dtype))
         c.b1.zero_()
         c.A2.copy_(A2.to(dtype))
         c.b2.zero_()
+        if feedthrough:
+            c.D.copy_(torch.tensor([[-kp / half, kp / half]], dtype=dtype))
     mask_a1 = torch.ones(n, n + 2, dtype=dtype)
     mask_a1[0] = 0.0
     mask_b1 = torch.ones(n, dtype=dtype)
@@ -254,6 +287,7 @@ class NeuralControllerRuntime:
         self.M, self.N = fold_linear_rk4(A1[:, :n], np.column_stack(cols), float(dt))
         self.a2 = controller.A2.detach().double().numpy()[0].copy()
         self.b2 = float(controller.b2.detach()[0])
+        self.d = controller.D.detach().double().numpy()[0].copy() if controller.feedthrough else None
         self.u_min, self.u_max = controller.u_min, controller.u_max
         self.xi = np.zeros(n)
         self._w = np.ones(len(cols))
@@ -265,6 +299,8 @@ class NeuralControllerRuntime:
     def step(self, phi: float, reference: float) -> float:
         """Return ``u_k`` and advance the state by one period."""
         v = float(self.a2 @ self.xi) + self.b2
+        if self.d is not None:
+            v += float(self.d[0]) * phi + float(self.d[1]) * reference
         u_bar = math.tanh(v)
         u = min(max((self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min, self.u_min), self.u_max)
         self._w[0] = phi

@@ -84,6 +84,8 @@ class FoldedController:
     n_aw : numpy.ndarray or None
         ``(nx,)`` input column of the held term ``anti_windup (tanh(v) - v)``
         (None without anti-windup).
+    d : numpy.ndarray or None
+        ``(2,)`` direct feedthrough of ``[phi, reference]`` into ``v`` (None without it).
     """
 
     M: np.ndarray
@@ -95,6 +97,7 @@ class FoldedController:
     dt: float
     anti_windup: float = 0.0
     n_aw: np.ndarray | None = None
+    d: np.ndarray | None = None
 
     @property
     def nx(self) -> int:
@@ -138,8 +141,9 @@ def folded_controller(controller: NeuralODEController, dt: float | None) -> Fold
     rt = NeuralControllerRuntime(controller, dt)
     aw = float(rt.anti_windup)
     folded = FoldedController(rt.M.copy(), rt.N[:, :3].copy(), rt.a2.copy(), float(rt.b2), float(rt.u_min),
-                              float(rt.u_max), dt, aw, rt.N[:, 3].copy() if aw else None)
-    for name in ("M", "N", "a2", "b2") + (("n_aw",) if aw else ()):
+                              float(rt.u_max), dt, aw, rt.N[:, 3].copy() if aw else None,
+                              None if rt.d is None else rt.d.copy())
+    for name in ("M", "N", "a2", "b2") + (("n_aw",) if aw else ()) + (("d",) if rt.d is not None else ()):
         if not np.all(np.isfinite(getattr(folded, name))):
             raise ExportError(f"controller matrix {name} is not finite at dt={dt}; refusing to export it")
     return folded
@@ -163,11 +167,16 @@ def _json_dict(controller: NeuralODEController, folded: FoldedController, ranges
         "step": "u = min(max(u_min + (u_max - u_min) * (0.5 * tanh(a2 . xi + b2) + 0.5), u_min), u_max); "
                 "then xi = M xi + N [phi, reference, 1]; xi = 0 at reset",
     }
+    if folded.d is not None:
+        discrete["d"] = folded.d.tolist()
+        discrete["step"] = discrete["step"].replace("a2 . xi + b2", "a2 . xi + d . [phi, reference] + b2")
     if folded.n_aw is not None:
         discrete["anti_windup"] = folded.anti_windup
         discrete["n_aw"] = folded.n_aw.tolist()
         discrete["step"] = ("v = a2 . xi + b2; u = min(max(u_min + (u_max - u_min) * (0.5 * tanh(v) + 0.5), u_min), u_max); "
                             "then xi = M xi + N [phi, reference, 1] + n_aw * anti_windup * (tanh(v) - v); xi = 0 at reset")
+        if folded.d is not None:
+            discrete["step"] = discrete["step"].replace("v = a2 . xi + b2", "v = a2 . xi + d . [phi, reference] + b2")
     return {
         "format": _JSON_FORMAT,
         "format_version": _JSON_VERSION,
@@ -247,6 +256,10 @@ double anodec_controller_step(anodec_controller_state *s, double phi, double ref
 
 #endif /* ANODEC_CONTROLLER_H */
 """
+    ft_decl, ft_z = "", ""
+    if folded.d is not None:  # direct feedthrough: u_k sees phi_k and reference_k
+        ft_decl = f"static const double anodec_d[2] = {{{_g(folded.d[0])}, {_g(folded.d[1])}}};\n"
+        ft_z = "    z += anodec_d[0] * phi + anodec_d[1] * reference;\n"
     if folded.n_aw is None:
         aw_decl, aw_next = "", ""
         aw_out = "    u = (ANODEC_U_MAX - ANODEC_U_MIN) * (0.5 * tanh(z + anodec_b2) + 0.5) + ANODEC_U_MIN;"
@@ -267,7 +280,7 @@ static const double anodec_M[ANODEC_NX][ANODEC_NX] = {_c_matrix(folded.M)};
 static const double anodec_N[ANODEC_NX][3] = {_c_matrix(folded.N)};
 static const double anodec_a2[ANODEC_NX] = {{{", ".join(_g(v) for v in folded.a2)}}};
 static const double anodec_b2 = {_g(folded.b2)};
-{aw_decl}
+{ft_decl}{aw_decl}
 void anodec_controller_reset(anodec_controller_state *s)
 {{
     int i;
@@ -283,7 +296,7 @@ double anodec_controller_step(anodec_controller_state *s, double phi, double ref
     for (j = 0; j < ANODEC_NX; ++j) {{
         z += anodec_a2[j] * s->xi[j];
     }}
-{aw_out}
+{ft_z}{aw_out}
     if (u < ANODEC_U_MIN) {{
         u = ANODEC_U_MIN;
     }}
@@ -354,9 +367,10 @@ def to_statespace(controller: NeuralODEController, *, dt: float):
         import control
     except ImportError:  # pragma: no cover - exercised without the extra
         raise ImportError("to_statespace needs python-control: pip install 'anodec[control]'") from None
-    B, D, inputs = folded.N, np.array([[0.0, 0.0, folded.b2]]), ["phi", "reference", "one"]
+    d = (0.0, 0.0) if folded.d is None else (float(folded.d[0]), float(folded.d[1]))
+    B, D, inputs = folded.N, np.array([[d[0], d[1], folded.b2]]), ["phi", "reference", "one"]
     if folded.n_aw is not None:  # the anti-windup term enters as a fourth input, fed back from z
-        B, D, inputs = np.column_stack([B, folded.n_aw]), np.array([[0.0, 0.0, folded.b2, 0.0]]), inputs + ["aw"]
+        B, D, inputs = np.column_stack([B, folded.n_aw]), np.array([[d[0], d[1], folded.b2, 0.0]]), inputs + ["aw"]
     sys_ = control.ss(folded.M, B, folded.a2[None, :], D, folded.dt, inputs=inputs, outputs=["z"],
                       states=[f"xi{i}" for i in range(folded.nx)], name="anodec_controller")
     return sys_, OutputMap(folded.u_min, folded.u_max)

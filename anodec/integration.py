@@ -207,7 +207,8 @@ def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tens
 
 def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
                                     u_min: float, u_max: float, *, method: str = "rk4", hold: str = "linear",
-                                    anti_windup: float = 0.0, **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
+                                    anti_windup: float = 0.0, cD: torch.Tensor | None = None,
+                                    **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
     """The closed loop by :func:`torchdiffeq.odeint`: the reference for :func:`anodec.kernels.closed_loop_rollout`.
 
     Joint state ``[xi_m; xi_c]`` from zero, ``phi_hat = mA2 xi_m + mb2``,
@@ -217,7 +218,8 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
     With ``hold="zoh"``, the sampled loop: ``u`` and ``phi_hat`` at ``t_k``
     and ``ref_k`` held over ``[t_k, t_k+1]`` (integrated one period at a time).
     ``anti_windup`` adds ``anti_windup (tanh(v) - v)`` to controller state 0,
-    ``v = cA2 xi_c + cb2`` (held from ``t_k`` with ``"zoh"``).
+    ``v = cA2 xi_c + cb2`` (held from ``t_k`` with ``"zoh"``); ``cD`` ``(1, 2)``
+    adds direct feedthrough, ``v += cD [phi_hat; ref]``.
 
     Returns
     -------
@@ -230,11 +232,15 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
     lc = cA1.shape[0]
     r_of_t = linear_interpolant(ref, dt)
 
-    def outputs(x):
+    def pre(x, phi, r):
+        v = x[:, lm:] @ cA2[0] + cb2[0]
+        return v if cD is None else v + cD.reshape(-1)[0] * phi + cD.reshape(-1)[1] * r
+
+    def outputs(x, r):
         phi = x[:, :lm] @ mA2[0] + mb2[0]
-        u_bar = torch.tanh(x[:, lm:] @ cA2[0] + cb2[0])
-        u = torch.clamp((u_max - u_min) * (0.5 * u_bar + 0.5) + u_min, u_min, u_max)
-        return phi, u
+        v = pre(x, phi, r)
+        u = torch.clamp((u_max - u_min) * (0.5 * torch.tanh(v) + 0.5) + u_min, u_min, u_max)
+        return phi, u, v
 
     def rhs(x, phi, u, r, v):
         dm = torch.tanh(x[:, :lm] @ mA1[:, :lm].T + u[:, None] * mA1[:, lm] + mb1)
@@ -244,17 +250,14 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
             dc = torch.cat([dc[:, :1] + (anti_windup * (torch.tanh(v) - v))[:, None], dc[:, 1:]], dim=1)
         return torch.cat([dm, dc], dim=1)
 
-    def pre(x):
-        return x[:, lm:] @ cA2[0] + cb2[0]
-
     def f(t, x):
-        phi, u = outputs(x)
-        return rhs(x, phi, u, r_of_t(t), pre(x))
+        r = r_of_t(t)
+        phi, u, v = outputs(x, r)
+        return rhs(x, phi, u, r, v)
 
     def f_of_step(k, xk):
-        phi, u = outputs(xk)
         rk = ref[:, k]
-        vk = pre(xk)
+        phi, u, vk = outputs(xk, rk)
         return lambda t, x: rhs(x, phi, u, rk, vk)
 
     x0 = torch.zeros(batch, lm + lc, dtype=mA1.dtype)
@@ -262,7 +265,7 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
         xs = _odeint_held(f_of_step, x0, n, dt, method, **odeint_kwargs)
     else:
         xs = _odeint(f, x0, n, dt, method, **odeint_kwargs)
-    phi, u = outputs(xs.reshape(-1, xs.shape[-1]))
+    phi, u, _ = outputs(xs.reshape(-1, xs.shape[-1]), ref.T.reshape(-1))
     return phi.reshape(n, batch).T, u.reshape(n, batch).T
 
 
@@ -367,35 +370,37 @@ def simulate_closed_loop(
             model.A1, model.b1, model.A2, model.b2,
             controller.A1, controller.b1, controller.A2, controller.b2,
             reference, dt, controller.u_min, controller.u_max, hold=hold,
-            anti_windup=getattr(controller, "anti_windup", 0.0),
+            anti_windup=getattr(controller, "anti_windup", 0.0), cD=getattr(controller, "D", None),
         )
     ref_of_t = linear_interpolant(reference, dt)
     lm = model.latent_size
 
     def f(t, x):
         xi_m, xi_c = x[:, :lm], x[:, lm:]
-        u = controller.output(xi_c)
         phi = model.output(xi_m)
-        return torch.cat([model.rhs(xi_m, u), controller.rhs(xi_c, phi, ref_of_t(t))], dim=1)
+        r = ref_of_t(t)
+        v = controller.preactivation(xi_c, phi, r)
+        u = controller.output(xi_c, phi, r)
+        return torch.cat([model.rhs(xi_m, u), controller.rhs(xi_c, phi, r, v)], dim=1)
 
     if backend == "torchdiffeq":
         return closed_loop_rollout_torchdiffeq(
             model.A1, model.b1, model.A2, model.b2,
             controller.A1, controller.b1, controller.A2, controller.b2,
             reference, dt, controller.u_min, controller.u_max, method=method, hold=hold,
-            anti_windup=getattr(controller, "anti_windup", 0.0), **odeint_kwargs,
+            anti_windup=getattr(controller, "anti_windup", 0.0), cD=getattr(controller, "D", None), **odeint_kwargs,
         )
     x0 = torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype)
     if zoh:
         def f_of_step(k, xk):
-            u, phi, r = controller.output(xk[:, lm:]), model.output(xk[:, :lm]), reference[:, k]
-            v = controller.preactivation(xk[:, lm:])
+            phi, r = model.output(xk[:, :lm]), reference[:, k]
+            u, v = controller.output(xk[:, lm:], phi, r), controller.preactivation(xk[:, lm:], phi, r)
             return lambda t, x: torch.cat([model.rhs(x[:, :lm], u), controller.rhs(x[:, lm:], phi, r, v)], dim=1)
 
         xs = _rk4_solve_held(f_of_step, x0, n - 1, dt)
     else:
         xs = rk4_solve(f, x0, n - 1, dt)
     flat = xs.reshape(-1, xs.shape[-1])
-    phi = model.output(flat[:, :lm]).reshape(n, batch).T
-    u = controller.output(flat[:, lm:]).reshape(n, batch).T
-    return phi, u
+    phi_flat = model.output(flat[:, :lm])
+    u = controller.output(flat[:, lm:], phi_flat, reference.T.reshape(-1)).reshape(n, batch).T
+    return phi_flat.reshape(n, batch).T, u

@@ -213,11 +213,13 @@ LANES = 8
 # angle it sees held over the step, see :func:`closed_loop_rollout`), else 0.
 # ``_AW`` is the back-calculation anti-windup gain on the controller's state 0
 # (``dxi_0/dt += aw (tanh(v) - v)``, ``v`` the output pre-activation; 0: off).
-_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD, _AW = range(14)
-_NCS = 14
+# ``_FT`` is 1 when the controller output has direct feedthrough of phi and ref
+# (``v = cA2 xi_c + d0 phi + d1 ref + cb2``), else 0.
+_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD, _AW, _FT = range(15)
+_NCS = 15
 
 def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: bool = False,
-            aw: float = 0.0) -> np.ndarray:
+            aw: float = 0.0, ft: bool = False) -> np.ndarray:
     cs = np.zeros(_NCS, dtype=np.float64)
     cs[_H] = dt
     cs[_H3] = dt / 3.0
@@ -230,6 +232,7 @@ def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: b
     cs[_C1] = c1
     cs[_HOLD] = 1.0 if zoh else 0.0
     cs[_AW] = aw
+    cs[_FT] = 1.0 if ft else 0.0
     return cs.astype(dtype)
 
 
@@ -407,8 +410,11 @@ def _tanh_layer(W, bias, y, us, Kc, k, s, L, z, nl):
 
 
 @njit(**_INLINE)
-def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, pv, cs, nl):
-    """phi, tanh(controller pre-activation) (pre-activation in pv) and u at a stage input y (one chunk)."""
+def _cl_scalars(y, ma2, mb2, ca2, cb2, cd, rs, L, Lc, ph, tn, us, pv, cs, nl):
+    """phi, tanh(controller pre-activation) (pre-activation in pv) and u at a stage input y (one chunk).
+
+    With feedthrough (``cs[_FT]``) the pre-activation adds ``cd[0] phi + cd[1] rs``.
+    """
     c0 = cs[_C0]
     c1 = cs[_C1]
     for b in range(nl):
@@ -422,6 +428,11 @@ def _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, pv, cs, nl):
         ci = ca2[i]
         for b in range(nl):
             tn[b] += ci * y[L + i, b]
+    if cs[_FT] != cs[_ZERO]:
+        d0 = cd[0]
+        d1 = cd[1]
+        for b in range(nl):
+            tn[b] += d0 * ph[b] + d1 * rs[b]
     for b in range(nl):
         pv[b] = tn[b]
     for b in range(nl):
@@ -565,7 +576,7 @@ def _make_model_bwd(fixed: int):
 def _make_cl_fwd(fixed: int):
     """Build the forward closed-loop rollout entry point for lane width ``fixed`` (0: runtime width)."""
 
-    def cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
+    def cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, cd, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
             y, z, rs, ph, tn, us, pv):
         """Forward closed-loop rollout of chunks [c_lo, c_hi).
 
@@ -599,9 +610,9 @@ def _make_cl_fwd(fixed: int):
             for k in range(N - 1):
                 for s in range(4):
                     _stage_input(Xc, Kc, k, s, y, nx, cs, nl)
-                    if s == 0 or not held:  # held: ph, tn, us keep their stage-0 (x_k) values
-                        _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, pv, cs, nl)
                     _interp(rc, k, s, rs, cs, nl)
+                    if s == 0 or not held:  # held: ph, tn, us keep their stage-0 (x_k) values
+                        _cl_scalars(y, ma2, mb2, ca2, cb2, cd, rs, L, Lc, ph, tn, us, pv, cs, nl)
                     for b in range(nl):
                         TNc[k, s, b] = tn[b]
                         PHc[k, s, b] = ph[b]
@@ -636,7 +647,9 @@ def _make_cl_fwd(fixed: int):
             for i in range(nx):
                 for b in range(nl):
                     y[i, b] = Xl[i, b]
-            _cl_scalars(y, ma2, mb2, ca2, cb2, L, Lc, ph, tn, us, pv, cs, nl)
+            for b in range(nl):
+                rs[b] = rc[N - 1, b]
+            _cl_scalars(y, ma2, mb2, ca2, cb2, cd, rs, L, Lc, ph, tn, us, pv, cs, nl)
             for b in range(nl):
                 pc[N - 1, b] = ph[b]
                 tg[N - 1, b] = tn[b]
@@ -648,15 +661,16 @@ def _make_cl_fwd(fixed: int):
 def _make_cl_bwd(fixed: int):
     """Build the discrete adjoint of the closed loop entry point for lane width ``fixed`` (0: runtime width)."""
 
-    def cl_bwd(mW, ma2, cW, ca2, rT, cs, X, K, TN, PH, TG, gphiT, guoT, want_m, want_r,
-                gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, grT, c_lo, c_hi,
-            lam, gx, gk, y, dz, v, gu, gp, gr, gs, rs):
+    def cl_bwd(mW, ma2, cW, ca2, cd, rT, cs, X, K, TN, PH, TG, PO, gphiT, guoT, want_m, want_r,
+                gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gcd, grT, c_lo, c_hi,
+            lam, gx, gk, y, dz, v, gu, gp, gr, gs, rs, gq):
         """Discrete adjoint of :func:`_cl_fwd` for chunks [c_lo, c_hi).
 
         Per-lane gradients (zeroed here): controller gcW (C, Lc, Lc+2, W),
         gcb1, gca2 (C, Lc, W), gcb2 (C, W); model (if ``want_m``)
         gmW (C, L, L+1, W), gmb1, gma2 (C, L, W), gmb2 (C, W); reference
-        (if ``want_r``) grT (C, N, W).
+        (if ``want_r``) grT (C, N, W); feedthrough gcd (C, 2, W), zeroed
+        and left zero without it. PO (C, N, W) are the forward's phi outputs.
         """
         if fixed == 0:
             nl = X.shape[3]
@@ -673,6 +687,9 @@ def _make_cl_bwd(fixed: int):
         held = cs[_HOLD] != zero
         aw = cs[_AW]
         use_aw = aw != zero
+        use_ft = cs[_FT] != zero
+        d0 = cd[0]
+        d1 = cd[1]
         for c in range(c_lo, c_hi):
             Xc = X[c]
             Kc = K[c]
@@ -680,6 +697,9 @@ def _make_cl_bwd(fixed: int):
             TNc = TN[c]
             PHc = PH[c]
             tg = TG[c]
+            poc = PO[c]
+            gcdc = gcd[c]
+            gcdc[...] = zero
             gpo = gphiT[c]
             guo = guoT[c]
             gcWc = gcW[c]
@@ -753,6 +773,23 @@ def _make_cl_bwd(fixed: int):
                             for j in range(Lc):
                                 for b in range(nl):
                                     gcWc[i, j, b] += gk[s, L + i, b] * y[L + j, b]
+                        # cotangent of the output pre-activation v (u = c0 + c1 tanh(v))
+                        if use_aw:  # d/dv aw (tanh v - v) = -aw tanh(v)^2
+                            for b in range(nl):
+                                t = TNc[k, s, b]
+                                gs[b] = gu[b] * c1 * (one - t * t) - aw * t * t * gk[s, L, b]
+                                gcb2c[b] += gs[b]
+                        else:
+                            for b in range(nl):
+                                t = TNc[k, s, b]
+                                gs[b] = gu[b] * c1 * (one - t * t)
+                                gcb2c[b] += gs[b]
+                        if use_ft:  # v also holds d0 phi + d1 r of this stage
+                            for b in range(nl):
+                                gp[b] += d0 * gs[b]
+                                gr[b] += d1 * gs[b]
+                                gcdc[0, b] += gs[b] * PHc[k, s, b]
+                                gcdc[1, b] += gs[b] * rs[b]
                         if want_r:
                             _interp_adj(grc, k, s, gr, cs, nl)
                         if held and s > 0:
@@ -764,16 +801,6 @@ def _make_cl_bwd(fixed: int):
                                 for i in range(L):
                                     for b in range(nl):
                                         gma2c[i, b] += gp[b] * Xc[k, i, b]
-                            if use_aw:  # d/dv aw (tanh v - v) = -aw tanh(v)^2
-                                for b in range(nl):
-                                    t = TNc[k, s, b]
-                                    gs[b] = gu[b] * c1 * (one - t * t) - aw * t * t * gk[s, L, b]
-                                    gcb2c[b] += gs[b]
-                            else:
-                                for b in range(nl):
-                                    t = TNc[k, s, b]
-                                    gs[b] = gu[b] * c1 * (one - t * t)
-                                    gcb2c[b] += gs[b]
                             for i in range(Lc):
                                 for b in range(nl):
                                     gca2c[i, b] += gs[b] * Xc[k, L + i, b]
@@ -804,17 +831,6 @@ def _make_cl_bwd(fixed: int):
                             for i in range(L):
                                 for b in range(nl):
                                     gma2c[i, b] += gp[b] * y[i, b]
-                        # u = c0 + c1 tanh(a2 . xi_c + b2)
-                        if use_aw:
-                            for b in range(nl):
-                                t = TNc[k, s, b]
-                                gs[b] = gu[b] * c1 * (one - t * t) - aw * t * t * gk[s, L, b]
-                                gcb2c[b] += gs[b]
-                        else:
-                            for b in range(nl):
-                                t = TNc[k, s, b]
-                                gs[b] = gu[b] * c1 * (one - t * t)
-                                gcb2c[b] += gs[b]
                         for i in range(Lc):
                             for b in range(nl):
                                 gca2c[i, b] += gs[b] * y[L + i, b]
@@ -846,16 +862,27 @@ def _make_cl_bwd(fixed: int):
                     t = tg[k, b]
                     gs[b] = guo[k, b] * c1 * (one - t * t)
                     gcb2c[b] += gs[b]
+                if use_ft:  # u_k also sees phi_k and r_k
+                    for b in range(nl):
+                        gq[b] = gpo[k, b] + d0 * gs[b]
+                        gcdc[0, b] += gs[b] * poc[k, b]
+                        gcdc[1, b] += gs[b] * rc[k, b]
+                    if want_r:
+                        for b in range(nl):
+                            grc[k, b] += d1 * gs[b]
+                else:
+                    for b in range(nl):
+                        gq[b] = gpo[k, b]
                 for i in range(L):
                     ai = ma2[i]
                     for b in range(nl):
-                        lam[i, b] = gx[i, b] + ai * gpo[k, b]
+                        lam[i, b] = gx[i, b] + ai * gq[b]
                 if want_m:
                     for b in range(nl):
-                        gmb2c[b] += gpo[k, b]
+                        gmb2c[b] += gq[b]
                     for i in range(L):
                         for b in range(nl):
-                            gma2c[i, b] += gpo[k, b] * Xc[k, i, b]
+                            gma2c[i, b] += gq[b] * Xc[k, i, b]
                 for i in range(Lc):
                     ai = ca2[i]
                     for b in range(nl):
@@ -1008,7 +1035,7 @@ class _ModelRollout(torch.autograd.Function):
 
 class _ClosedLoopRollout(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max, zoh, aw):
+    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max, zoh, aw, cD):
         B, N = ref.shape
         L, Lc = mA1.shape[0], cA1.shape[0]
         nx = L + Lc
@@ -1016,7 +1043,8 @@ class _ClosedLoopRollout(torch.autograd.Function):
         cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
         npd = mW.dtype
         nch, w = _layout(B)
-        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min), zoh=zoh, aw=aw)
+        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min), zoh=zoh, aw=aw, ft=cD is not None)
+        cd = np.zeros(2, npd) if cD is None else _np(cD).reshape(-1).copy()
         rL = _to_lanes(ref.detach().numpy(), nch, w)
         n1 = max(N - 1, 0)
         lease = _Lease(("c", L, Lc, N, nch, w, npd.str), lambda: (
@@ -1026,16 +1054,16 @@ class _ClosedLoopRollout(torch.autograd.Function):
         phiL = np.empty((nch, N, w), npd)
         uL = np.empty((nch, N, w), npd)
         fn = _entry("cf", w)
-        _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, rL, cs, X, K, TN, PH, phiL, uL, TG,
+        _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, cd, rL, cs, X, K, TN, PH, phiL, uL, TG,
                                       lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w, w)), nch)
         ctx.save_for_backward(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2)
-        ctx.state = (lease, rL, cs, B, N, L, Lc, nch)
+        ctx.state = (lease, rL, cs, B, N, L, Lc, nch, cd, phiL, cD is not None)
         return _from_lanes(phiL, B), _from_lanes(uL, B)
 
     @staticmethod
     def backward(ctx, gphi, gu):
         mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2 = ctx.saved_tensors
-        lease, rL, cs, B, N, L, Lc, nch = ctx.state
+        lease, rL, cs, B, N, L, Lc, nch, cd, phiL, has_d = ctx.state
         X, K, TN, PH, TG = lease.bufs
         w = X.shape[3]
         nx = L + Lc
@@ -1058,16 +1086,18 @@ class _ClosedLoopRollout(torch.autograd.Function):
         gma2 = np.empty((mc, L, w), npd)
         gmb2 = np.empty((mc, w), npd)
         gr = np.empty((nch if want_r else 1, N, w), npd)
+        gcd = np.empty((nch, 2, w), npd)
         fn = _entry("cb", w)
-        _run_chunks(lambda lo, hi: fn(mW, ma2, cW, ca2, rL, cs, X, K, TN, PH, TG, gpL, guL, want_m, want_r,
-                                      gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gr, lo, hi,
+        _run_chunks(lambda lo, hi: fn(mW, ma2, cW, ca2, cd, rL, cs, X, K, TN, PH, TG, phiL, gpL, guL, want_m, want_r,
+                                      gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gcd, gr, lo, hi,
                                       *_scratch(npd, (nx, w), (nx, w), (4, nx, w), (nx, w), (L, w),
-                                                w, w, w, w, w, w)), nch)
+                                                w, w, w, w, w, w, w)), nch)
         accs = (gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2)
         shapes = (mA1.shape, mb1.shape, mA2.shape, mb2.shape, cA1.shape, cb1.shape, cA2.shape, cb2.shape)
         grads = [torch.from_numpy(np.asarray(_lane_sum(a))).to(dtp).reshape(s) if ni[i] else None
                  for i, (a, s) in enumerate(zip(accs, shapes))]
-        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None, None, None)
+        g_d = torch.from_numpy(np.asarray(_lane_sum(gcd))).to(dtp).reshape(1, 2) if has_d and ni[14] else None
+        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None, None, None, g_d)
 
 
 # --------------------------------------------------------------------------
@@ -1118,7 +1148,7 @@ def model_rollout(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torc
 
 def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
                         u_min: float, u_max: float, hold: str = "linear",
-                        anti_windup: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+                        anti_windup: float = 0.0, cD: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll out the closed loop of model and neural-ODE controller (fused RK4).
 
     Joint ODE in ``[xi_m; xi_c]`` from zero:
@@ -1129,6 +1159,8 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
     ``anti_windup (tanh(v) - v)`` on the controller's state 0 with
     ``v = cA2 xi_c + cb2`` (back-calculation: with ``anti_windup > 0`` an
     integrator in state 0 stops winding up while the output saturates).
+    With ``cD`` (``(1, 2)``, direct feedthrough) ``v`` also holds
+    ``cD [phi_hat; ref]`` of the same instant.
 
     With ``hold="linear"`` this is one continuous ODE (``u`` and ``phi_hat``
     evaluated at every RK4 stage, ref linearly interpolated). With
@@ -1153,11 +1185,13 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
         Continuous loop or sampled loop (see above).
     anti_windup : float
         Back-calculation gain on controller state 0 (1/s; 0: none, the paper's class).
+    cD : torch.Tensor or None
+        Feedthrough weights ``(1, 2)`` on ``[phi_hat; ref]`` (None: none, the paper's class).
 
     Returns
     -------
     phi_hat, u : torch.Tensor
-        ``(B, N)`` at the grid points. Differentiable w.r.t. all eight
+        ``(B, N)`` at the grid points. Differentiable w.r.t. all eight (nine with ``cD``)
         parameter tensors (each only if it requires grad) and ``ref``.
     """
     zoh = _check_hold(hold)
@@ -1172,8 +1206,12 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
     aw = float(anti_windup)
     if not math.isfinite(aw) or aw < 0:
         raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
+    if cD is not None:
+        _check_dtype(mA1, cD)
+        if cD.numel() != 2:
+            raise ValueError(f"controller feedthrough cD must have 2 entries (phi, ref), got shape {tuple(cD.shape)}")
     return _ClosedLoopRollout.apply(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, float(dt),
-                                    float(u_min), float(u_max), zoh, aw)
+                                    float(u_min), float(u_max), zoh, aw, cD)
 
 
 def warmup(dtypes=(np.float32,), model_batches=(5,), closed_loop_batches=(50,)) -> None:

@@ -773,10 +773,11 @@ def _design_robust(
     refs_t, val_t = torch.as_tensor(pool, dtype=dtype), torch.as_tensor(val, dtype=dtype)
     if recipe.integral:
         if pi_gains is None:
-            kp, ki, _ = _model_pi_gains(models, u_min, u_max, lo, hi, val_t, dt, anti_windup=recipe.anti_windup)
+            kp, ki, _ = _model_pi_gains(models, u_min, u_max, lo, hi, val_t, dt, anti_windup=recipe.anti_windup,
+                                        feedthrough=recipe.feedthrough)
             pi_gains = (kp, ki)
         start_c = pi_controller(pi_gains[0], pi_gains[1], u_min, u_max, seed=seed, dtype=dtype,
-                                anti_windup=recipe.anti_windup)
+                                anti_windup=recipe.anti_windup, feedthrough=recipe.feedthrough)
     else:
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
 

@@ -72,6 +72,11 @@ class RobustRecipe:
     anti_windup : bool
         Back-calculation anti-windup on that integrator (``pi_controller(anti_windup=True)``,
         tracking time ``kp / ki``); False: the integrator winds up while the output saturates.
+    feedthrough : bool
+        Direct feedthrough of ``[phi; phi_ref]`` to the output (``pi_controller(feedthrough=True)``):
+        the PI's proportional path without the state path's sample of delay. With both
+        ``anti_windup`` and ``feedthrough`` the start holds the tuned PI to within a few
+        per cent on the suite (``benchmarks/controller_structure.md``); without them, at 2.3x its RMSE.
     references : {"mixed", "constant"}
         Training references: constants, steps and splines in the reachable band,
         or the paper's constants over ``[phi_min, phi_max]``.
@@ -108,6 +113,7 @@ class RobustRecipe:
     worst_case: bool = False
     integral: bool = True
     anti_windup: bool = True
+    feedthrough: bool = True
     references: str = "mixed"
     loop_rounds: int = 1
     loop_references: int = 2
@@ -285,7 +291,7 @@ def _model_cost(models, controller: NeuralODEController, refs: torch.Tensor, dt:
 
 
 def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, refs: torch.Tensor, dt: float,
-                    anti_windup: bool = False):
+                    anti_windup: bool = False, feedthrough: bool = False):
     """PI gains minimising the ensemble's closed-loop MSE on ``refs``: a log grid, then two 3 x 3 refinements."""
     scale = (u_max - u_min) / (hi - lo)
     dtype = models[0].A1.dtype
@@ -294,7 +300,8 @@ def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, re
     def cost(kp, ki):
         key = (round(math.log(kp), 9), round(math.log(ki), 9))
         if key not in costs:
-            costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype, anti_windup=anti_windup),
+            costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype, anti_windup=anti_windup,
+                                                       feedthrough=feedthrough),
                                          refs, dt), kp, ki)
         return costs[key][0]
 

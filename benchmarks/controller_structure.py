@@ -15,7 +15,9 @@ on each plant's 16 evaluation references:
 - ``neural, update first``: the same controller, the state advanced with ``phi_k`` before ``u_k``
   is computed (a deployment variant, not what ``NeuralControllerRuntime`` does);
 - ``neural, tau 5 ms, anti-windup``: ``pi_controller(anti_windup=True)``, tracking time
-  ``T_t = kp / ki`` (and a quarter of it).
+  ``T_t = kp / ki`` (and a quarter of it);
+- ``neural, feedthrough``: ``pi_controller(feedthrough=True)``, the proportional path as direct
+  feedthrough ``D [phi; ref]`` (no low-pass, no sample of delay), with and without anti-windup.
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ def main() -> int:
             "neural, tau 5 ms, anti-windup": pi_controller(kp, ki, lo, hi, tau=0.005, anti_windup=True),
             "neural, tau 5 ms, anti-windup T_t/4": pi_controller(kp, ki, lo, hi, tau=0.005, anti_windup=True,
                                                                  tracking_time=0.25 * kp / ki if ki > 0 else None),
+            "neural, feedthrough": pi_controller(kp, ki, lo, hi, feedthrough=True),
+            "neural, feedthrough, anti-windup": pi_controller(kp, ki, lo, hi, feedthrough=True, anti_windup=True),
         }
         row = {"plant": plant, "kp": kp, "ki": ki}
         for name, c in variants.items():

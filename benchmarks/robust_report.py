@@ -19,7 +19,8 @@ import numpy as np
 import pandas as pd
 
 ORDER = ["pi_paper", "pi_tuned", "pi_tuned_robust", "pi_oracle", "anodec_paper", "anodec_robust", "robust_no_loop",
-         "robust_single_model", "robust_no_integral", "robust_constant_refs"]
+         "robust_single_model", "robust_no_integral", "robust_constant_refs", "robust_paper_class",
+         "robust_no_feedthrough", "robust_no_anti_windup"]
 
 
 def merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:

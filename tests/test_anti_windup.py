@@ -109,3 +109,86 @@ def test_anti_windup_survives_the_checkpoint(tmp_path):
     back = load(tmp_path / "c")
     assert back.anti_windup == c.anti_windup
     assert "anti_windup" not in NeuralODEController(5).hyperparameters()
+
+
+# ---------------------------------------------------------------------------
+# direct feedthrough
+
+
+def _ft_case(dtype, hold, aw, B=11, N=80, seed=3):
+    g = torch.Generator().manual_seed(seed)
+    mp = _model_params(9, dtype, g)
+    cp = _ctrl_params(5, dtype, g)
+    cD = (torch.randn(1, 2, generator=g, dtype=dtype) * 2.0).requires_grad_()
+    ref = (torch.rand(B, 1, generator=g, dtype=dtype) - 0.5).expand(B, N).contiguous() + 0.2 * _smooth(B, N, dtype, g, 0.5)
+    ref.requires_grad_()
+    wrt = [*mp, *cp, cD, ref]
+    out = []
+    for f in (K.closed_loop_rollout, closed_loop_rollout_torchdiffeq):
+        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0, hold=hold, anti_windup=aw, cD=cD)
+        loss = ((phi - ref) ** 2).mean() + 1e-3 * (u**2).mean()
+        out.append((phi.detach(), u.detach(), torch.autograd.grad(loss, wrt)))
+    return out
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+@pytest.mark.parametrize("aw", [0.0, AW])
+def test_feedthrough_kernel_parity(dtype, hold, aw):
+    (pf, uf, gf), (pr, ur, gr) = _ft_case(dtype, hold, aw)
+    assert _rel(pf, pr) <= TOL[dtype] and _rel(uf, ur) <= TOL[dtype]
+    for a, b in zip(gf, gr):
+        assert a.shape == b.shape and a.dtype == dtype
+        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+
+
+def test_feedthrough_parity_wide_chunk_f64():
+    """50 references: one 64-lane chunk, as in controller training."""
+    (pf, uf, gf), (pr, ur, gr) = _ft_case(torch.float64, "linear", AW, B=50, N=120, seed=5)
+    assert _rel(pf, pr) <= 1e-10 and _rel(uf, ur) <= 1e-10
+    assert max(_rel(a, b) for a, b in zip(gf, gr)) <= 1e-10
+
+
+def test_zero_feedthrough_is_the_class_without_it():
+    g = torch.Generator().manual_seed(1)
+    mp, cp = _model_params(9, torch.float64, g), _ctrl_params(5, torch.float64, g)
+    ref = torch.zeros(3, 40, dtype=torch.float64) + 0.2
+    a = K.closed_loop_rollout(*mp, *cp, ref, DT, -6.0, 6.0)
+    b = K.closed_loop_rollout(*mp, *cp, ref, DT, -6.0, 6.0, cD=torch.zeros(1, 2, dtype=torch.float64))
+    assert all(torch.allclose(x, y, rtol=0, atol=1e-14) for x, y in zip(a, b))
+    with pytest.raises(ValueError, match="feedthrough cD must have 2 entries"):
+        K.closed_loop_rollout(*mp, *cp, ref, DT, -6.0, 6.0, cD=torch.zeros(3, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("aw", [False, True])
+def test_sampled_loop_with_feedthrough_is_the_deployed_loop(aw):
+    model = NeuralODEModel(9, seed=2, dtype=torch.float64)
+    controller = pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=aw, feedthrough=True)
+    assert controller.feedthrough and sum(p.numel() for p in controller.parameters()) == 48
+    ref = np.concatenate([np.full(60, 1.5), np.linspace(1.5, -1.0, 60)])
+    rig = ModelRig(model, DT, -6.0, 6.0, -30.0, 30.0)
+    trial = evaluate(rig, controller, ref)
+    assert trial.u[0] > 5.0  # the proportional path acts at once: u_0 = tanh(kp (r_0 - phi_0) / half)
+    r = torch.as_tensor(ref)[None]
+    for backend in ("fast", "torch", "torchdiffeq"):
+        with torch.no_grad():
+            phi, u = simulate_closed_loop(model, controller, r, dt=DT, backend=backend, hold="zoh")
+        assert np.max(np.abs(phi[0].numpy() - trial.phi)) <= 1e-10, backend
+        assert np.max(np.abs(u[0].numpy() - trial.u)) <= 1e-10, backend
+
+
+def test_feedthrough_trains_and_survives_checkpoint_and_export(tmp_path):
+    from anodec.checkpoint import load, save
+    from anodec.training import controller_loss
+
+    model = NeuralODEModel(9, seed=2, dtype=torch.float64).requires_grad_(False)
+    c = pi_controller(2.0, 30.0, -6.0, 6.0, anti_windup=True, feedthrough=True)
+    ref = torch.full((4, 50), 0.3, dtype=torch.float64)
+    loss = controller_loss(model, c, ref, DT, "fast", 1e-3)
+    loss.backward()
+    assert c.D.grad is not None and torch.all(torch.isfinite(c.D.grad)) and c.D.grad.abs().sum() > 0
+    save(c, tmp_path / "c", seed=0)
+    back = load(tmp_path / "c")
+    assert back.feedthrough and torch.equal(back.D, c.D)
+    with pytest.raises(ValueError, match="feedthrough must be True or False"):
+        NeuralODEController(5, feedthrough="yes")

@@ -214,19 +214,26 @@ def test_cli_without_dt_is_refused(tmp_path, controller, capsys):
     assert json.loads((tmp_path / "out" / "anodec_controller.json").read_text())["dt"] == 0.01
 
 
-def make_aw_controller() -> NeuralODEController:
+def make_aw_controller(feedthrough: bool = False) -> NeuralODEController:
     from anodec.controllers import pi_controller
 
-    return pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=True).requires_grad_(False)
+    c = pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=True, feedthrough=feedthrough)
+    if feedthrough:
+        with torch.no_grad():
+            c.D[0, 1] *= 1.3  # reference and angle weights differ, as after training
+    return c.requires_grad_(False)
 
 
 @pytest.mark.skipif(CC is None, reason="no system C compiler (cc)")
-def test_c_export_with_anti_windup_matches_python_runtime(tmp_path):
-    c = make_aw_controller()
+@pytest.mark.parametrize("feedthrough", [False, True])
+def test_c_export_with_anti_windup_matches_python_runtime(tmp_path, feedthrough):
+    c = make_aw_controller(feedthrough)
     paths = export(c, tmp_path / "out", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0})
     assert "ANODEC_AW" in paths["c"].read_text()
+    assert ("anodec_d[2]" in paths["c"].read_text()) == feedthrough
     doc = json.loads(paths["json"].read_text())
     assert doc["discrete"]["anti_windup"] == c.anti_windup and len(doc["discrete"]["n_aw"]) == 5
+    assert ("d" in doc["discrete"]) == feedthrough
     (tmp_path / "out" / "driver.c").write_text(DRIVER)
     exe = tmp_path / "driver"
     subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe),
@@ -247,9 +254,10 @@ def test_plain_controller_c_source_has_no_anti_windup(controller):
     assert "anodec_n_aw" not in src and "double z = 0.0, u, next[ANODEC_NX];" in src
 
 
-def test_statespace_with_anti_windup_has_the_feedback_input():
+@pytest.mark.parametrize("feedthrough", [False, True])
+def test_statespace_with_anti_windup_has_the_feedback_input(feedthrough):
     control = pytest.importorskip("control")
-    c = make_aw_controller()
+    c = make_aw_controller(feedthrough)
     sys_, out_map = to_statespace(c, dt=DT)
     assert sys_.ninputs == 4
     phi, ref = signals(800, seed=2)

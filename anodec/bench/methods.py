@@ -247,6 +247,8 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_single_model": {"ensemble": 1},
     "robust_no_integral": {"integral": False},
     "robust_no_anti_windup": {"anti_windup": False},
+    "robust_no_feedthrough": {"feedthrough": False},
+    "robust_paper_class": {"anti_windup": False, "feedthrough": False},
     "robust_constant_refs": {"references": "constant"},
 }
 
