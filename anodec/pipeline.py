@@ -799,8 +799,14 @@ def _design_robust(
         for label, c, fit in candidates:
             scored.append((_rig_trials(rig, c, loop_refs, data, history, label, rig_time), label, c, fit))
         stopped = "rounds done"
+
+        def best_of(scored):
+            # the start stays unless a trained candidate beats it by more than keep_margin
+            factor = {"start": 1.0 - recipe.keep_margin}
+            return min(scored, key=lambda s: s[0] * factor.get(s[1], 1.0))
+
         for r in range(1, recipe.loop_rounds + 1):
-            best_rmse, best_label, best_c, _ = min(scored, key=lambda s: s[0])
+            best_rmse, best_label, best_c, _ = best_of(scored)
             predicted = math.nan
             if isinstance(best_c, NeuralODEController):
                 predicted = math.degrees(math.sqrt(_model_cost(models, best_c, torch.as_tensor(loop_refs, dtype=dtype), dt)))
@@ -813,7 +819,7 @@ def _design_robust(
                            recipe.retrain_steps, seed + 100 * r)
             keep = data if r < recipe.loop_rounds else None  # the last round's trials only score it
             scored.append((_rig_trials(rig, c, loop_refs, keep, history, f"round {r}", rig_time), f"round {r}", c, fit))
-        _, chosen, controller, fit = min(scored, key=lambda s: s[0])
+        _, chosen, controller, fit = best_of(scored)
         controller_fit = fit if fit is not None else FitResult(stopped="start kept")
         history.append({"chosen": chosen})
     config = {"recipe": "robust", "seed": int(seed), "trial_duration": float(trial_duration), **asdict(recipe),

@@ -84,6 +84,10 @@ class RobustRecipe:
         Rounds of data in the loop (0: none, and no rig trial beyond probing).
     loop_references : int
         Training references each candidate runs on in a round.
+    keep_margin : float
+        A trained candidate replaces the tuned PI start only if its rig RMSE on the
+        loop references is lower by more than this fraction (two references are a
+        small sample, and the PI is the known-safe fallback); 0: the lowest RMSE wins.
     stop_tolerance : float
         Stop the rounds early when the models predict the rig RMSE of the best
         candidate within this relative tolerance and it beat the PI start.
@@ -118,6 +122,7 @@ class RobustRecipe:
     loop_rounds: int = 1
     loop_references: int = 2
     stop_tolerance: float = 0.1
+    keep_margin: float = 0.05
     n_trials: int = 6
     model_steps: int = 3000
     refit_steps: int = 1000
@@ -145,12 +150,14 @@ class RobustRecipe:
             raise ValueError(f"RobustRecipe.references must be 'mixed' or 'constant', got {self.references!r}")
         if self.pi_start not in ("rig", "model"):
             raise ValueError(f"RobustRecipe.pi_start must be 'rig' or 'model', got {self.pi_start!r}")
+        if not self.keep_margin < 1.0:
+            raise ValueError(f"RobustRecipe.keep_margin must be < 1 (a fraction of the PI start's RMSE), got {self.keep_margin!r}")
         if self.n_trials < 2:
             raise ValueError(f"RobustRecipe.n_trials must be >= 2 (one validates), got {self.n_trials!r}")
         if self.ensemble > self.n_trials - 1:
             raise ValueError(f"RobustRecipe.ensemble={self.ensemble} needs at least ensemble + 1 = "
                              f"{self.ensemble + 1} probing trials, got n_trials={self.n_trials}")
-        for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials"):
+        for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials", "keep_margin"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"RobustRecipe.{name} must be finite and >= 0, got {value!r}")

@@ -5,7 +5,8 @@
 Each input folder is the ``--out`` of one ``python -m anodec.bench`` invocation
 (the sweep may be split by plants across processes); their CSVs are merged into
 ``OUT/control_quality.csv`` and ``OUT/control_quality_designs.csv`` and the
-summary goes to ``OUT/summary.md``. ``--paper FILE`` adds the paper recipe's
+summary goes to ``OUT/summary.md``. ``DIR@OLD=NEW`` reads the rows of method
+``OLD`` in ``DIR`` as method ``NEW`` (a recipe renamed since that sweep ran). ``--paper FILE`` adds the paper recipe's
 rows from another scoreboard CSV (for reference: another sweep, another budget).
 """
 
@@ -20,12 +21,26 @@ import pandas as pd
 
 ORDER = ["pi_paper", "pi_tuned", "pi_tuned_robust", "pi_oracle", "anodec_paper", "anodec_robust", "robust_no_loop",
          "robust_single_model", "robust_no_integral", "robust_constant_refs", "robust_paper_class",
-         "robust_no_feedthrough", "robust_no_anti_windup"]
+         "robust_no_feedthrough", "robust_no_anti_windup", "robust_no_margin"]
 
 
-def merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    quality = pd.concat([pd.read_csv(p / "control_quality.csv") for p in inputs], ignore_index=True)
-    designs = pd.concat([pd.read_csv(p / "control_quality_designs.csv") for p in inputs], ignore_index=True)
+def _read(spec: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    folder, _, rename = spec.partition("@")
+    q = pd.read_csv(Path(folder) / "control_quality.csv")
+    d = pd.read_csv(Path(folder) / "control_quality_designs.csv")
+    if rename:
+        old, sep, new = rename.partition("=")
+        if not sep or not old or not new:
+            raise SystemExit(f"--inputs {spec!r}: expected DIR or DIR@OLD=NEW")
+        q = q[q.method == old].assign(method=new)
+        d = d[d.method == old].assign(method=new)
+    return q, d
+
+
+def merge(inputs: list[str], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    parts = [_read(spec) for spec in inputs]
+    quality = pd.concat([q for q, _ in parts], ignore_index=True)
+    designs = pd.concat([d for _, d in parts], ignore_index=True)
     quality = quality.drop_duplicates(["plant", "seed", "method", "references", "index"], keep="last")
     designs = designs.drop_duplicates(["plant", "seed", "method"], keep="last")
     out.mkdir(parents=True, exist_ok=True)
@@ -38,17 +53,32 @@ def _cell(values: np.ndarray) -> str:
     return f"{values.mean():.2f} ± {values.std(ddof=0):.2f}" if values.size > 1 else f"{values.mean():.2f}"
 
 
+#: the first table: the baselines and the recipe; every other method goes to the ablation table
+MAIN = ["pi_paper", "pi_tuned", "pi_tuned_robust", "pi_oracle", "anodec_paper", "anodec_robust"]
+
+
 def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | None) -> str:
     if paper is not None:
         quality = pd.concat([quality, paper], ignore_index=True)
     per_seed = quality.groupby(["plant", "method", "seed"], sort=False).rmse.mean().reset_index()
     methods = [m for m in ORDER if m in set(per_seed.method)] + sorted(set(per_seed.method) - set(ORDER))
-    plants = list(dict.fromkeys(quality.plant))
     seeds = sorted(set(per_seed.seed))
-    lines = ["Mean tracking RMSE over each plant's 16 evaluation references (deg), mean ± std over seeds "
-             f"({', '.join(map(str, seeds))}); in brackets: change of the mean against `pi_tuned_robust` "
-             "(the tuned PI given the robust recipe's rig time).", "",
-             "| plant | " + " | ".join(f"`{m}`" for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    head = ["Mean tracking RMSE over each plant's 16 evaluation references (deg), mean ± std over seeds "
+            f"({', '.join(map(str, seeds))}); in brackets: change of the mean against `pi_tuned_robust` "
+            "(the tuned PI given the robust recipe's rig time).", ""]
+    main = [m for m in methods if m in MAIN]
+    ablations = ["anodec_robust"] + [m for m in methods if m not in MAIN]
+    lines = head + _table(quality, per_seed, main)
+    if len(ablations) > 1:
+        lines += ["", "Ablations: each row of the recipe's options changed one at a time (`anodec.bench.ROBUST_VARIANTS`), "
+                  "same seeds and references:", ""] + _table(quality, per_seed, ablations)
+    lines += _costs(designs, methods)
+    return "\n".join(lines) + "\n"
+
+
+def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) -> list[str]:
+    plants = list(dict.fromkeys(quality.plant))
+    lines = ["| plant | " + " | ".join(f"`{m}`" for m in methods) + " |", "|---|" + "---|" * len(methods)]
     base = per_seed[per_seed.method == "pi_tuned_robust"].groupby("plant").rmse.mean()
     ratios: dict[str, list[float]] = {m: [] for m in methods}
     for plant in plants:
@@ -79,9 +109,11 @@ def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | 
     ro = {m: [per_seed[(per_seed.plant == p) & (per_seed.method == m)].rmse.mean() / oracle[p] for p in plants
               if p in oracle.index and len(per_seed[(per_seed.plant == p) & (per_seed.method == m)])] for m in methods}
     lines.append("| mean ratio to `pi_oracle` | " + " | ".join(f"{np.mean(ro[m]):.2f}" if ro[m] else "–" for m in methods) + " |")
+    return lines
 
-    # design cost and what the rig chose
-    lines += ["", "Design cost (mean over plants and seeds) and the candidate the rig trials kept:", "",
+
+def _costs(designs: pd.DataFrame, methods: list[str]) -> list[str]:
+    lines = ["", "Design cost (mean over plants and seeds) and the candidate the rig trials kept:", "",
               "| method | design time s (mean, max) | rig time s (mean) | kept: tuned PI start / trained controller | failed |",
               "|---|---|---|---|---|"]
     for m in methods:
@@ -96,12 +128,13 @@ def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | 
         failed = int((d.status != "ok").sum())
         lines.append(f"| `{m}` | {ok.design_time_s.mean():.0f}, {ok.design_time_s.max():.0f} | {ok.rig_time_s.mean():.0f} | "
                      f"{kept or '–'} | {failed} |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--inputs", nargs="+", type=Path, required=True, help="sweep folders (python -m anodec.bench --out)")
+    p.add_argument("--inputs", nargs="+", required=True,
+                   help="sweep folders (python -m anodec.bench --out), each optionally DIR@OLD=NEW (see above)")
     p.add_argument("--out", type=Path, default=Path("benchmarks/robust"))
     p.add_argument("--paper", type=Path, default=None, help="scoreboard CSV with anodec_paper rows to show beside")
     p.add_argument("--command", default="", help="the command lines that made the inputs (written into the summary)")
@@ -117,8 +150,7 @@ def main() -> int:
             f"--inputs {' '.join(map(str, args.inputs))}".split()) + f" --out {args.out}" + (
             f" --paper {args.paper}" if args.paper else "") + "`.\n\n"
     if paper is not None:
-        text += (f"The `anodec_paper` column comes from `{args.paper}` (another sweep: 8,000 + 3,000 steps, before the "
-                 "kernel determinism fix), for reference.\n\n")
+        text += f"The `anodec_paper` column comes from `{args.paper}` (another sweep), for reference.\n\n"
     text += summary(quality, designs, paper)
     (args.out / "summary.md").write_text(text)
     print(text)

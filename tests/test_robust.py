@@ -25,6 +25,8 @@ TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, contr
     ("pi_start", "oracle", "pi_start must be 'rig' or 'model'"),
     ("loop_rounds", -1, "loop_rounds must be an integer >= 0"),
     ("lam", math.nan, "lam must be finite"),
+    ("keep_margin", 1.0, "keep_margin must be < 1"),
+    ("keep_margin", -0.1, "keep_margin must be finite and >= 0"),
 ])
 def test_recipe_rejects_bad_options(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -93,7 +95,9 @@ def test_tiny_robust_design_counts_rig_time_and_keeps_the_best_candidate():
     assert cfg["recipe"] == "robust" and cfg["identification"] == "open-loop" and len(result.ensemble) == 2
     scores = {h["candidate"]: h["rig_rmse_deg"] for h in cfg["history"] if "candidate" in h}
     chosen = next(h["chosen"] for h in cfg["history"] if "chosen" in h)
-    assert scores[chosen] == min(scores.values())
+    # the start stays unless a trained candidate beats it by more than keep_margin
+    margin = {"start": 1.0 - TINY.keep_margin}
+    assert chosen == min(scores, key=lambda k: scores[k] * margin.get(k, 1.0))
     tuner = cfg["rig_time_s"] - (3 + len(scores)) * 1.0
     assert 0 < tuner <= TINY.tune_trials * 1.0 + 6.0 + 1e-9  # tuner budget: max(tune_trials x T, 6 s)
     assert isinstance(result.controller, NeuralODEController) or chosen == "start"
@@ -101,6 +105,7 @@ def test_tiny_robust_design_counts_rig_time_and_keeps_the_best_candidate():
 
 def test_defaults_are_the_recipe():
     assert ROBUST == RobustRecipe() and ROBUST.integral and ROBUST.ensemble == 3
+    assert ROBUST.anti_windup and ROBUST.feedthrough and ROBUST.keep_margin == 0.05
 
 
 def test_cli_refuses_the_robust_recipe_on_recorded_data(tmp_path, capsys):

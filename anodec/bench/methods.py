@@ -248,7 +248,8 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_no_integral": {"integral": False},
     "robust_no_anti_windup": {"anti_windup": False},
     "robust_no_feedthrough": {"feedthrough": False},
-    "robust_paper_class": {"anti_windup": False, "feedthrough": False},
+    "robust_paper_class": {"anti_windup": False, "feedthrough": False, "keep_margin": 0.0},
+    "robust_no_margin": {"keep_margin": 0.0},
     "robust_constant_refs": {"references": "constant"},
 }
 

@@ -563,10 +563,15 @@ def model_closed_loop_check(setup: int, model: NeuralODEModel, data: ProbingData
     """
     levels = np.linspace(data.phi_min, data.phi_max, n_levels)
     n = data.u.shape[1]
+    # A learned model is not a sensor: a closed loop that drifts far outside the angle range
+    # is this check's finding, not a fault to stop on, so the model rig gets a wide range
+    # (the pipeline's range check still stops a model that blows up).
+    span = data.phi_max - data.phi_min
+    wide = (data.phi_min - 10.0 * span, data.phi_max + 10.0 * span)
     rows = []
     for level in levels:
         reference = np.full(n, level)
-        on_model = evaluate(ModelRig.from_dataset(model, data), baseline_pid(), reference)
+        on_model = evaluate(ModelRig(model, data.dt, data.u_min, data.u_max, *wide), baseline_pid(), reference)
         on_twin = evaluate(twin(setup, first_trial=EVAL_TRIAL_BASE + 900), baseline_pid(), reference)
         rows.append({"setup": setup, "reference": level, "pid_rmse_model": on_model.rmse_deg, "pid_rmse_twin": on_twin.rmse_deg,
                      "final_model": on_model.phi[-1], "final_twin": on_twin.phi[-1]})
