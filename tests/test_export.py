@@ -256,7 +256,7 @@ def test_plain_controller_c_source_has_no_anti_windup(controller):
 
 @pytest.mark.parametrize("feedthrough", [False, True])
 def test_statespace_with_anti_windup_has_the_feedback_input(feedthrough):
-    control = pytest.importorskip("control")
+    pytest.importorskip("control")
     c = make_aw_controller(feedthrough)
     sys_, out_map = to_statespace(c, dt=DT)
     assert sys_.ninputs == 4
