@@ -30,6 +30,18 @@ class NeuralODEController(nn.Module):
     ``u = (u_max - u_min) (0.5 tanh(A2 xi + b2) + 0.5) + u_min``, so ``u`` lies
     in ``[u_min, u_max]`` by construction. With latent size 5: 46 parameters.
 
+    Beyond the paper, ``anti_windup > 0`` adds back-calculation on state 0:
+    ``dxi_0/dt += anti_windup (tanh(v) - v)`` with ``v = A2 xi + b2``. The term
+    vanishes where the output is linear (``tanh(v) = v`` to first order) and,
+    when state 0 is an integrator (:func:`pi_controller`), pulls it back while
+    the output saturates, like the clipped PID's anti-windup. It is a fixed
+    hyperparameter, not trained.
+
+    ``feedthrough=True`` adds direct feedthrough: ``v = A2 xi + D [phi; phi_ref] + b2``
+    with a trained ``D`` of shape ``(1, 2)`` (48 parameters at latent size 5),
+    so ``u_k`` reacts to the angle measured at ``t_k`` without the one-sample
+    delay of the state path (a PID's proportional term).
+
     Parameters
     ----------
     latent_size : int
@@ -40,6 +52,10 @@ class NeuralODEController(nn.Module):
         Seed of the parameter initialisation.
     dtype : torch.dtype
         Floating-point type of the parameters.
+    anti_windup : float
+        Back-calculation gain on state 0 (1/s); 0 (default) is the paper's class.
+    feedthrough : bool
+        Direct feedthrough of ``[phi; phi_ref]`` to the output (False: the paper's class).
 
     Attributes
     ----------
@@ -58,8 +74,17 @@ class NeuralODEController(nn.Module):
         *,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
+        anti_windup: float = 0.0,
+        feedthrough: bool = False,
     ) -> None:
         super().__init__()
+        if not isinstance(feedthrough, (bool, np.bool_)):
+            raise ValueError(f"feedthrough must be True or False, got {feedthrough!r}")
+        self.feedthrough = bool(feedthrough)
+        if isinstance(anti_windup, bool) or not isinstance(anti_windup, (int, float)) \
+                or not math.isfinite(anti_windup) or anti_windup < 0:
+            raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
+        self.anti_windup = float(anti_windup)
         if int(latent_size) != latent_size or latent_size < 1:
             raise ValueError(f"latent_size must be a positive integer, got {latent_size!r}")
         if not (math.isfinite(u_min) and math.isfinite(u_max)) or u_min >= u_max:
@@ -72,16 +97,41 @@ class NeuralODEController(nn.Module):
         self.b1 = init_uniform((n,), n + 2, gen, dtype)
         self.A2 = init_uniform((1, n), n, gen, dtype)
         self.b2 = init_uniform((1,), n, gen, dtype)
+        if self.feedthrough:  # after the paper's draws: its parameters do not depend on the option
+            self.D = nn.Parameter(torch.zeros(1, 2, dtype=dtype))
         self.structural = {}
 
-    def rhs(self, xi: torch.Tensor, phi: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-        """Time derivative of the controller state, ``(B, Lc)``."""
-        n = self.latent_size
-        return xi @ self.A1[:, :n].T + phi[:, None] * self.A1[:, n] + reference[:, None] * self.A1[:, n + 1] + self.b1
+    def rhs(self, xi: torch.Tensor, phi: torch.Tensor, reference: torch.Tensor,
+            pre: torch.Tensor | None = None) -> torch.Tensor:
+        """Time derivative of the controller state, ``(B, Lc)``.
 
-    def output(self, xi: torch.Tensor) -> torch.Tensor:
-        """Bounded command ``u``, shape ``(B,)``."""
-        u_bar = torch.tanh(xi @ self.A2[0] + self.b2[0])
+        ``pre`` is the output pre-activation the anti-windup term uses
+        (default: that of ``xi``; the sampled loop passes the one held from ``t_k``).
+        """
+        n = self.latent_size
+        d = xi @ self.A1[:, :n].T + phi[:, None] * self.A1[:, n] + reference[:, None] * self.A1[:, n + 1] + self.b1
+        if self.anti_windup:
+            v = self.preactivation(xi, phi, reference) if pre is None else pre
+            d = torch.cat([d[:, :1] + (self.anti_windup * (torch.tanh(v) - v))[:, None], d[:, 1:]], dim=1)
+        return d
+
+    def preactivation(self, xi: torch.Tensor, phi: torch.Tensor | None = None,
+                      reference: torch.Tensor | None = None) -> torch.Tensor:
+        """``v = A2 xi (+ D [phi; ref]) + b2``, shape ``(B,)``: ``u`` is an affine map of ``tanh(v)``.
+
+        ``phi`` and ``reference`` (``(B,)``, at the same instant) are needed with feedthrough only.
+        """
+        v = xi @ self.A2[0] + self.b2[0]
+        if self.feedthrough:
+            if phi is None or reference is None:
+                raise ValueError("a controller with feedthrough needs phi and reference for its output")
+            v = v + self.D[0, 0] * phi + self.D[0, 1] * reference
+        return v
+
+    def output(self, xi: torch.Tensor, phi: torch.Tensor | None = None,
+               reference: torch.Tensor | None = None) -> torch.Tensor:
+        """Bounded command ``u``, shape ``(B,)`` (``phi``, ``reference``: see :meth:`preactivation`)."""
+        u_bar = torch.tanh(self.preactivation(xi, phi, reference))
         u = (self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min
         # The clamp is the identity in exact arithmetic; it removes 1-ulp rounding past the bounds.
         return torch.clamp(u, self.u_min, self.u_max)
@@ -92,12 +142,17 @@ class NeuralODEController(nn.Module):
 
     def hyperparameters(self) -> dict:
         """Constructor arguments, for the checkpoint sidecar."""
-        return {
+        hp = {
             "latent_size": self.latent_size,
             "u_min": self.u_min,
             "u_max": self.u_max,
             "dtype": str(self.A1.dtype).removeprefix("torch."),
         }
+        if self.anti_windup:  # absent for the paper's class: its sidecars stay as they were
+            hp["anti_windup"] = self.anti_windup
+        if self.feedthrough:
+            hp["feedthrough"] = True
+        return hp
 
 
 def pi_controller(
@@ -110,6 +165,9 @@ def pi_controller(
     tau: float = 0.005,
     seed: int = 0,
     dtype: torch.dtype = torch.float64,
+    anti_windup: bool = False,
+    tracking_time: float | None = None,
+    feedthrough: bool = False,
 ) -> NeuralODEController:
     """A :class:`NeuralODEController` that starts as a PI controller with an integrator state.
 
@@ -139,6 +197,16 @@ def pi_controller(
         Seed of the extra states' input weights.
     dtype : torch.dtype
         Floating-point type.
+    anti_windup : bool
+        Back-calculation anti-windup on the integrator (see
+        :class:`NeuralODEController`): ``dxi_0/dt = e + (u - u_lin) / (ki T_t)``
+        with ``u_lin`` the unsaturated command, i.e. gain ``half / (ki T_t)``.
+    tracking_time : float or None
+        ``T_t`` (s); default ``kp / ki`` (the integral time), or 0.1 s if ``kp`` is 0.
+    feedthrough : bool
+        The proportional path as direct feedthrough, ``D = kp / half [-1, 1]``
+        (no low-pass, no sample of delay); state 1 then starts as the same
+        low-pass with zero output weight.
 
     Returns
     -------
@@ -157,9 +225,16 @@ def pi_controller(
     for name, value in (("kp", kp), ("ki", ki), ("tau", tau)):
         if not math.isfinite(value) or value < 0 or (name == "tau" and value == 0):
             raise ValueError(f"{name} must be finite and >= 0 (tau > 0), got {value!r}")
-    c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype)
     n = int(latent_size)
     half = 0.5 * (float(u_max) - float(u_min))
+    aw = 0.0
+    if anti_windup and ki > 0:
+        tt = (kp / ki if kp > 0 else 0.1) if tracking_time is None else float(tracking_time)
+        if not math.isfinite(tt) or tt <= 0:
+            raise ValueError(f"tracking_time must be a finite time > 0 (s), got {tracking_time!r}")
+        aw = half / (ki * tt)
+    c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype, anti_windup=aw,
+                            feedthrough=feedthrough)
     gen = torch.Generator().manual_seed(int(seed) + 7)
     A1 = torch.zeros(n, n + 2, dtype=torch.float64)
     A1[0, n], A1[0, n + 1] = -1.0, 1.0  # integrator of e = ref - phi
@@ -168,12 +243,14 @@ def pi_controller(
         A1[j, j] = -1.0
         A1[j, n:] = torch.rand(2, generator=gen, dtype=torch.float64) * 2 - 1
     A2 = torch.zeros(1, n, dtype=torch.float64)
-    A2[0, 0], A2[0, 1] = ki / half, kp / half
+    A2[0, 0], A2[0, 1] = ki / half, (0.0 if feedthrough else kp / half)
     with torch.no_grad():
         c.A1.copy_(A1.to(dtype))
         c.b1.zero_()
         c.A2.copy_(A2.to(dtype))
         c.b2.zero_()
+        if feedthrough:
+            c.D.copy_(torch.tensor([[-kp / half, kp / half]], dtype=dtype))
     mask_a1 = torch.ones(n, n + 2, dtype=dtype)
     mask_a1[0] = 0.0
     mask_b1 = torch.ones(n, dtype=dtype)
@@ -187,7 +264,9 @@ class NeuralControllerRuntime:
 
     At ``t_k`` it returns ``u_k`` computed from ``xi(t_k)``, then advances ``xi``
     by one RK4 step with ``phi_k`` and ``phi_ref,k`` held. The step is folded
-    into ``xi <- M xi + N [phi, ref, 1]`` (see :func:`fold_linear_rk4`).
+    into ``xi <- M xi + N [phi, ref, 1]`` (see :func:`fold_linear_rk4`); with
+    anti-windup, ``N`` has a fourth column for the held term
+    ``anti_windup (tanh(v_k) - v_k)``.
 
     Parameters
     ----------
@@ -201,13 +280,17 @@ class NeuralControllerRuntime:
         n = controller.latent_size
         A1 = controller.A1.detach().double().numpy()
         b1 = controller.b1.detach().double().numpy()
-        B = np.column_stack([A1[:, n], A1[:, n + 1], b1])
-        self.M, self.N = fold_linear_rk4(A1[:, :n], B, float(dt))
+        self.anti_windup = controller.anti_windup
+        cols = [A1[:, n], A1[:, n + 1], b1]
+        if self.anti_windup:  # a fourth held input: aw (tanh(v_k) - v_k) into state 0
+            cols.append(np.eye(n)[0])
+        self.M, self.N = fold_linear_rk4(A1[:, :n], np.column_stack(cols), float(dt))
         self.a2 = controller.A2.detach().double().numpy()[0].copy()
         self.b2 = float(controller.b2.detach()[0])
+        self.d = controller.D.detach().double().numpy()[0].copy() if controller.feedthrough else None
         self.u_min, self.u_max = controller.u_min, controller.u_max
         self.xi = np.zeros(n)
-        self._w = np.ones(3)
+        self._w = np.ones(len(cols))
 
     def reset(self) -> None:
         """Zero the controller state (start of a trial)."""
@@ -215,10 +298,15 @@ class NeuralControllerRuntime:
 
     def step(self, phi: float, reference: float) -> float:
         """Return ``u_k`` and advance the state by one period."""
-        u_bar = math.tanh(float(self.a2 @ self.xi) + self.b2)
+        v = float(self.a2 @ self.xi) + self.b2
+        if self.d is not None:
+            v += float(self.d[0]) * phi + float(self.d[1]) * reference
+        u_bar = math.tanh(v)
         u = min(max((self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min, self.u_min), self.u_max)
         self._w[0] = phi
         self._w[1] = reference
+        if self.anti_windup:
+            self._w[3] = self.anti_windup * (u_bar - v)
         self.xi = self.M @ self.xi + self.N @ self._w
         return u
 

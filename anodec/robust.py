@@ -69,6 +69,14 @@ class RobustRecipe:
     integral : bool
         Start the controller as a PI with an integrator state (False: the paper's
         random start, and the pull goes towards that start).
+    anti_windup : bool
+        Back-calculation anti-windup on that integrator (``pi_controller(anti_windup=True)``,
+        tracking time ``kp / ki``); False: the integrator winds up while the output saturates.
+    feedthrough : bool
+        Direct feedthrough of ``[phi; phi_ref]`` to the output (``pi_controller(feedthrough=True)``):
+        the PI's proportional path without the state path's sample of delay. With both
+        ``anti_windup`` and ``feedthrough`` the start holds the tuned PI to within a few
+        per cent on the suite (``benchmarks/controller_structure.md``); without them, at 2.3x its RMSE.
     references : {"mixed", "constant"}
         Training references: constants, steps and splines in the reachable band,
         or the paper's constants over ``[phi_min, phi_max]``.
@@ -76,6 +84,10 @@ class RobustRecipe:
         Rounds of data in the loop (0: none, and no rig trial beyond probing).
     loop_references : int
         Training references each candidate runs on in a round.
+    keep_margin : float
+        A trained candidate replaces the tuned PI start only if its rig RMSE on the
+        loop references is lower by more than this fraction (two references are a
+        small sample, and the PI is the known-safe fallback); 0: the lowest RMSE wins.
     stop_tolerance : float
         Stop the rounds early when the models predict the rig RMSE of the best
         candidate within this relative tolerance and it beat the PI start.
@@ -104,10 +116,13 @@ class RobustRecipe:
     ensemble: int = 3
     worst_case: bool = False
     integral: bool = True
+    anti_windup: bool = True
+    feedthrough: bool = True
     references: str = "mixed"
     loop_rounds: int = 1
     loop_references: int = 2
     stop_tolerance: float = 0.1
+    keep_margin: float = 0.05
     n_trials: int = 6
     model_steps: int = 3000
     refit_steps: int = 1000
@@ -135,12 +150,14 @@ class RobustRecipe:
             raise ValueError(f"RobustRecipe.references must be 'mixed' or 'constant', got {self.references!r}")
         if self.pi_start not in ("rig", "model"):
             raise ValueError(f"RobustRecipe.pi_start must be 'rig' or 'model', got {self.pi_start!r}")
+        if not self.keep_margin < 1.0:
+            raise ValueError(f"RobustRecipe.keep_margin must be < 1 (a fraction of the PI start's RMSE), got {self.keep_margin!r}")
         if self.n_trials < 2:
             raise ValueError(f"RobustRecipe.n_trials must be >= 2 (one validates), got {self.n_trials!r}")
         if self.ensemble > self.n_trials - 1:
             raise ValueError(f"RobustRecipe.ensemble={self.ensemble} needs at least ensemble + 1 = "
                              f"{self.ensemble + 1} probing trials, got n_trials={self.n_trials}")
-        for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials"):
+        for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials", "keep_margin"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"RobustRecipe.{name} must be finite and >= 0, got {value!r}")
@@ -280,7 +297,8 @@ def _model_cost(models, controller: NeuralODEController, refs: torch.Tensor, dt:
     return c if math.isfinite(c) else math.inf
 
 
-def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, refs: torch.Tensor, dt: float):
+def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, refs: torch.Tensor, dt: float,
+                    anti_windup: bool = False, feedthrough: bool = False):
     """PI gains minimising the ensemble's closed-loop MSE on ``refs``: a log grid, then two 3 x 3 refinements."""
     scale = (u_max - u_min) / (hi - lo)
     dtype = models[0].A1.dtype
@@ -289,7 +307,9 @@ def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, re
     def cost(kp, ki):
         key = (round(math.log(kp), 9), round(math.log(ki), 9))
         if key not in costs:
-            costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype), refs, dt), kp, ki)
+            costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype, anti_windup=anti_windup,
+                                                       feedthrough=feedthrough),
+                                         refs, dt), kp, ki)
         return costs[key][0]
 
     for kp in scale * np.geomspace(0.03, 30.0, 7):
