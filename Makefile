@@ -58,13 +58,13 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/controller_deploy.py --markdown benchmarks/results.md
 	$(BIN)/python -m anodec.paper.report
 
-## Control-quality scoreboard: all plants x 3 seeds x all methods at the methods' default budgets
-## (paper scale for ANODEC: hours on 2 cores; resumable, on Ray). QUALITY_OUT is kept apart from the
-## committed reduced-budget scoreboard in benchmarks/, whose budget differs.
-QUALITY_OUT ?= benchmarks/paper_scale
+## Control-quality scoreboard: all plants x 3 seeds x the baselines and the paper recipe at the methods'
+## default budgets (paper scale for ANODEC: hours on 2 cores; resumable, on Ray): the committed
+## benchmarks/control_quality.*. The robust recipe's sweep: benchmarks/robust/summary.md.
+QUALITY_OUT ?= benchmarks
 bench-quality: $(STAMP)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[sweep,mujoco]'
-	$(BIN)/python -m anodec.bench --out $(QUALITY_OUT) --seeds 0 1 2
+	$(BIN)/python -m anodec.bench --out $(QUALITY_OUT) --seeds 0 1 2 --methods pi_paper pi_tuned pi_oracle anodec_paper
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks
