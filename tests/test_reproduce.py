@@ -67,3 +67,23 @@ def test_recording_the_probing_trials_again_gives_the_committed_data():
     for setup in rp.SETUPS:
         committed, again = rp.probing_data(setup), rp.record_probing(setup)
         assert np.array_equal(committed.u, again.u) and np.array_equal(committed.phi, again.phi)
+
+
+def test_model_closed_loop_check_reports_a_model_that_drifts_out_of_range():
+    """A learned model whose loop drifts far outside the angle range is the check's finding, not a sensor fault."""
+    import torch
+
+    from anodec.models import NeuralODEModel
+
+    data = rp.probing_data(2)
+    span = data.phi_max - data.phi_min
+    model = NeuralODEModel(9, seed=0, dtype=torch.float64)
+    with torch.no_grad():  # dxi/dt = tanh(b1) whatever u: phi drifts by 3 spans over one trial
+        model.A1.zero_()
+        model.b1.fill_(float(np.arctanh(0.9)))
+        model.A2.zero_()
+        model.A2[0, 0] = 3.0 * span / (0.9 * data.u.shape[1] * data.dt)
+        model.b2.fill_(data.phi_max)
+    check = rp.model_closed_loop_check(2, model, data, n_levels=2)
+    assert np.isfinite(check[["pid_rmse_model", "final_model"]].to_numpy()).all()
+    assert (check.final_model > data.phi_max + 2.0 * span).all()
