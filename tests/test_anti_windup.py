@@ -8,42 +8,51 @@ import torch
 
 from anodec import kernels as K
 from anodec.controllers import NeuralODEController, pi_controller
-from anodec.integration import closed_loop_rollout_torchdiffeq, simulate_closed_loop
+from anodec.integration import closed_loop_rollout_torchdiffeq
 from anodec.models import NeuralODEModel
 from anodec.pipeline import evaluate
 from anodec.plants.model_rig import ModelRig
 
+from .test_hold import assert_sampled_loop_is
 from .test_kernels import TOL, _ctrl_params, _model_params, _rel, _smooth
 
 DT = 0.01
 AW = 3.0
 
 
-def _cl_case(dtype, hold, aw, B=11, N=80, seed=1):
+def _cl_case(dtype, hold, aw, B=11, N=80, seed=1, feedthrough=False):
+    """Fused kernel and torchdiffeq reference on one random closed loop: (phi, u, gradients) of each."""
     g = torch.Generator().manual_seed(seed)
     mp = _model_params(9, dtype, g)
     cp = _ctrl_params(5, dtype, g)
-    with torch.no_grad():
-        cp[2].mul_(4.0)  # drive the output into saturation, where the term acts
+    cD = (torch.randn(1, 2, generator=g, dtype=dtype) * 2.0).requires_grad_() if feedthrough else None
+    if not feedthrough:
+        with torch.no_grad():
+            cp[2].mul_(4.0)  # drive the output into saturation, where the anti-windup term acts
     ref = (torch.rand(B, 1, generator=g, dtype=dtype) - 0.5).expand(B, N).contiguous() + 0.2 * _smooth(B, N, dtype, g, 0.5)
     ref.requires_grad_()
-    wrt = [*mp, *cp, ref]
+    wrt = [*mp, *cp] + ([cD] if feedthrough else []) + [ref]
     out = []
     for f in (K.closed_loop_rollout, closed_loop_rollout_torchdiffeq):
-        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0, hold=hold, anti_windup=aw)
+        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0, hold=hold, anti_windup=aw, cD=cD)
         loss = ((phi - ref) ** 2).mean() + 1e-3 * (u**2).mean()
         out.append((phi.detach(), u.detach(), torch.autograd.grad(loss, wrt)))
     return out
 
 
+def _assert_parity(case, dtype, tol=None) -> None:
+    (pf, uf, gf), (pr, ur, gr) = case
+    tol = TOL[dtype] if tol is None else tol
+    assert _rel(pf, pr) <= tol and _rel(uf, ur) <= tol
+    for a, b in zip(gf, gr):
+        assert a.shape == b.shape and a.dtype == dtype
+        assert _rel(a, b) <= tol, (_rel(a, b), a.shape)
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
 def test_anti_windup_kernel_parity(dtype, hold):
-    (pf, uf, gf), (pr, ur, gr) = _cl_case(dtype, hold, AW)
-    assert _rel(pf, pr) <= TOL[dtype] and _rel(uf, ur) <= TOL[dtype]
-    for a, b in zip(gf, gr):
-        assert a.shape == b.shape and a.dtype == dtype
-        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+    _assert_parity(_cl_case(dtype, hold, AW), dtype)
 
 
 def test_anti_windup_changes_the_loop_and_zero_is_the_paper_class():
@@ -77,12 +86,7 @@ def test_sampled_loop_with_anti_windup_is_the_deployed_loop():
     rig = ModelRig(model, DT, -6.0, 6.0, -30.0, 30.0)
     trial = evaluate(rig, controller, ref)
     assert np.mean(np.abs(trial.u) > 5.9) > 0.2
-    r = torch.as_tensor(ref)[None]
-    for backend in ("fast", "torch", "torchdiffeq"):
-        with torch.no_grad():
-            phi, u = simulate_closed_loop(model, controller, r, dt=DT, backend=backend, hold="zoh")
-        assert np.max(np.abs(phi[0].numpy() - trial.phi)) <= 1e-10, backend
-        assert np.max(np.abs(u[0].numpy() - trial.u)) <= 1e-10, backend
+    assert_sampled_loop_is(trial, model, controller, ref)
 
 
 def test_anti_windup_stops_the_integrator_winding_up():
@@ -115,38 +119,16 @@ def test_anti_windup_survives_the_checkpoint(tmp_path):
 # direct feedthrough
 
 
-def _ft_case(dtype, hold, aw, B=11, N=80, seed=3):
-    g = torch.Generator().manual_seed(seed)
-    mp = _model_params(9, dtype, g)
-    cp = _ctrl_params(5, dtype, g)
-    cD = (torch.randn(1, 2, generator=g, dtype=dtype) * 2.0).requires_grad_()
-    ref = (torch.rand(B, 1, generator=g, dtype=dtype) - 0.5).expand(B, N).contiguous() + 0.2 * _smooth(B, N, dtype, g, 0.5)
-    ref.requires_grad_()
-    wrt = [*mp, *cp, cD, ref]
-    out = []
-    for f in (K.closed_loop_rollout, closed_loop_rollout_torchdiffeq):
-        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0, hold=hold, anti_windup=aw, cD=cD)
-        loss = ((phi - ref) ** 2).mean() + 1e-3 * (u**2).mean()
-        out.append((phi.detach(), u.detach(), torch.autograd.grad(loss, wrt)))
-    return out
-
-
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
 @pytest.mark.parametrize("aw", [0.0, AW])
 def test_feedthrough_kernel_parity(dtype, hold, aw):
-    (pf, uf, gf), (pr, ur, gr) = _ft_case(dtype, hold, aw)
-    assert _rel(pf, pr) <= TOL[dtype] and _rel(uf, ur) <= TOL[dtype]
-    for a, b in zip(gf, gr):
-        assert a.shape == b.shape and a.dtype == dtype
-        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+    _assert_parity(_cl_case(dtype, hold, aw, seed=3, feedthrough=True), dtype)
 
 
 def test_feedthrough_parity_wide_chunk_f64():
     """50 references: one 64-lane chunk, as in controller training."""
-    (pf, uf, gf), (pr, ur, gr) = _ft_case(torch.float64, "linear", AW, B=50, N=120, seed=5)
-    assert _rel(pf, pr) <= 1e-10 and _rel(uf, ur) <= 1e-10
-    assert max(_rel(a, b) for a, b in zip(gf, gr)) <= 1e-10
+    _assert_parity(_cl_case(torch.float64, "linear", AW, B=50, N=120, seed=5, feedthrough=True), torch.float64, 1e-10)
 
 
 def test_zero_feedthrough_is_the_class_without_it():
@@ -169,12 +151,7 @@ def test_sampled_loop_with_feedthrough_is_the_deployed_loop(aw):
     rig = ModelRig(model, DT, -6.0, 6.0, -30.0, 30.0)
     trial = evaluate(rig, controller, ref)
     assert trial.u[0] > 5.0  # the proportional path acts at once: u_0 = tanh(kp (r_0 - phi_0) / half)
-    r = torch.as_tensor(ref)[None]
-    for backend in ("fast", "torch", "torchdiffeq"):
-        with torch.no_grad():
-            phi, u = simulate_closed_loop(model, controller, r, dt=DT, backend=backend, hold="zoh")
-        assert np.max(np.abs(phi[0].numpy() - trial.phi)) <= 1e-10, backend
-        assert np.max(np.abs(u[0].numpy() - trial.u)) <= 1e-10, backend
+    assert_sampled_loop_is(trial, model, controller, ref)
 
 
 def test_feedthrough_trains_and_survives_checkpoint_and_export(tmp_path):

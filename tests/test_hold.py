@@ -110,6 +110,16 @@ def test_zoh_model_is_the_model_driven_by_a_held_input():
         assert np.max(np.abs(phi - trial.phi)) <= 1e-12, backend
 
 
+def assert_sampled_loop_is(trial, model, controller, ref: np.ndarray) -> None:
+    """simulate_closed_loop(hold="zoh") on every backend gives the trial's phi and u (to 1e-10)."""
+    r = torch.as_tensor(ref)[None]
+    for backend in ("fast", "torch", "torchdiffeq"):
+        with torch.no_grad():
+            phi, u = simulate_closed_loop(model, controller, r, dt=DT, backend=backend, hold="zoh")
+        assert np.max(np.abs(phi[0].numpy() - trial.phi)) <= 1e-10, backend
+        assert np.max(np.abs(u[0].numpy() - trial.u)) <= 1e-10, backend
+
+
 def test_sampled_closed_loop_is_the_deployed_loop():
     """hold="zoh" is NeuralControllerRuntime on the model as a plant, as deployed, for every backend."""
     model, controller = _model_and_controller()
@@ -117,12 +127,8 @@ def test_sampled_closed_loop_is_the_deployed_loop():
     rig = ModelRig(model, DT, -6.0, 6.0, -3.0, 3.0)
     trial = evaluate(rig, controller, ref)
     assert np.ptp(trial.u) > 0.5  # the controller is doing something
+    assert_sampled_loop_is(trial, model, controller, ref)
     r = torch.as_tensor(ref)[None]
-    for backend in ("fast", "torch", "torchdiffeq"):
-        with torch.no_grad():
-            phi, u = simulate_closed_loop(model, controller, r, dt=DT, backend=backend, hold="zoh")
-        assert np.max(np.abs(phi[0].numpy() - trial.phi)) <= 1e-10, backend
-        assert np.max(np.abs(u[0].numpy() - trial.u)) <= 1e-10, backend
     with torch.no_grad():
         phi_lin, _ = simulate_closed_loop(model, controller, r, dt=DT, hold="linear")
     assert np.max(np.abs(phi_lin[0].numpy() - trial.phi)) > 1e-6  # the continuous loop is not the deployed one
