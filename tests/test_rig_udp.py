@@ -445,7 +445,7 @@ def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
 def test_consecutive_trials_pressure_mode_and_naming(emu, tmp_path):
     e = emu()
     with UdpRig("127.0.0.1", e.port, recorder=tmp_path / "rec", command_mode="pressures", p_mean=3.0,
-                stale_timeout=0.06, max_missed_deadlines=50, **FAST) as rig:  # naming under test, not timing
+                stale_timeout=0.06, max_missed_deadlines=50, watchdog=0.5, **FAST) as rig:  # naming under test, not timing
         rig.arm()
         rig.recorder.name_next("probe_0", meta={"purpose": "probing"})
         run(rig, 20)
