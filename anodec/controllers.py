@@ -131,7 +131,11 @@ class NeuralODEController(nn.Module):
     def output(self, xi: torch.Tensor, phi: torch.Tensor | None = None,
                reference: torch.Tensor | None = None) -> torch.Tensor:
         """Bounded command ``u``, shape ``(B,)`` (``phi``, ``reference``: see :meth:`preactivation`)."""
-        u_bar = torch.tanh(self.preactivation(xi, phi, reference))
+        return self.command(self.preactivation(xi, phi, reference))
+
+    def command(self, v: torch.Tensor) -> torch.Tensor:
+        """The bounded command ``u`` for a pre-activation ``v`` (:meth:`preactivation`)."""
+        u_bar = torch.tanh(v)
         u = (self.u_max - self.u_min) * (0.5 * u_bar + 0.5) + self.u_min
         # The clamp is the identity in exact arithmetic; it removes 1-ulp rounding past the bounds.
         return torch.clamp(u, self.u_min, self.u_max)

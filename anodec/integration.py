@@ -388,7 +388,7 @@ def simulate_closed_loop(
         phi = model.output(xi_m)
         r = ref_of_t(t)
         v = controller.preactivation(xi_c, phi, r)
-        u = controller.output(xi_c, phi, r)
+        u = controller.command(v)
         return torch.cat([model.rhs(xi_m, u), controller.rhs(xi_c, phi, r, v)], dim=1)
 
     if backend == "torchdiffeq":
@@ -402,7 +402,8 @@ def simulate_closed_loop(
     if zoh:
         def f_of_step(k, xk):
             phi, r = model.output(xk[:, :lm]), reference[:, k]
-            u, v = controller.output(xk[:, lm:], phi, r), controller.preactivation(xk[:, lm:], phi, r)
+            v = controller.preactivation(xk[:, lm:], phi, r)
+            u = controller.command(v)
             return lambda t, x: torch.cat([model.rhs(x[:, :lm], u), controller.rhs(x[:, lm:], phi, r, v)], dim=1)
 
         xs = _rk4_solve_held(f_of_step, x0, n - 1, dt)

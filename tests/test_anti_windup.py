@@ -14,7 +14,7 @@ from anodec.pipeline import evaluate
 from anodec.plants.model_rig import ModelRig
 
 from .test_hold import assert_sampled_loop_is
-from .test_kernels import TOL, _ctrl_params, _model_params, _rel, _smooth
+from .test_kernels import TOL, _ctrl_params, _model_params, _rel, _smooth, assert_grads_close
 
 DT = 0.01
 AW = 3.0
@@ -44,9 +44,7 @@ def _assert_parity(case, dtype, tol=None) -> None:
     (pf, uf, gf), (pr, ur, gr) = case
     tol = TOL[dtype] if tol is None else tol
     assert _rel(pf, pr) <= tol and _rel(uf, ur) <= tol
-    for a, b in zip(gf, gr):
-        assert a.shape == b.shape and a.dtype == dtype
-        assert _rel(a, b) <= tol, (_rel(a, b), a.shape)
+    assert_grads_close(gf, gr, dtype, tol)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

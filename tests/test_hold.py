@@ -19,7 +19,7 @@ from anodec.pipeline import evaluate, run_trial
 from anodec.plants.model_rig import ModelRig
 from anodec.training import fit_controller, fit_model
 
-from .test_kernels import TOL, _ctrl_params, _model_params, _rel, _smooth
+from .test_kernels import TOL, _ctrl_params, _model_params, _rel, _smooth, assert_grads_close
 
 DT = 0.01
 BAD_HOLD = r"hold must be one of \('linear', 'zoh'\), got 'cubic'"
@@ -59,9 +59,7 @@ def _cl_case(dtype, hold, B=11, N=60, seed=1, model_grad=True):
 def test_zoh_model_parity(dtype):
     (pf, gf), (pr, gr) = _model_case(dtype, "zoh")
     assert _rel(pf, pr) <= TOL[dtype]
-    for a, b in zip(gf, gr):
-        assert a.shape == b.shape and a.dtype == dtype
-        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+    assert_grads_close(gf, gr, dtype)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -69,9 +67,7 @@ def test_zoh_model_parity(dtype):
 def test_sampled_closed_loop_parity(dtype, model_grad):
     (pf, uf, gf), (pr, ur, gr) = _cl_case(dtype, "zoh", model_grad=model_grad)
     assert _rel(pf, pr) <= TOL[dtype] and _rel(uf, ur) <= TOL[dtype]
-    for a, b in zip(gf, gr):
-        assert a.shape == b.shape and a.dtype == dtype
-        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+    assert_grads_close(gf, gr, dtype)
 
 
 def test_sampled_closed_loop_parity_wide_chunk_f64():

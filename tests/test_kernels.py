@@ -20,6 +20,14 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a - b).norm() / b.norm().clamp_min(1e-300))
 
 
+def assert_grads_close(gf, gr, dtype, tol: float | None = None) -> None:
+    """Each fast-kernel gradient has the reference's shape and dtype and lies within ``tol`` (default TOL) of it."""
+    tol = TOL[dtype] if tol is None else tol
+    for a, b in zip(gf, gr):
+        assert a.shape == b.shape and a.dtype == dtype
+        assert _rel(a, b) <= tol, (_rel(a, b), a.shape)
+
+
 def _model_params(L: int, dtype, g):
     return [
         (torch.randn(L, L + 1, generator=g, dtype=dtype) * 0.4).requires_grad_(),
@@ -83,9 +91,7 @@ def test_model_parity(dtype):
     (pf, gf), (pr, gr) = _model_case(dtype)
     assert pf.dtype == dtype and pf.shape == pr.shape
     assert _rel(pf, pr) <= TOL[dtype]
-    for a, b in zip(gf, gr):
-        assert a.shape == b.shape and a.dtype == dtype
-        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+    assert_grads_close(gf, gr, dtype)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -94,9 +100,7 @@ def test_closed_loop_parity(dtype, model_grad):
     (pf, uf, gf), (pr, ur, gr) = _cl_case(dtype, model_grad=model_grad)
     assert _rel(pf, pr) <= TOL[dtype]
     assert _rel(uf, ur) <= TOL[dtype]
-    for a, b in zip(gf, gr):
-        assert a.shape == b.shape and a.dtype == dtype
-        assert _rel(a, b) <= TOL[dtype], (_rel(a, b), a.shape)
+    assert_grads_close(gf, gr, dtype)
 
 
 def test_paper_shapes_f64():
