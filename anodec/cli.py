@@ -634,7 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
     _plant_options(des, data=True)
     des.add_argument("--seed", type=int, default=0, help="seed of the probing inputs, initialisations, reference draws (and the twin's noise)")
     des.add_argument("--recipe", choices=("paper", "robust"), default="paper",
-                     help="paper: the paper's Algorithm (default); robust: anodec.robust (PI start with integral action, "
+                     help="paper: the paper's Algorithm (default); robust: anodec.robust (PI start with integral action, feedthrough and anti-windup, "
                           "ensemble, data in the loop; needs a plant to run, not --data; ignores the step counts)")
     des.add_argument("--model-steps", type=int, default=50_000, help="Adam steps of model learning (paper: 50,000)")
     des.add_argument("--controller-steps", type=int, default=12_000, help="Adam steps of controller learning (paper: 12,000)")
