@@ -696,6 +696,7 @@ def _design_robust(
         _model_cost,
         _model_pi_gains,
         needs_closed_loop,
+        perturbed_models,
         reachable_band,
         reference_pool,
     )
@@ -782,7 +783,7 @@ def _design_robust(
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
 
     def train(init, models, steps, round_seed):
-        return fit_controller_ensemble(models, init, refs_t, val_t, dt=dt, steps=max(1, steps),
+        return fit_controller_ensemble(perturbed_models(models, recipe.gain_perturbation), init, refs_t, val_t, dt=dt, steps=max(1, steps),
                                        batch_size=recipe.batch_size, lam=recipe.lam, lr=recipe.controller_lr,
                                        worst_case=recipe.worst_case, seed=round_seed, progress=progress)
 

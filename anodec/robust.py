@@ -107,6 +107,10 @@ class RobustRecipe:
         Training references drawn once per design.
     tune_trials : float
         Rig time of :func:`anodec.tune_pid`, in probing-trial lengths.
+    gain_perturbation : float
+        Train the controller on gain-perturbed copies of the models as well: each
+        model also with its output deviation ``A2 xi`` scaled by ``1 + p`` and by
+        ``1 / (1 + p)`` (a loop-gain uncertainty of that factor); 0: the models only.
     pi_start : {"rig", "model"}
         Where the PI start's gains come from: :func:`anodec.tune_pid` on the rig
         (``tune_trials`` of rig time), or a grid on the models' closed loop (no rig
@@ -135,6 +139,7 @@ class RobustRecipe:
     pool_size: int = 512
     tune_trials: float = 3.0
     pi_start: str = "rig"
+    gain_perturbation: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("ensemble", "n_trials", "model_steps", "controller_steps", "batch_size", "pool_size",
@@ -157,7 +162,8 @@ class RobustRecipe:
         if self.ensemble > self.n_trials - 1:
             raise ValueError(f"RobustRecipe.ensemble={self.ensemble} needs at least ensemble + 1 = "
                              f"{self.ensemble + 1} probing trials, got n_trials={self.n_trials}")
-        for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials", "keep_margin"):
+        for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials", "keep_margin",
+                     "gain_perturbation"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"RobustRecipe.{name} must be finite and >= 0, got {value!r}")
@@ -288,6 +294,22 @@ def _fit_ensemble(data: _Data, recipe: RobustRecipe, dt: float, seed: int, steps
         models.append(m)
         fits.append(fit)
     return models, fits
+
+
+def perturbed_models(models, p: float) -> list:
+    """``models`` followed by copies with the output deviation scaled by ``1 + p`` and ``1 / (1 + p)``."""
+    import copy
+
+    if p == 0:
+        return list(models)
+    out = list(models)
+    for g in (1.0 + p, 1.0 / (1.0 + p)):
+        for m in models:
+            c = copy.deepcopy(m)
+            with torch.no_grad():
+                c.A2.mul_(g)
+            out.append(c)
+    return out
 
 
 def _model_cost(models, controller: NeuralODEController, refs: torch.Tensor, dt: float) -> float:

@@ -251,6 +251,8 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_paper_class": {"anti_windup": False, "feedthrough": False, "keep_margin": 0.0},
     "robust_no_margin": {"keep_margin": 0.0},
     "robust_constant_refs": {"references": "constant"},
+    "robust_gain_30": {"gain_perturbation": 0.3},
+    "robust_loop_2": {"loop_rounds": 2, "loop_references": 3},
 }
 
 
