@@ -15,6 +15,9 @@ Subcommands
     Run a saved controller and the PI on a few references on a plant; print the RMSE of each.
 ``tune-pid``
     Tune a PI(D) on a plant with :func:`anodec.tune_pid` (when that is installed).
+``warmup``
+    Compile the training kernels (or load them from numba's cache) in this environment once, so that the
+    first ``design()`` does not wait for the compiler; ``make venv`` runs it after installing.
 ``export``
     :func:`anodec.export.main`: a controller checkpoint as JSON / C99 / python-control.
 
@@ -505,6 +508,21 @@ def _writable_folder(flag: str, folder: str | os.PathLike) -> None:
         raise ArgumentError(f"{flag} {folder}: cannot write there ({probe}: {exc.strerror or exc})") from None
 
 
+def _warmup(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import kernels
+
+    start = time.perf_counter()
+    dtypes = tuple(np.float32 if d == "f32" else np.float64 for d in args.dtype)
+    kernels.warmup(dtypes=dtypes)
+    entries = sum(len(fn.signatures) for fn in kernels._ENTRIES.values())
+    cache = os.environ.get("NUMBA_CACHE_DIR") or str(Path(kernels.__file__).resolve().parent / "__pycache__")
+    print(f"anodec warmup: {entries} kernel entry points ({', '.join(args.dtype)}) ready in "
+          f"{time.perf_counter() - start:.1f} s; numba cache: {cache}")
+    return 0
+
+
 def _validate_args(args: argparse.Namespace) -> None:
     """Check every argument before any work starts; raise :class:`ArgumentError` with one line otherwise.
 
@@ -667,6 +685,13 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--out", default=None, help="folder for pid.json (default: print only)")
     tp.add_argument("--overwrite", action="store_true", help="replace a pid.json already in --out (default: refuse)")
     tp.set_defaults(func=_tune_pid)
+
+    wu = sub.add_parser("warmup", formatter_class=fmt, help="compile the training kernels into numba's cache once (make venv runs it)",
+                        description="Compile (or load from numba's cache) every kernel entry point that design() uses, with the paper's "
+                                    "recipe and the robust one, so that the first design in this environment does not wait for the compiler.")
+    wu.add_argument("--dtype", nargs="+", choices=("f32", "f64"), default=["f32"],
+                    help="floating-point types to prepare (design() trains in f32)")
+    wu.set_defaults(func=_warmup)
 
     # `anodec export ...` is handed to anodec.export.main as it is (its own parser, its own help).
     sub.add_parser("export", add_help=False, help="export a controller checkpoint as JSON / C99 / python-control (anodec export --help)")

@@ -1218,14 +1218,16 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
                                     float(u_min), float(u_max), zoh, aw, cD)
 
 
-def warmup(dtypes=(np.float32,), model_batches=(5,), closed_loop_batches=(50,)) -> None:
+def warmup(dtypes=(np.float32,), model_batches=(5,), closed_loop_batches=(16, 50)) -> None:
     """Compile (or load from numba's cache) the kernels a training run uses.
 
     Only the entry points of the lane layouts of the given batch sizes
     (:func:`_layout`) are compiled; everything else compiles lazily on first
     use. The defaults cover ``design()`` with the paper's settings (model:
     5 training trials and 1 validation trial, one 8-lane chunk; controller:
-    50 references per step and 25 validation references, one 64-lane chunk).
+    50 references per step and 25 validation references, one 64-lane chunk)
+    and with the robust recipe (16 references per step and 24 validation
+    references: 8-lane chunks). ``anodec warmup`` calls it.
 
     Parameters
     ----------

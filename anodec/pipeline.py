@@ -683,7 +683,7 @@ def _design_robust(
         (``"open-loop"`` or ``"closed-loop"``), the PI start gains and the rounds
         (``history``: each candidate's rig RMSE on the loop references).
     """
-    from dataclasses import asdict
+    from dataclasses import asdict, replace
 
     from .controllers import NeuralODEController, pi_controller
     from .robust import (
@@ -701,7 +701,7 @@ def _design_robust(
         reference_pool,
     )
     from .signals import draw_spline, time_grid
-    from .training import fit_controller_ensemble
+    from .training import _snapshot_controllers, fit_controller_ensemble
 
     check_rig(rig)
     if not isinstance(recipe, RobustRecipe):
@@ -782,19 +782,24 @@ def _design_robust(
     else:
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
 
-    def train(init, models, steps, round_seed):
-        return fit_controller_ensemble(perturbed_models(models, recipe.gain_perturbation), init, refs_t, val_t, dt=dt, steps=max(1, steps),
-                                       batch_size=recipe.batch_size, lam=recipe.lam, lr=recipe.controller_lr,
-                                       worst_case=recipe.worst_case, seed=round_seed, progress=progress)
+    def train(init, models, steps, round_seed, snapshot_steps=()):
+        return fit_controller_ensemble(perturbed_models(models, recipe.gain_perturbation), init, refs_t, val_t, dt=dt,
+                                       steps=max(1, steps), batch_size=recipe.batch_size, lam=recipe.lam,
+                                       lr=recipe.controller_lr, worst_case=recipe.worst_case, seed=round_seed,
+                                       progress=progress, snapshot_steps=snapshot_steps)
 
-    controller, controller_fit = train(start_c, models, recipe.controller_steps, seed)
+    snap_steps = sorted({int(round(f * recipe.controller_steps)) for f in recipe.rig_snapshots}
+                        & set(range(1, recipe.controller_steps)))
+    controller, controller_fit = train(start_c, models, recipe.controller_steps, seed, tuple(snap_steps))
+    snapshots = [(f"round 0 @{k}", c, replace(controller_fit, best_step=controller_fit.snapshots[k][0]))
+                 for k, c in _snapshot_controllers(controller, controller_fit)]
 
     # 4. data in the loop: the plant chooses
     stopped = "no rounds"
     if recipe.loop_rounds > 0:
         loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
         first = pid if pid is not None else start_c  # the tuned PI itself (with its anti-windup) when there is one
-        candidates = [("start", first, None), ("round 0", controller, controller_fit)] if recipe.integral else \
+        candidates = ([("start", first, None)] if recipe.integral else []) + snapshots + \
             [("round 0", controller, controller_fit)]
         scored = []
         for label, c, fit in candidates:

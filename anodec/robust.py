@@ -111,6 +111,11 @@ class RobustRecipe:
         Train the controller on gain-perturbed copies of the models as well: each
         model also with its output deviation ``A2 xi`` scaled by ``1 + p`` and by
         ``1 / (1 + p)`` (a loop-gain uncertainty of that factor); 0: the models only.
+    rig_snapshots : tuple of float
+        Besides the first training's result, score its snapshots after these
+        fractions of ``controller_steps`` on the rig too (each on the loop
+        references, like every candidate): the plant, not the model, picks how far
+        the controller moves from the PI start. Empty: the result only.
     pi_start : {"rig", "model"}
         Where the PI start's gains come from: :func:`anodec.tune_pid` on the rig
         (``tune_trials`` of rig time), or a grid on the models' closed loop (no rig
@@ -140,6 +145,7 @@ class RobustRecipe:
     tune_trials: float = 3.0
     pi_start: str = "rig"
     gain_perturbation: float = 0.0
+    rig_snapshots: tuple = ()
 
     def __post_init__(self) -> None:
         for name in ("ensemble", "n_trials", "model_steps", "controller_steps", "batch_size", "pool_size",
@@ -157,6 +163,10 @@ class RobustRecipe:
             raise ValueError(f"RobustRecipe.pi_start must be 'rig' or 'model', got {self.pi_start!r}")
         if not self.keep_margin < 1.0:
             raise ValueError(f"RobustRecipe.keep_margin must be < 1 (a fraction of the PI start's RMSE), got {self.keep_margin!r}")
+        snaps = self.rig_snapshots
+        if not isinstance(snaps, tuple) or not all(isinstance(f, (int, float)) and not isinstance(f, bool)
+                                                   and 0 < f < 1 for f in snaps):
+            raise ValueError(f"RobustRecipe.rig_snapshots must be a tuple of fractions in (0, 1), got {snaps!r}")
         if self.n_trials < 2:
             raise ValueError(f"RobustRecipe.n_trials must be >= 2 (one validates), got {self.n_trials!r}")
         if self.ensemble > self.n_trials - 1:

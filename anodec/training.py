@@ -46,6 +46,10 @@ class FitResult:
         Wall time of the loop.
     steps_done : int
         Optimizer steps taken.
+    snapshots : dict
+        ``{steps: (best_step, parameters)}`` for each step count asked for in
+        ``snapshot_steps``: the snapshot a run of that many steps would have
+        returned (empty unless asked).
     """
 
     history: dict = field(default_factory=lambda: {"step": [], "train_loss": [], "val_step": [], "val_loss": []})
@@ -54,6 +58,7 @@ class FitResult:
     stopped: str = "completed"
     elapsed_s: float = 0.0
     steps_done: int = 0
+    snapshots: dict = field(default_factory=dict, repr=False)
 
 
 def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str,
@@ -94,8 +99,9 @@ def _adam_step(opt: torch.optim.Optimizer, params: list, clip: float, loss_fn) -
     return value
 
 
-def _run(steps, step_fn, val_fn, val_every, params_of, progress, desc) -> tuple[FitResult, dict]:
-    """Shared optimisation loop: snapshot, NaN stop, Ctrl-C."""
+def _run(steps, step_fn, val_fn, val_every, params_of, progress, desc, snapshot_steps=()) -> tuple[FitResult, dict]:
+    """Shared optimisation loop: snapshot, NaN stop, Ctrl-C (``snapshot_steps``: see ``FitResult.snapshots``)."""
+    keep = {int(k) for k in snapshot_steps}
     result = FitResult()
     best = copy.deepcopy(params_of())
     result.best_val_loss = float(val_fn())
@@ -112,7 +118,7 @@ def _run(steps, step_fn, val_fn, val_every, params_of, progress, desc) -> tuple[
                 break
             result.history["step"].append(step)
             result.history["train_loss"].append(loss)
-            if (step + 1) % val_every == 0 or step + 1 == steps:
+            if (step + 1) % val_every == 0 or step + 1 == steps or step + 1 in keep:
                 val = float(val_fn())
                 result.history["val_step"].append(step + 1)
                 result.history["val_loss"].append(val)
@@ -120,6 +126,8 @@ def _run(steps, step_fn, val_fn, val_every, params_of, progress, desc) -> tuple[
                     result.best_val_loss, result.best_step = val, step + 1
                     best = copy.deepcopy(params_of())
                 bar.set_postfix(loss=f"{loss:.3g}", val=f"{val:.3g}", best=f"{result.best_val_loss:.3g}", refresh=False)
+            if step + 1 in keep:
+                result.snapshots[step + 1] = (result.best_step, copy.deepcopy(best))
             bar.update(1)
     except KeyboardInterrupt:
         result.stopped = "interrupted"
@@ -342,6 +350,7 @@ def fit_controller_ensemble(
     val_every: int = 50,
     backend: str = "fast",
     progress: bool = True,
+    snapshot_steps: tuple[int, ...] = (),
 ) -> tuple[NeuralODEController, FitResult]:
     """Learn a controller in closed loop with an ensemble of frozen models, from a given start.
 
@@ -378,6 +387,9 @@ def fit_controller_ensemble(
         Integrator backend.
     progress : bool
         Show a tqdm bar.
+    snapshot_steps : tuple of int
+        Step counts at which to keep the snapshot a shorter run would have returned
+        (``result.snapshots``, parameters as state dicts).
 
     Returns
     -------
@@ -419,7 +431,21 @@ def fit_controller_ensemble(
             return float(loss_on(vals))
 
     result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), controller.state_dict, progress,
-                        "controller")
+                        "controller", snapshot_steps)
     controller.load_state_dict(best)
     controller.requires_grad_(False)
     return controller, result
+
+
+def _snapshot_controllers(controller: NeuralODEController, result: FitResult) -> list[tuple[int, NeuralODEController]]:
+    """The controllers of ``result.snapshots`` as ``[(steps, controller), ...]``, shortest run first.
+
+    ``controller`` (the run's result) gives the class and hyperparameters; each copy
+    gets one snapshot's parameters.
+    """
+    out = []
+    for steps in sorted(result.snapshots):
+        c = copy.deepcopy(controller)
+        c.load_state_dict(result.snapshots[steps][1])
+        out.append((steps, c))
+    return out

@@ -3,7 +3,7 @@
 Each measurement is a fresh subprocess running ``design()`` on the README's
 ``Tank`` plant with few steps (``--model-steps``, ``--controller-steps``), one
 thread. "cold" uses an empty ``NUMBA_CACHE_DIR`` (every kernel compiled in
-that process), "cached" reuses the cache the cold run filled. Reported:
+that process), "cached" reuses the cache the cold run filled; "after warmup" runs ``anodec warmup`` into an empty cache first. Reported:
 
 * wall time of the model and controller phases, cold and cached;
 * **compile wait** = cold - cached (seconds a first run spends waiting for
@@ -87,6 +87,19 @@ def _run(cache: str, ms: int, cs: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _warmup(cache: str) -> float:
+    """Wall time (s) of ``python -m anodec warmup`` into ``cache`` (what ``make venv`` runs after installing)."""
+    import time
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+    t = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "anodec", "warmup"], env=env, capture_output=True, text=True, cwd=ROOT)
+    if out.returncode:
+        raise SystemExit(f"anodec warmup failed:\n{out.stderr[-3000:]}")
+    return time.perf_counter() - t
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model-steps", type=int, default=2000)
@@ -96,25 +109,37 @@ def main(argv=None) -> dict:
     ap.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
     a = ap.parse_args(argv)
     load_before = os.getloadavg()[0]
-    pairs = []
+    pairs, warmed = [], []
     for _ in range(a.repeats):
         with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
             cold = _run(cache, a.model_steps, a.controller_steps)
             cached = _run(cache, a.model_steps, a.controller_steps)
+        with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
+            w = _warmup(cache)
+            after = _run(cache, a.model_steps, a.controller_steps)
         pairs.append((cold, cached))
+        warmed.append((w, after))
     keys = ("model_s", "controller_s", "design_s", "design_main_thread_cpu_s")
     best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
     wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
     cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
+    after = {k: min(w[k] for _, w in warmed) for k in keys}
+    wait_after = {k: min(w[k] - c[k] for (_, w), (_, c) in zip(warmed, pairs)) for k in keys}
     lines = [f"First `design()` on the README's `Tank`, {a.model_steps} model + {a.controller_steps} controller steps, "
              f"float32, 1 thread, fresh subprocesses; minimum over {a.repeats} cold/cached pairs; load average "
              f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 cores, shared). Command: "
              f"`python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
              f"--repeats {a.repeats}`.", "",
-             "| phase | cold cache s | cached s | compile wait s |", "|---|---|---|---|"]
+             "| phase | cold cache s | cached s | compile wait s | after `anodec warmup` s | its compile wait s |",
+             "|---|---|---|---|---|---|"]
     names = {"model_s": "model phase (wall)", "controller_s": "controller phase (wall)", "design_s": "design() (wall)",
              "design_main_thread_cpu_s": "design(), main-thread CPU"}
-    lines += [f"| {names[k]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} |" for k in keys]
+    lines += [f"| {names[k]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} | {after[k]:.2f} | {wait_after[k]:.2f} |"
+              for k in keys]
+    lines += ["", f"`anodec warmup` into an empty cache (what `make venv` runs after installing), wall time: "
+              f"{min(w for w, _ in warmed):.1f} s (minimum over {a.repeats}). The last two columns are the first "
+              "`design()` after it, in a fresh process, and its difference to the cached run (about 0: nothing left "
+              "to compile)."]
     lines += ["", "The main-thread CPU row is the least sensitive to other processes: its difference is the "
               "compilation done in the foreground (the closed-loop kernels compile in a background thread while "
               "the model trains; a wait for them would show in the controller phase's wall time)."]
@@ -125,7 +150,7 @@ def main(argv=None) -> dict:
     if a.markdown:
         with open(a.markdown, "w") as f:
             f.write(text)
-    res = dict(pairs=pairs, compile_wait_s=wait, numba_pipeline_cpu_s=cpu, model_steps=a.model_steps,
+    res = dict(pairs=pairs, warmed=warmed, compile_wait_s=wait, compile_wait_after_warmup_s=wait_after, numba_pipeline_cpu_s=cpu, model_steps=a.model_steps,
                controller_steps=a.controller_steps)
     if a.json:
         with open(a.json, "w") as f:

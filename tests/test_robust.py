@@ -27,6 +27,9 @@ TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, contr
     ("lam", math.nan, "lam must be finite"),
     ("keep_margin", 1.0, "keep_margin must be < 1"),
     ("keep_margin", -0.1, "keep_margin must be finite and >= 0"),
+    ("gain_perturbation", -0.1, "gain_perturbation must be finite and >= 0"),
+    ("rig_snapshots", (0.5, 1.0), "rig_snapshots must be a tuple of fractions in \\(0, 1\\)"),
+    ("rig_snapshots", [0.5], "rig_snapshots must be a tuple of fractions"),
 ])
 def test_recipe_rejects_bad_options(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -101,6 +104,49 @@ def test_tiny_robust_design_counts_rig_time_and_keeps_the_best_candidate():
     tuner = cfg["rig_time_s"] - (3 + len(scores)) * 1.0
     assert 0 < tuner <= TINY.tune_trials * 1.0 + 6.0 + 1e-9  # tuner budget: max(tune_trials x T, 6 s)
     assert isinstance(result.controller, NeuralODEController) or chosen == "start"
+
+
+def test_a_snapshot_is_what_the_shorter_run_returns():
+    from anodec.training import _snapshot_controllers
+
+    c = pi_controller(2.0, 30.0, -6.0, 6.0, dtype=torch.float32)
+    model = NeuralODEModel(9, seed=0, dtype=torch.float32).requires_grad_(False)
+    refs = torch.as_tensor(reference_pool(-0.5, 0.5, 100, 8, seed=0), dtype=torch.float32)
+    kw = dict(batch_size=4, progress=False, lr=1e-2, val_every=4)
+    long, fit = fit_controller_ensemble([model], c, refs, refs[:2], steps=9, snapshot_steps=(3, 6), **kw)
+    assert sorted(fit.snapshots) == [3, 6]
+    for steps, snap in _snapshot_controllers(long, fit):
+        short, sfit = fit_controller_ensemble([model], c, refs, refs[:2], steps=steps, **kw)
+        assert sfit.best_step == fit.snapshots[steps][0]
+        for name, p in short.state_dict().items():
+            assert torch.equal(p, snap.state_dict()[name]), (steps, name)
+    plain, _ = fit_controller_ensemble([model], c, refs, refs[:2], steps=9, **kw)
+    assert all(torch.equal(p, long.state_dict()[n]) for n, p in plain.state_dict().items())
+
+
+def test_perturbed_models_scale_the_output_deviation():
+    from anodec.integration import simulate_model
+    from anodec.robust import perturbed_models
+
+    m = NeuralODEModel(9, seed=0, dtype=torch.float64)
+    assert perturbed_models([m], 0.0) == [m]
+    ms = perturbed_models([m], 0.25)
+    assert len(ms) == 3 and ms[0] is m
+    u = torch.linspace(-1.0, 1.0, 50, dtype=torch.float64)[None]
+    y = [simulate_model(k, u, dt=0.01) - m.b2 for k in ms]
+    assert torch.allclose(y[1], 1.25 * y[0]) and torch.allclose(y[2], y[0] / 1.25)
+    assert torch.equal(m.A2, NeuralODEModel(9, seed=0, dtype=torch.float64).A2)  # the original is untouched
+
+
+def test_rig_snapshots_are_scored_as_candidates():
+    from dataclasses import replace
+
+    from anodec.plants.suite import make_plant
+
+    recipe = replace(TINY, rig_snapshots=(0.5,))
+    result = design(make_plant("dead_time", 0), seed=0, recipe=recipe, trial_duration=1.0, progress=False)
+    scores = [h["candidate"] for h in result.config["history"] if "candidate" in h]
+    assert scores[:3] == ["start", "round 0 @3", "round 0"]
 
 
 def test_defaults_are_the_recipe():

@@ -253,6 +253,7 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_constant_refs": {"references": "constant"},
     "robust_gain_30": {"gain_perturbation": 0.3},
     "robust_loop_2": {"loop_rounds": 2, "loop_references": 3},
+    "robust_snapshots": {"rig_snapshots": (0.1, 0.33)},
 }
 
 
@@ -282,7 +283,8 @@ def robust_rig_time(plant: str, budget: Budget) -> float:
     from ..plants.suite import PLANTS
 
     r = robust_recipe(Task(plant, 0, "anodec_robust", budget))
-    candidates = (2 + r.loop_rounds) if r.loop_rounds > 0 else 0
+    snaps = {int(round(f * r.controller_steps)) for f in r.rig_snapshots} & set(range(1, r.controller_steps))
+    candidates = (2 + len(snaps) + r.loop_rounds) if r.loop_rounds > 0 else 0
     trials = r.tune_trials + r.n_trials + candidates * r.loop_references
     return trials * PLANTS[plant].duration
 
