@@ -477,7 +477,8 @@ def design(
         if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or not 0 <= seed < 2**32:
             raise ValueError(f"seed must be an integer >= 0 and < 2**32, got {seed!r}")
         if hold != "linear":
-            raise ValueError(f"hold={hold!r} applies to recipe='paper' only; the robust recipe trains with hold='linear'")
+            raise ValueError(f"hold={hold!r} applies to recipe='paper' only; the robust recipe's hold is "
+                             f"RobustRecipe.hold (this recipe's: {recipe.hold!r})")
         return _design_robust(rig, seed=int(seed), recipe=recipe, trial_duration=float(trial_duration), progress=progress)
     for name, value, low in (("seed", seed, 0), ("model_steps", model_steps, 1), ("controller_steps", controller_steps, 1),
                              ("n_trials", n_trials, 2)):
@@ -775,7 +776,7 @@ def _design_robust(
     if recipe.integral:
         if pi_gains is None:
             kp, ki, _ = _model_pi_gains(models, u_min, u_max, lo, hi, val_t, dt, anti_windup=recipe.anti_windup,
-                                        feedthrough=recipe.feedthrough)
+                                        feedthrough=recipe.feedthrough, hold=recipe.hold)
             pi_gains = (kp, ki)
         start_c = pi_controller(pi_gains[0], pi_gains[1], u_min, u_max, seed=seed, dtype=dtype,
                                 anti_windup=recipe.anti_windup, feedthrough=recipe.feedthrough)
@@ -786,7 +787,7 @@ def _design_robust(
         return fit_controller_ensemble(perturbed_models(models, recipe.gain_perturbation), init, refs_t, val_t, dt=dt,
                                        steps=max(1, steps), batch_size=recipe.batch_size, lam=recipe.lam,
                                        lr=recipe.controller_lr, worst_case=recipe.worst_case, seed=round_seed,
-                                       progress=progress, snapshot_steps=snapshot_steps)
+                                       progress=progress, snapshot_steps=snapshot_steps, hold=recipe.hold)
 
     snap_steps = sorted({int(round(f * recipe.controller_steps)) for f in recipe.rig_snapshots}
                         & set(range(1, recipe.controller_steps)))
@@ -815,7 +816,8 @@ def _design_robust(
             best_rmse, best_label, best_c, _ = best_of(scored)
             predicted = math.nan
             if isinstance(best_c, NeuralODEController):
-                predicted = math.degrees(math.sqrt(_model_cost(models, best_c, torch.as_tensor(loop_refs, dtype=dtype), dt)))
+                predicted = math.degrees(math.sqrt(_model_cost(models, best_c, torch.as_tensor(loop_refs, dtype=dtype), dt,
+                                                                recipe.hold)))
             history.append({"round": r - 1, "best": best_label, "predicted_rmse_deg": predicted})
             if best_label != "start" and abs(predicted - best_rmse) <= recipe.stop_tolerance * best_rmse:
                 stopped = f"models predict the rig within {recipe.stop_tolerance:.0%} after round {r - 1}"

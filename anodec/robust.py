@@ -116,6 +116,10 @@ class RobustRecipe:
         fractions of ``controller_steps`` on the rig too (each on the loop
         references, like every candidate): the plant, not the model, picks how far
         the controller moves from the PI start. Empty: the result only.
+    hold : {"linear", "zoh"}
+        How the models see the input: linearly interpolated between samples (the
+        paper's choice) or held over each sample as the plant applies it, with the
+        controller then trained on the sampled loop exactly as deployed.
     pi_start : {"rig", "model"}
         Where the PI start's gains come from: :func:`anodec.tune_pid` on the rig
         (``tune_trials`` of rig time), or a grid on the models' closed loop (no rig
@@ -146,6 +150,7 @@ class RobustRecipe:
     pi_start: str = "rig"
     gain_perturbation: float = 0.0
     rig_snapshots: tuple = ()
+    hold: str = "linear"
 
     def __post_init__(self) -> None:
         for name in ("ensemble", "n_trials", "model_steps", "controller_steps", "batch_size", "pool_size",
@@ -159,6 +164,8 @@ class RobustRecipe:
                 raise ValueError(f"RobustRecipe.{name} must be an integer >= 0, got {value!r}")
         if self.references not in ("mixed", "constant"):
             raise ValueError(f"RobustRecipe.references must be 'mixed' or 'constant', got {self.references!r}")
+        if self.hold not in ("linear", "zoh"):
+            raise ValueError(f"RobustRecipe.hold must be 'linear' or 'zoh', got {self.hold!r}")
         if self.pi_start not in ("rig", "model"):
             raise ValueError(f"RobustRecipe.pi_start must be 'rig' or 'model', got {self.pi_start!r}")
         if not self.keep_margin < 1.0:
@@ -300,7 +307,7 @@ def _fit_ensemble(data: _Data, recipe: RobustRecipe, dt: float, seed: int, steps
         u_tr, y_tr = np.stack([data.u[i] for i in train]), np.stack([data.phi[i] for i in train])
         init = previous[k] if previous is not None else None
         m, fit = fit_model(u_tr, y_tr, data.u[val][None], data.phi[val][None], dt=dt, steps=max(1, steps),
-                           lr=recipe.model_lr, seed=seed + 1000 * k, progress=progress, init=init)
+                           lr=recipe.model_lr, seed=seed + 1000 * k, progress=progress, init=init, hold=recipe.hold)
         models.append(m)
         fits.append(fit)
     return models, fits
@@ -322,15 +329,16 @@ def perturbed_models(models, p: float) -> list:
     return out
 
 
-def _model_cost(models, controller: NeuralODEController, refs: torch.Tensor, dt: float) -> float:
+def _model_cost(models, controller: NeuralODEController, refs: torch.Tensor, dt: float, hold: str = "linear") -> float:
     with torch.no_grad():
-        costs = [float(torch.mean((refs - simulate_closed_loop(m, controller, refs, dt=dt)[0]) ** 2)) for m in models]
+        costs = [float(torch.mean((refs - simulate_closed_loop(m, controller, refs, dt=dt, hold=hold)[0]) ** 2))
+                 for m in models]
     c = float(np.mean(costs))
     return c if math.isfinite(c) else math.inf
 
 
 def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, refs: torch.Tensor, dt: float,
-                    anti_windup: bool = False, feedthrough: bool = False):
+                    anti_windup: bool = False, feedthrough: bool = False, hold: str = "linear"):
     """PI gains minimising the ensemble's closed-loop MSE on ``refs``: a log grid, then two 3 x 3 refinements."""
     scale = (u_max - u_min) / (hi - lo)
     dtype = models[0].A1.dtype
@@ -341,7 +349,7 @@ def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, re
         if key not in costs:
             costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype, anti_windup=anti_windup,
                                                        feedthrough=feedthrough),
-                                         refs, dt), kp, ki)
+                                         refs, dt, hold), kp, ki)
         return costs[key][0]
 
     for kp in scale * np.geomspace(0.03, 30.0, 7):
@@ -358,11 +366,15 @@ def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, re
     return kp, ki, best
 
 
-def ensemble_prediction(models, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and standard deviation of the ensemble's open-loop predictions for inputs ``u`` ``(B, N)``."""
+def ensemble_prediction(models, u: np.ndarray, dt: float, hold: str = "linear") -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation of the ensemble's open-loop predictions for inputs ``u`` ``(B, N)``.
+
+    ``hold``: the models' input hold (``design(...).config["hold"]`` for a robust design).
+    """
     dtype = models[0].A1.dtype
     with torch.no_grad():
-        preds = np.stack([simulate_model(m, torch.as_tensor(np.asarray(u, float), dtype=dtype), dt=dt).double().numpy()
+        preds = np.stack([simulate_model(m, torch.as_tensor(np.asarray(u, float), dtype=dtype), dt=dt,
+                                      hold=hold).double().numpy()
                           for m in models])
     return preds.mean(axis=0), preds.std(axis=0)
 

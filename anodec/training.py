@@ -351,6 +351,7 @@ def fit_controller_ensemble(
     backend: str = "fast",
     progress: bool = True,
     snapshot_steps: tuple[int, ...] = (),
+    hold: str = "linear",
 ) -> tuple[NeuralODEController, FitResult]:
     """Learn a controller in closed loop with an ensemble of frozen models, from a given start.
 
@@ -390,6 +391,9 @@ def fit_controller_ensemble(
     snapshot_steps : tuple of int
         Step counts at which to keep the snapshot a shorter run would have returned
         (``result.snapshots``, parameters as state dicts).
+    hold : {"linear", "zoh"}
+        ``"zoh"``: train on the sampled loop exactly as deployed (see
+        :func:`~anodec.integration.simulate_closed_loop`).
 
     Returns
     -------
@@ -416,7 +420,8 @@ def fit_controller_ensemble(
 
     def loss_on(reference: torch.Tensor) -> torch.Tensor:
         losses = torch.stack([torch.mean((reference - simulate_closed_loop(m, controller, reference, dt=dt,
-                                                                           backend=backend)[0]) ** 2) for m in frozen])
+                                                                           backend=backend, hold=hold)[0]) ** 2)
+                              for m in frozen])
         track = losses.max() if worst_case else losses.mean()
         dist = torch.sqrt(sum(torch.sum((p - anchor[n]) ** 2) for n, p in controller.named_parameters()) + 1e-12)  # pyright: ignore[reportArgumentType]
         return track + lam * dist
