@@ -784,7 +784,7 @@ def _design_robust(
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
 
     def train(init, models, steps, round_seed, snapshot_steps=()):
-        return fit_controller_ensemble(perturbed_models(models, recipe.gain_perturbation), init, refs_t, val_t, dt=dt,
+        return fit_controller_ensemble(perturbed_models(models, recipe.gain_perturbation, recipe.lag_perturbation), init, refs_t, val_t, dt=dt,
                                        steps=max(1, steps), batch_size=recipe.batch_size, lam=recipe.lam,
                                        lr=recipe.controller_lr, worst_case=recipe.worst_case, seed=round_seed,
                                        progress=progress, snapshot_steps=snapshot_steps, hold=recipe.hold)

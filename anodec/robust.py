@@ -46,6 +46,7 @@ import torch
 
 from .controllers import NeuralODEController, pi_controller
 from .integration import simulate_closed_loop, simulate_model
+from .models import NeuralODEModel
 from .signals import spline_reference
 from .training import fit_model
 
@@ -116,6 +117,10 @@ class RobustRecipe:
         fractions of ``controller_steps`` on the rig too (each on the loop
         references, like every candidate): the plant, not the model, picks how far
         the controller moves from the PI start. Empty: the result only.
+    lag_perturbation : float
+        Train the controller on copies of the models with a first-order input lag
+        of this time constant (s) as well (:func:`lagged_model`): phase margin
+        against the fast dynamics (delays, valves) that the models miss; 0: off.
     hold : {"linear", "zoh"}
         How the models see the input: linearly interpolated between samples (the
         paper's choice) or held over each sample as the plant applies it, with the
@@ -151,6 +156,7 @@ class RobustRecipe:
     gain_perturbation: float = 0.0
     rig_snapshots: tuple = ()
     hold: str = "linear"
+    lag_perturbation: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("ensemble", "n_trials", "model_steps", "controller_steps", "batch_size", "pool_size",
@@ -180,7 +186,7 @@ class RobustRecipe:
             raise ValueError(f"RobustRecipe.ensemble={self.ensemble} needs at least ensemble + 1 = "
                              f"{self.ensemble + 1} probing trials, got n_trials={self.n_trials}")
         for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials", "keep_margin",
-                     "gain_perturbation"):
+                     "gain_perturbation", "lag_perturbation"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"RobustRecipe.{name} must be finite and >= 0, got {value!r}")
@@ -313,19 +319,51 @@ def _fit_ensemble(data: _Data, recipe: RobustRecipe, dt: float, seed: int, steps
     return models, fits
 
 
-def perturbed_models(models, p: float) -> list:
-    """``models`` followed by copies with the output deviation scaled by ``1 + p`` and ``1 / (1 + p)``."""
+#: the lag state's input scale: keeps ``tanh`` of the lag row within 1e-3 of linear for inputs up to +-10 at tau >= dt / 2
+_LAG_SCALE = 1e-4
+
+
+def lagged_model(model: NeuralODEModel, tau: float) -> NeuralODEModel:
+    """``model`` with a first-order lag of time constant ``tau`` (s) on its input, in the same model class.
+
+    One more latent state ``z`` with ``dz/dt = tanh((s u - z) / tau)``, linear for
+    ``|s u| << tau`` (``s`` = ``_LAG_SCALE``), so ``z / s`` is ``u`` low-passed; the
+    original states see ``z / s`` where they saw ``u``. The lag starts at 0, like
+    every latent state. Used to train a controller that keeps working when the plant
+    has more phase lag than the model (``RobustRecipe.lag_perturbation``).
+    """
+    if not (math.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau must be a positive number of seconds, got {tau!r}")
+    L = model.A1.shape[0]
+    out = NeuralODEModel(L + 1, seed=0, dtype=model.A1.dtype).requires_grad_(False)
+    with torch.no_grad():
+        for p in out.parameters():
+            p.zero_()
+        out.A1[:L, :L] = model.A1[:, :L]
+        out.A1[:L, L] = model.A1[:, L] / _LAG_SCALE
+        out.A1[L, L] = -1.0 / tau
+        out.A1[L, L + 1] = _LAG_SCALE / tau
+        out.b1[:L] = model.b1
+        out.A2[0, :L] = model.A2[0]
+        out.b2.copy_(model.b2)
+    return out
+
+
+def perturbed_models(models, p: float, lag: float = 0.0) -> list:
+    """``models``, then copies with the output deviation scaled by ``1 + p`` and ``1 / (1 + p)`` (``p > 0``),
+    then copies with an input lag of ``lag`` seconds (``lag > 0``, :func:`lagged_model`)."""
     import copy
 
-    if p == 0:
-        return list(models)
     out = list(models)
-    for g in (1.0 + p, 1.0 / (1.0 + p)):
-        for m in models:
-            c = copy.deepcopy(m)
-            with torch.no_grad():
-                c.A2.mul_(g)
-            out.append(c)
+    if p:
+        for g in (1.0 + p, 1.0 / (1.0 + p)):
+            for m in models:
+                c = copy.deepcopy(m)
+                with torch.no_grad():
+                    c.A2.mul_(g)
+                out.append(c)
+    if lag:
+        out += [lagged_model(m, lag) for m in models]
     return out
 
 

@@ -30,6 +30,7 @@ TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, contr
     ("gain_perturbation", -0.1, "gain_perturbation must be finite and >= 0"),
     ("rig_snapshots", (0.5, 1.0), "rig_snapshots must be a tuple of fractions in \\(0, 1\\)"),
     ("rig_snapshots", [0.5], "rig_snapshots must be a tuple of fractions"),
+    ("hold", "cubic", "hold must be 'linear' or 'zoh'"),
 ])
 def test_recipe_rejects_bad_options(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -138,6 +139,33 @@ def test_perturbed_models_scale_the_output_deviation():
     assert torch.equal(m.A2, NeuralODEModel(9, seed=0, dtype=torch.float64).A2)  # the original is untouched
 
 
+def test_lagged_model_is_the_model_behind_a_first_order_lag():
+    from anodec.integration import simulate_closed_loop, simulate_model
+    from anodec.robust import lagged_model, perturbed_models
+
+    m = NeuralODEModel(9, seed=3, dtype=torch.float64).requires_grad_(False)
+    u = 4.0 * torch.sin(torch.linspace(0.0, 12.0, 400, dtype=torch.float64))[None]
+    y = simulate_model(m, u, dt=0.01, hold="zoh")
+    # the same model fed with u low-passed (tau = 20 ms), integrated finely, against the lagged model
+    tau, dt = 0.02, 0.01
+    ul = torch.zeros_like(u)
+    for k in range(1, u.shape[1]):
+        ul[0, k] = u[0, k - 1] + (ul[0, k - 1] - u[0, k - 1]) * math.exp(-dt / tau)
+    lag = lagged_model(m, tau)
+    assert lag.A1.shape == (10, 11)
+    y_lag = simulate_model(lag, u, dt=dt, hold="zoh")
+    y_ref = simulate_model(m, ul, dt=dt, hold="linear")
+    assert float((y_lag - y_ref).abs().max()) < 0.05 * float((y_lag - y).abs().max()) + 1e-4
+    assert float((y_lag - y).abs().max()) > 1e-3  # the lag is there
+    c = pi_controller(2.0, 30.0, -6.0, 6.0, dtype=torch.float64)
+    phi, _ = simulate_closed_loop(lag, c, torch.full((2, 100), 0.1, dtype=torch.float64), dt=dt)
+    assert torch.isfinite(phi).all()
+    ms = perturbed_models([m], 0.0, tau)
+    assert len(ms) == 2 and ms[0] is m and ms[1].A1.shape == (10, 11)
+    with pytest.raises(ValueError, match="tau must be a positive number of seconds"):
+        lagged_model(m, 0.0)
+
+
 def test_rig_snapshots_are_scored_as_candidates():
     from dataclasses import replace
 
@@ -147,6 +175,25 @@ def test_rig_snapshots_are_scored_as_candidates():
     result = design(make_plant("dead_time", 0), seed=0, recipe=recipe, trial_duration=1.0, progress=False)
     scores = [h["candidate"] for h in result.config["history"] if "candidate" in h]
     assert scores[:3] == ["start", "round 0 @3", "round 0"]
+
+
+def test_zoh_recipe_trains_on_the_sampled_loop():
+    from dataclasses import replace
+
+    from anodec.plants.suite import make_plant
+
+    c = pi_controller(2.0, 30.0, -6.0, 6.0, dtype=torch.float32)
+    model = NeuralODEModel(9, seed=0, dtype=torch.float32).requires_grad_(False)
+    refs = torch.as_tensor(reference_pool(-0.5, 0.5, 100, 8, seed=0), dtype=torch.float32)
+    kw = dict(steps=3, batch_size=4, progress=False, lr=1e-2)
+    lin, fl = fit_controller_ensemble([model], c, refs, refs[:2], **kw)
+    zoh, fz = fit_controller_ensemble([model], c, refs, refs[:2], hold="zoh", **kw)
+    assert fl.history["val_loss"][0] != fz.history["val_loss"][0]  # another loop from the first evaluation on
+    result = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, hold="zoh"), trial_duration=1.0,
+                    progress=False)
+    assert result.config["hold"] == "zoh"
+    with pytest.raises(ValueError, match="the robust recipe's hold is RobustRecipe.hold"):
+        design(make_plant("dead_time"), recipe="robust", hold="zoh")
 
 
 def test_defaults_are_the_recipe():

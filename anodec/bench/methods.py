@@ -255,6 +255,7 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_loop_2": {"loop_rounds": 2, "loop_references": 3},
     "robust_snapshots": {"rig_snapshots": (0.1, 0.33)},
     "robust_zoh": {"hold": "zoh"},
+    "robust_lag_20ms": {"lag_perturbation": 0.02},
 }
 
 
