@@ -154,7 +154,7 @@ class RobustRecipe:
     tune_trials: float = 3.0
     pi_start: str = "rig"
     gain_perturbation: float = 0.0
-    rig_snapshots: tuple = ()
+    rig_snapshots: tuple = (0.1, 0.33)
     hold: str = "linear"
     lag_perturbation: float = 0.0
 

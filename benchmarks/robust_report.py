@@ -65,32 +65,50 @@ def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | 
     seeds = sorted(set(per_seed.seed))
     head = ["Mean tracking RMSE over each plant's 16 evaluation references (deg), mean ± std over seeds "
             f"({', '.join(map(str, seeds))}); in brackets: change of the mean against `pi_tuned_robust` "
-            "(the tuned PI given the robust recipe's rig time).", ""]
+            "(the tuned PI given the robust recipe's rig time) on the same seeds. A column marked with its seeds is "
+            "a screen on fewer seeds: read it against the other columns' seed-0 values, not as a result.", ""]
+    full = {m for m in methods if set(per_seed[per_seed.method == m].seed) == set(seeds)}
     main = [m for m in methods if m in MAIN]
-    ablations = ["anodec_robust"] + [m for m in methods if m not in MAIN]
+    ablations = ["anodec_robust"] + [m for m in methods if m not in MAIN and m in full]
+    screens = [m for m in methods if m not in full]
     lines = head + _table(quality, per_seed, main)
     if len(ablations) > 1:
         lines += ["", "Ablations: each row of the recipe's options changed one at a time (`anodec.bench.ROBUST_VARIANTS`), "
                   "same seeds and references:", ""] + _table(quality, per_seed, ablations)
+    if screens:
+        s0 = sorted(set.intersection(*(set(per_seed[per_seed.method == m].seed) for m in screens)))
+        cols = [m for m in ("pi_tuned_robust", "pi_oracle", "anodec_robust") if m in full] + \
+            [m for m in ablations[1:] if m != "anodec_robust"] + screens
+        lines += ["", f"Screens: options tried on seed {', '.join(map(str, s0))} only (and not adopted where the "
+                  "seed-0 value is no better), beside every other method on the same seed:", ""]
+        lines += _table(quality, per_seed[per_seed.seed.isin(s0)], cols)
     lines += _costs(designs, methods)
     return "\n".join(lines) + "\n"
 
 
 def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) -> list[str]:
     plants = list(dict.fromkeys(quality.plant))
-    lines = ["| plant | " + " | ".join(f"`{m}`" for m in methods) + " |", "|---|" + "---|" * len(methods)]
-    base = per_seed[per_seed.method == "pi_tuned_robust"].groupby("plant").rmse.mean()
+    all_seeds = set(per_seed.seed)
+
+    def label(m: str) -> str:  # a method run on fewer seeds (a screen) says which
+        s = sorted(set(per_seed[per_seed.method == m].seed))
+        return f"`{m}`" if set(s) == all_seeds else f"`{m}` (seed {', '.join(map(str, s))})"
+
+    lines = ["| plant | " + " | ".join(label(m) for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    base = per_seed[per_seed.method == "pi_tuned_robust"].set_index(["plant", "seed"]).rmse
     ratios: dict[str, list[float]] = {m: [] for m in methods}
     for plant in plants:
         cells = []
         for m in methods:
-            v = per_seed[(per_seed.plant == plant) & (per_seed.method == m)].rmse.to_numpy()
+            rows = per_seed[(per_seed.plant == plant) & (per_seed.method == m)]
+            v = rows.rmse.to_numpy()
             if v.size == 0:
                 cells.append("–")
                 continue
             rel = ""
-            if plant in base.index and m != "pi_tuned_robust":
-                r = v.mean() / base[plant]
+            keys = [(plant, s) for s in rows.seed]
+            if m != "pi_tuned_robust" and all(k in base.index for k in keys):
+                r = v.mean() / float(np.mean([base[k] for k in keys]))  # against the baseline on the same seeds
                 ratios[m].append(r)
                 rel = f" ({100 * (r - 1):+.0f} %)"
             cells.append(_cell(v) + rel)

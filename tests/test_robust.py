@@ -199,6 +199,8 @@ def test_zoh_recipe_trains_on_the_sampled_loop():
 def test_defaults_are_the_recipe():
     assert ROBUST == RobustRecipe() and ROBUST.integral and ROBUST.ensemble == 3
     assert ROBUST.anti_windup and ROBUST.feedthrough and ROBUST.keep_margin == 0.05
+    assert ROBUST.rig_snapshots == (0.1, 0.33) and ROBUST.hold == "linear"
+    assert ROBUST.gain_perturbation == 0.0 and ROBUST.lag_perturbation == 0.0
 
 
 def test_cli_refuses_the_robust_recipe_on_recorded_data(tmp_path, capsys):

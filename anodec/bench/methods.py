@@ -253,7 +253,8 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_constant_refs": {"references": "constant"},
     "robust_gain_30": {"gain_perturbation": 0.3},
     "robust_loop_2": {"loop_rounds": 2, "loop_references": 3},
-    "robust_snapshots": {"rig_snapshots": (0.1, 0.33)},
+    "robust_no_snapshots": {"rig_snapshots": ()},
+    "robust_loop_refs_3": {"loop_references": 3},
     "robust_zoh": {"hold": "zoh"},
     "robust_lag_20ms": {"lag_perturbation": 0.02},
 }
