@@ -13,20 +13,12 @@ import sys
 from anodec.cli import main
 
 CHILD = r"""
-import json, math
+import json
 import torch
 torch.set_num_threads(1)
 from anodec import design, kernels
+from anodec.plants.suite import make_plant
 from anodec.robust import RobustRecipe
-
-class Tank:
-    dt, u_min, u_max, phi_min, phi_max = 0.01, -6.0, 6.0, -1.0, 1.0
-    def reset(self):
-        self.phi = 0.9
-        return self.phi
-    def step(self, u):
-        self.phi += self.dt * (math.tanh(u / 3) - self.phi) / 0.3
-        return self.phi
 
 def entries():
     kernels._join_prefetch()
@@ -34,10 +26,10 @@ def entries():
 
 kernels.warmup()
 warmed = entries()
-design(Tank(), seed=0, model_steps=3, controller_steps=2, progress=False)
+design(make_plant("dead_time", 0), seed=0, model_steps=3, controller_steps=2, trial_duration=1.0, progress=False)
 # the robust recipe's batch sizes (16 per step, 24 validation references), tiny step counts
 tiny = RobustRecipe(model_steps=3, refit_steps=2, controller_steps=2, retrain_steps=1, pool_size=32)
-design(Tank(), seed=0, recipe=tiny, trial_duration=1.0, progress=False)
+design(make_plant("dead_time", 0), seed=0, recipe=tiny, trial_duration=1.0, progress=False)
 print(json.dumps({"warmed": warmed, "used": entries()}))
 """
 
