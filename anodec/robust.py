@@ -5,14 +5,14 @@ model on open-loop data and a controller from a random start on constant
 references, and keeps whatever the model's own losses prefer. On plants
 outside the twin that controller learns to exploit the model's errors, has no
 integral action and cannot be probed open loop on an unstable plant. This
-recipe changes five things, each an option of :class:`RobustRecipe` (and a row
+recipe changes these things, each an option of :class:`RobustRecipe` (and a row
 of the scoreboard, ``python -m anodec.bench``):
 
 ``integral``
     The controller starts as a PI with an integrator state
     (:func:`~anodec.controllers.pi_controller`); the PI gains are tuned on the
-    models (a grid on the ensemble's closed loop, no rig time), or on the rig
-    by :func:`anodec.tune_pid` when the plant needs feedback to be probed.
+    rig by :func:`anodec.tune_pid` (``pi_start="rig"``, the default) or on the
+    models (a grid on the ensemble's closed loop, no rig time).
     Training pulls towards the PI, not towards zero.
 ``ensemble``
     ``K`` models, model ``k`` validated on probing trial ``-1-k`` and trained
@@ -26,6 +26,10 @@ of the scoreboard, ``python -m anodec.bench``):
     are refit (warm start) and the controller retrained; the controller kept is
     the one with the lowest rig RMSE on those trials (the plant chooses, not
     the model's loss). Rounds stop early when the rig no longer improves.
+``rig_snapshots``
+    Earlier snapshots of the first controller training (what a shorter run
+    would have returned) are candidates on the rig too, so the plant also picks
+    how far the controller moves from the PI start.
 ``closed-loop identification``
     When the first open-loop probing trial spends most of its time at a range
     limit (an unstable or drifting plant), probing switches to closed loop:
