@@ -696,6 +696,7 @@ def _design_robust(
         _fit_ensemble,
         _model_cost,
         _model_pi_gains,
+        _Recorder,
         needs_closed_loop,
         perturbed_models,
         reachable_band,
@@ -720,12 +721,16 @@ def _design_robust(
 
     pid = None
 
+    tuner_trials: list = []
+
     def tuned():
         from .tuning import tune_pid
 
-        p = tune_pid(rig, seed=seed, budget_s=max(recipe.tune_trials * trial_duration, 6.0))
+        rec = _Recorder(rig)
+        p = tune_pid(rec if recipe.tuner_data else rig, seed=seed, budget_s=max(recipe.tune_trials * trial_duration, 6.0))
         assert p.tuning is not None
         rig_time[0] += p.tuning.rig_time_s
+        tuner_trials.extend(rec.model_trials() if recipe.tuner_data else [])
         return p
 
     if recipe.integral and recipe.pi_start == "rig":
@@ -763,6 +768,8 @@ def _design_robust(
                          f"got {data.n_probe}")
     dataset = ProbingData(u=np.stack(data.u), phi=np.stack(data.phi), dt=dt, u_min=u_min, u_max=u_max,
                           phi_min=p_min, phi_max=p_max)
+    for u_t, phi_t in tuner_trials:  # after the probing trials: they never validate (and are not probing data)
+        data.add_short(u_t, phi_t, n)
 
     # 2. models
     models, model_fits = _fit_ensemble(data, recipe, dt, seed, recipe.model_steps, None, progress)

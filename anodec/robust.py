@@ -121,6 +121,10 @@ class RobustRecipe:
         fractions of ``controller_steps`` on the rig too (each on the loop
         references, like every candidate): the plant, not the model, picks how far
         the controller moves from the PI start. Empty: the result only.
+    tuner_data : bool
+        Give the models the tuner's own rig trials too (its relay experiment and
+        PI trials: closed-loop data near the gains that work), padded to the
+        probing trials' length and masked; they never validate.
     lag_perturbation : float
         Train the controller on copies of the models with a first-order input lag
         of this time constant (s) as well (:func:`lagged_model`): phase margin
@@ -161,6 +165,7 @@ class RobustRecipe:
     rig_snapshots: tuple = (0.1, 0.33)
     hold: str = "linear"
     lag_perturbation: float = 0.0
+    tuner_data: bool = False
 
     def __post_init__(self) -> None:
         for name in ("ensemble", "n_trials", "model_steps", "controller_steps", "batch_size", "pool_size",
@@ -303,10 +308,44 @@ class _Data:
     u: list = field(default_factory=list)
     phi: list = field(default_factory=list)
     n_probe: int = 0
+    mask: dict = field(default_factory=dict)  # trial index -> samples that count (shorter trials, padded)
 
     def add(self, u, phi) -> None:
         self.u.append(np.asarray(u, float))
         self.phi.append(np.asarray(phi, float))
+
+    def add_short(self, u, phi, n: int) -> None:
+        """A trial of at most ``n`` samples, padded to ``n`` (its last input and angle repeated, masked out)."""
+        u, phi = np.asarray(u, float)[:n], np.asarray(phi, float)[:n]
+        m = u.size
+        self.mask[len(self.u)] = m
+        self.add(np.concatenate([u, np.full(n - m, u[-1])]), np.concatenate([phi, np.full(n - m, phi[-1])]))
+
+
+class _Recorder:
+    """A rig that passes everything through and keeps each trial (``reset()`` to ``reset()``) as ``(u, phi)``."""
+
+    def __init__(self, rig) -> None:
+        self._rig = rig
+        self.dt, self.u_min, self.u_max = rig.dt, rig.u_min, rig.u_max
+        self.phi_min, self.phi_max = rig.phi_min, rig.phi_max
+        self.trials: list[tuple[list, list]] = []
+
+    def reset(self) -> float:
+        phi = self._rig.reset()
+        self.trials.append(([], [float(phi)]))
+        return phi
+
+    def step(self, u: float) -> float:
+        phi = self._rig.step(u)
+        us, phis = self.trials[-1]
+        us.append(float(u))
+        phis.append(float(phi))
+        return phi
+
+    def model_trials(self, min_samples: int = 10):
+        """``(u_0..u_{M-1}, phi_0..phi_{M-1})`` of each trial with ``M >= min_samples`` steps (the last angle has no input)."""
+        return [(np.array(u), np.array(p[:-1])) for u, p in self.trials if len(u) >= min_samples]
 
 
 def _fit_ensemble(data: _Data, recipe: RobustRecipe, dt: float, seed: int, steps: int, previous, progress: bool):
@@ -316,8 +355,14 @@ def _fit_ensemble(data: _Data, recipe: RobustRecipe, dt: float, seed: int, steps
         train = [i for i in range(len(data.u)) if i != val]
         u_tr, y_tr = np.stack([data.u[i] for i in train]), np.stack([data.phi[i] for i in train])
         init = previous[k] if previous is not None else None
+        mask = None
+        if data.mask:
+            mask = np.ones_like(u_tr)
+            for row, i in enumerate(train):
+                mask[row, data.mask.get(i, u_tr.shape[1]):] = 0.0
         m, fit = fit_model(u_tr, y_tr, data.u[val][None], data.phi[val][None], dt=dt, steps=max(1, steps),
-                           lr=recipe.model_lr, seed=seed + 1000 * k, progress=progress, init=init, hold=recipe.hold)
+                           lr=recipe.model_lr, seed=seed + 1000 * k, progress=progress, init=init, hold=recipe.hold,
+                           mask_train=mask)
         models.append(m)
         fits.append(fit)
     return models, fits

@@ -155,6 +155,7 @@ def fit_model(
     progress: bool = True,
     init: NeuralODEModel | None = None,
     hold: str = "linear",
+    mask_train=None,
 ) -> tuple[NeuralODEModel, FitResult]:
     """Learn the neural-ODE model from input-output trials (paper Sec. III-B).
 
@@ -196,6 +197,11 @@ def fit_model(
         How the model sees the recorded input between samples: linearly
         interpolated (the paper's recipe) or held over each period, as the
         plant applied it (see :func:`~anodec.integration.simulate_model`).
+    mask_train : array_like, optional
+        ``(n_train, N)`` weights of the training samples (1: counts, 0: padding),
+        for trials shorter than ``N`` padded at their end: the loss is the
+        weighted mean. Padding after a trial's end cannot change the prediction
+        before it (the rollout is causal). None: every sample counts.
 
     Returns
     -------
@@ -222,8 +228,21 @@ def fit_model(
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     params = list(model.parameters())
 
+    if mask_train is None:
+        def train_loss() -> torch.Tensor:
+            return model_loss(model, u_tr, y_tr, dt, backend, hold)
+    else:
+        w = _as_tensor("mask_train", mask_train, dtype)
+        if w.shape != u_tr.shape or bool((w < 0).any()) or not float(w.sum()) > 0:
+            raise ValueError(f"mask_train must be non-negative weights of shape {tuple(u_tr.shape)}, not all 0; "
+                             f"got shape {tuple(w.shape)}")
+        total = w.sum()
+
+        def train_loss() -> torch.Tensor:
+            return torch.sum(w * (simulate_model(model, u_tr, dt=dt, backend=backend, hold=hold) - y_tr) ** 2) / total
+
     def step_fn() -> float:
-        return _adam_step(opt, params, clip, lambda: model_loss(model, u_tr, y_tr, dt, backend, hold))
+        return _adam_step(opt, params, clip, train_loss)
 
     def val_fn() -> float:
         with torch.no_grad():

@@ -196,6 +196,41 @@ def test_zoh_recipe_trains_on_the_sampled_loop():
         design(make_plant("dead_time"), recipe="robust", hold="zoh")
 
 
+def test_tuner_trials_join_the_models_data_masked():
+    from dataclasses import replace
+
+    from anodec.plants.suite import make_plant
+    from anodec.robust import _Recorder
+    from anodec.training import fit_model
+
+    rec = _Recorder(make_plant("dead_time", 0))
+    rec.reset()
+    for u in (1.0, 2.0, 3.0):
+        rec.step(u)
+    rec.reset()
+    rec.step(0.5)
+    (u, phi), = rec.model_trials(min_samples=3)
+    assert u.tolist() == [1.0, 2.0, 3.0] and phi.size == 3
+    # padding after a trial's end changes nothing when it is masked out
+    g = np.random.default_rng(0)
+    us, ys = g.normal(size=(2, 60)), 0.1 * g.normal(size=(2, 60))
+    mask = np.ones((2, 60))
+    mask[1, 40:] = 0.0
+    kw = dict(dt=0.01, steps=4, progress=False, dtype=torch.float64)
+    ys_other = ys.copy()
+    ys_other[1, 40:] += 5.0
+    a, _ = fit_model(us, ys, us[:1], ys[:1], mask_train=mask, **kw)
+    b, _ = fit_model(us, ys_other, us[:1], ys[:1], mask_train=mask, **kw)
+    assert all(torch.equal(p, b.state_dict()[n]) for n, p in a.state_dict().items())
+    with pytest.raises(ValueError, match="mask_train must be non-negative weights of shape"):
+        fit_model(us, ys, us[:1], ys[:1], mask_train=np.ones((2, 5)), **kw)
+    result = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, tuner_data=True), trial_duration=1.0,
+                    progress=False)
+    assert result.config["tuner_data"] is True and result.dataset.u.shape[0] == TINY.n_trials  # probing data only
+    plain = design(make_plant("dead_time", 0), seed=0, recipe=TINY, trial_duration=1.0, progress=False)
+    assert not torch.equal(result.ensemble[0].A1, plain.ensemble[0].A1)  # the models saw more data
+
+
 def test_defaults_are_the_recipe():
     assert ROBUST == RobustRecipe() and ROBUST.integral and ROBUST.ensemble == 3
     assert ROBUST.anti_windup and ROBUST.feedthrough and ROBUST.keep_margin == 0.05

@@ -257,6 +257,7 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_loop_refs_3": {"loop_references": 3},
     "robust_zoh": {"hold": "zoh"},
     "robust_lag_20ms": {"lag_perturbation": 0.02},
+    "robust_tuner_data": {"tuner_data": True},
 }
 
 
