@@ -726,11 +726,12 @@ def _design_robust(
     def tuned():
         from .tuning import tune_pid
 
-        rec = _Recorder(rig)
-        p = tune_pid(rec if recipe.tuner_data else rig, seed=seed, budget_s=max(recipe.tune_trials * trial_duration, 6.0))
+        target = _Recorder(rig) if recipe.tuner_data else rig
+        p = tune_pid(target, seed=seed, budget_s=max(recipe.tune_trials * trial_duration, 6.0))
         assert p.tuning is not None
         rig_time[0] += p.tuning.rig_time_s
-        tuner_trials.extend(rec.model_trials() if recipe.tuner_data else [])
+        if isinstance(target, _Recorder):
+            tuner_trials.extend(target.model_trials())
         return p
 
     if recipe.integral and recipe.pi_start == "rig":
@@ -791,14 +792,12 @@ def _design_robust(
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
 
     def train(init, models, steps, round_seed, snapshot_steps=()):
-        return fit_controller_ensemble(perturbed_models(models, recipe.gain_perturbation, recipe.lag_perturbation), init, refs_t, val_t, dt=dt,
-                                       steps=max(1, steps), batch_size=recipe.batch_size, lam=recipe.lam,
+        models = perturbed_models(models, recipe.gain_perturbation, recipe.lag_perturbation)
+        return fit_controller_ensemble(models, init, refs_t, val_t, dt=dt, steps=max(1, steps), batch_size=recipe.batch_size, lam=recipe.lam,
                                        lr=recipe.controller_lr, worst_case=recipe.worst_case, seed=round_seed,
                                        progress=progress, snapshot_steps=snapshot_steps, hold=recipe.hold)
 
-    snap_steps = sorted({int(round(f * recipe.controller_steps)) for f in recipe.rig_snapshots}
-                        & set(range(1, recipe.controller_steps)))
-    controller, controller_fit = train(start_c, models, recipe.controller_steps, seed, tuple(snap_steps))
+    controller, controller_fit = train(start_c, models, recipe.controller_steps, seed, recipe.snapshot_steps)
     snapshots = [(f"round 0 @{k}", c, replace(controller_fit, best_step=controller_fit.snapshots[k][0]))
                  for k, c in _snapshot_controllers(controller, controller_fit)]
 

@@ -167,6 +167,12 @@ class RobustRecipe:
     lag_perturbation: float = 0.0
     tuner_data: bool = False
 
+    @property
+    def snapshot_steps(self) -> tuple[int, ...]:
+        """The step counts of ``rig_snapshots`` (rounded; only those strictly inside ``1 .. controller_steps - 1``)."""
+        steps = {int(round(f * self.controller_steps)) for f in self.rig_snapshots}
+        return tuple(sorted(steps & set(range(1, self.controller_steps))))
+
     def __post_init__(self) -> None:
         for name in ("ensemble", "n_trials", "model_steps", "controller_steps", "batch_size", "pool_size",
                      "loop_references"):

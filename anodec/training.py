@@ -62,9 +62,13 @@ class FitResult:
 
 
 def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str,
-               hold: str = "linear") -> torch.Tensor:
-    """Mean squared prediction error over all trials and time points (``hold``: see :func:`simulate_model`)."""
-    return torch.mean((simulate_model(model, u, dt=dt, backend=backend, hold=hold) - phi) ** 2)
+               hold: str = "linear", weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared prediction error over all trials and time points (``hold``: see :func:`simulate_model`).
+
+    ``weights`` (the shape of ``phi``): the weighted mean instead (0: a padded sample that does not count).
+    """
+    err = (simulate_model(model, u, dt=dt, backend=backend, hold=hold) - phi) ** 2
+    return torch.mean(err) if weights is None else torch.sum(weights * err) / weights.sum()
 
 
 def controller_loss(
@@ -228,21 +232,15 @@ def fit_model(
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     params = list(model.parameters())
 
-    if mask_train is None:
-        def train_loss() -> torch.Tensor:
-            return model_loss(model, u_tr, y_tr, dt, backend, hold)
-    else:
+    w = None
+    if mask_train is not None:
         w = _as_tensor("mask_train", mask_train, dtype)
         if w.shape != u_tr.shape or bool((w < 0).any()) or not float(w.sum()) > 0:
             raise ValueError(f"mask_train must be non-negative weights of shape {tuple(u_tr.shape)}, not all 0; "
                              f"got shape {tuple(w.shape)}")
-        total = w.sum()
-
-        def train_loss() -> torch.Tensor:
-            return torch.sum(w * (simulate_model(model, u_tr, dt=dt, backend=backend, hold=hold) - y_tr) ** 2) / total
 
     def step_fn() -> float:
-        return _adam_step(opt, params, clip, train_loss)
+        return _adam_step(opt, params, clip, lambda: model_loss(model, u_tr, y_tr, dt, backend, hold, weights=w))
 
     def val_fn() -> float:
         with torch.no_grad():

@@ -3,7 +3,8 @@
 Each measurement is a fresh subprocess running ``design()`` on the README's
 ``Tank`` plant with few steps (``--model-steps``, ``--controller-steps``), one
 thread. "cold" uses an empty ``NUMBA_CACHE_DIR`` (every kernel compiled in
-that process), "cached" reuses the cache the cold run filled; "after warmup" runs ``anodec warmup`` into an empty cache first. Reported:
+that process), "cached" reuses the cache the cold run filled; "after warmup"
+runs ``anodec warmup`` into an empty cache first. Reported:
 
 * wall time of the model and controller phases, cold and cached;
 * **compile wait** = cold - cached (seconds a first run spends waiting for
@@ -77,10 +78,14 @@ print(json.dumps(marks))
 """
 
 
+def _env(cache: str) -> dict:
+    """A child's environment: numba's cache at ``cache``, one thread, this checkout importable."""
+    return dict(os.environ, NUMBA_CACHE_DIR=cache, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1",
+                PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+
+
 def _run(cache: str, ms: int, cs: int) -> dict:
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
-    out = subprocess.run([sys.executable, "-c", CHILD, str(ms), str(cs)], env=env, capture_output=True,
+    out = subprocess.run([sys.executable, "-c", CHILD, str(ms), str(cs)], env=_env(cache), capture_output=True,
                          text=True, cwd=ROOT)
     if out.returncode:
         raise SystemExit(f"design() subprocess failed:\n{out.stderr[-3000:]}")
@@ -91,10 +96,9 @@ def _warmup(cache: str) -> float:
     """Wall time (s) of ``python -m anodec warmup`` into ``cache`` (what ``make venv`` runs after installing)."""
     import time
 
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
     t = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "anodec", "warmup"], env=env, capture_output=True, text=True, cwd=ROOT)
+    out = subprocess.run([sys.executable, "-m", "anodec", "warmup"], env=_env(cache), capture_output=True, text=True,
+                         cwd=ROOT)
     if out.returncode:
         raise SystemExit(f"anodec warmup failed:\n{out.stderr[-3000:]}")
     return time.perf_counter() - t

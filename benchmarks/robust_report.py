@@ -53,6 +53,9 @@ def _cell(values: np.ndarray) -> str:
     return f"{values.mean():.2f} ± {values.std(ddof=0):.2f}" if values.size > 1 else f"{values.mean():.2f}"
 
 
+#: earlier defaults that screens were run beside, shown next to them
+SCREEN_BESIDE = ("robust_no_snapshots",)
+
 #: the first table: the baselines and the recipe; every other method goes to the ablation table
 MAIN = ["pi_paper", "pi_tuned", "pi_tuned_robust", "pi_oracle", "anodec_paper", "anodec_robust"]
 
@@ -77,8 +80,8 @@ def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | 
                   "same seeds and references:", ""] + _table(quality, per_seed, ablations)
     if screens:
         s0 = sorted(set.intersection(*(set(per_seed[per_seed.method == m].seed) for m in screens)))
-        cols = [m for m in ("pi_tuned_robust", "pi_oracle", "anodec_robust") if m in full] + \
-            [m for m in ablations[1:] if m != "anodec_robust"] + screens
+        # the baselines, the default and the defaults the screens ran beside (the full ablations are in the table above)
+        cols = [m for m in ("pi_tuned_robust", "pi_oracle", "anodec_robust", *SCREEN_BESIDE) if m in full] + screens
         lines += ["", f"Screens: options tried on seed {', '.join(map(str, s0))} only (and not adopted where the "
                   "seed-0 value is no better), beside every other method on the same seed:", ""]
         lines += _table(quality, per_seed[per_seed.seed.isin(s0)], cols)

@@ -287,8 +287,7 @@ def robust_rig_time(plant: str, budget: Budget) -> float:
     from ..plants.suite import PLANTS
 
     r = robust_recipe(Task(plant, 0, "anodec_robust", budget))
-    snaps = {int(round(f * r.controller_steps)) for f in r.rig_snapshots} & set(range(1, r.controller_steps))
-    candidates = (2 + len(snaps) + r.loop_rounds) if r.loop_rounds > 0 else 0
+    candidates = (2 + len(r.snapshot_steps) + r.loop_rounds) if r.loop_rounds > 0 else 0
     trials = r.tune_trials + r.n_trials + candidates * r.loop_references
     return trials * PLANTS[plant].duration
 
