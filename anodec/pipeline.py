@@ -649,8 +649,8 @@ def _rig_trials(rig, controller, refs: np.ndarray, data, log: list, label: str, 
         if data is not None:
             data.add(trial.u, trial.phi)
     rmse = float(np.mean(rmses))
-    log.append({"candidate": label, "rig_rmse_deg": rmse})
-    return rmse
+    log.append({"candidate": label, "rig_rmse_deg": rmse, "rig_rmse_per_reference_deg": [float(r) for r in rmses]})
+    return rmse, rmses
 
 
 def _design_robust(
@@ -810,13 +810,19 @@ def _design_robust(
             [("round 0", controller, controller_fit)]
         scored = []
         for label, c, fit in candidates:
-            scored.append((_rig_trials(rig, c, loop_refs, data, history, label, rig_time), label, c, fit))
+            scored.append((*_rig_trials(rig, c, loop_refs, data, history, label, rig_time), label, c, fit))
         stopped = "rounds done"
 
         def best_of(scored):
-            # the start stays unless a trained candidate beats it by more than keep_margin
+            # the start stays unless a trained candidate beats it by more than keep_margin: on the mean of the loop
+            # references, or (keep_rule "every") on each of them
             factor = {"start": 1.0 - recipe.keep_margin}
-            return min(scored, key=lambda s: s[0] * factor.get(s[1], 1.0))
+            start_refs = next((s[1] for s in scored if s[2] == "start"), None)
+            if recipe.keep_rule == "every" and start_refs is not None:
+                scored = [s for s in scored if s[2] == "start" or all(
+                    r < (1.0 - recipe.keep_margin) * r0 for r, r0 in zip(s[1], start_refs))]
+            best = min(scored, key=lambda s: s[0] * factor.get(s[2], 1.0))
+            return best[0], best[2], best[3], best[4]
 
         for r in range(1, recipe.loop_rounds + 1):
             best_rmse, best_label, best_c, _ = best_of(scored)
@@ -832,7 +838,7 @@ def _design_robust(
             c, fit = train(best_c if isinstance(best_c, NeuralODEController) else controller, models,
                            recipe.retrain_steps, seed + 100 * r)
             keep = data if r < recipe.loop_rounds else None  # the last round's trials only score it
-            scored.append((_rig_trials(rig, c, loop_refs, keep, history, f"round {r}", rig_time), f"round {r}", c, fit))
+            scored.append((*_rig_trials(rig, c, loop_refs, keep, history, f"round {r}", rig_time), f"round {r}", c, fit))
         _, chosen, controller, fit = best_of(scored)
         controller_fit = fit if fit is not None else FitResult(stopped="start kept")
         history.append({"chosen": chosen})

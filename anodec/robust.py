@@ -93,6 +93,10 @@ class RobustRecipe:
         A trained candidate replaces the tuned PI start only if its rig RMSE on the
         loop references is lower by more than this fraction (two references are a
         small sample, and the PI is the known-safe fallback); 0: the lowest RMSE wins.
+    keep_rule : {"mean", "every"}
+        How ``keep_margin`` applies: to the mean RMSE over the loop references, or to
+        each loop reference ("every": a trained candidate must beat the start by the
+        margin on every one of them, and the lowest mean among those wins).
     stop_tolerance : float
         Stop the rounds early when the models predict the rig RMSE of the best
         candidate within this relative tolerance and it beat the PI start.
@@ -149,6 +153,7 @@ class RobustRecipe:
     loop_references: int = 2
     stop_tolerance: float = 0.1
     keep_margin: float = 0.05
+    keep_rule: str = "mean"
     n_trials: int = 6
     model_steps: int = 3000
     refit_steps: int = 1000
@@ -187,6 +192,8 @@ class RobustRecipe:
             raise ValueError(f"RobustRecipe.references must be 'mixed' or 'constant', got {self.references!r}")
         if self.hold not in ("linear", "zoh"):
             raise ValueError(f"RobustRecipe.hold must be 'linear' or 'zoh', got {self.hold!r}")
+        if self.keep_rule not in ("mean", "every"):
+            raise ValueError(f"RobustRecipe.keep_rule must be 'mean' or 'every', got {self.keep_rule!r}")
         if self.pi_start not in ("rig", "model"):
             raise ValueError(f"RobustRecipe.pi_start must be 'rig' or 'model', got {self.pi_start!r}")
         if not self.keep_margin < 1.0:

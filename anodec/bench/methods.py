@@ -258,6 +258,8 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_zoh": {"hold": "zoh"},
     "robust_lag_20ms": {"lag_perturbation": 0.02},
     "robust_tuner_data": {"tuner_data": True},
+    "robust_keep_every": {"keep_rule": "every"},
+    "robust_tuner_every": {"tuner_data": True, "keep_rule": "every"},
 }
 
 
