@@ -653,6 +653,22 @@ def _rig_trials(rig, controller, refs: np.ndarray, data, log: list, label: str, 
     return rmse, rmses
 
 
+def _keep_best(scored: list, keep_margin: float, keep_rule: str = "mean") -> tuple:
+    """The candidate the rig keeps: ``scored`` holds ``(mean_rmse, per_reference_rmses, label, controller, fit)``.
+
+    The start stays unless a trained candidate beats it by more than ``keep_margin``: on the mean over the loop
+    references (``keep_rule="mean"``), or on each of them (``"every"``; then the lowest mean among those wins).
+    Returns ``(mean_rmse, label, controller, fit)`` of the kept one.
+    """
+    factor = {"start": 1.0 - keep_margin}
+    start_refs = next((s[1] for s in scored if s[2] == "start"), None)
+    if keep_rule == "every" and start_refs is not None:
+        scored = [s for s in scored if s[2] == "start" or all(
+            r < (1.0 - keep_margin) * r0 for r, r0 in zip(s[1], start_refs, strict=True))]
+    best = min(scored, key=lambda s: s[0] * factor.get(s[2], 1.0))
+    return best[0], best[2], best[3], best[4]
+
+
 def _design_robust(
     rig: Rig,
     *,
@@ -814,15 +830,7 @@ def _design_robust(
         stopped = "rounds done"
 
         def best_of(scored):
-            # the start stays unless a trained candidate beats it by more than keep_margin: on the mean of the loop
-            # references, or (keep_rule "every") on each of them
-            factor = {"start": 1.0 - recipe.keep_margin}
-            start_refs = next((s[1] for s in scored if s[2] == "start"), None)
-            if recipe.keep_rule == "every" and start_refs is not None:
-                scored = [s for s in scored if s[2] == "start" or all(
-                    r < (1.0 - recipe.keep_margin) * r0 for r, r0 in zip(s[1], start_refs))]
-            best = min(scored, key=lambda s: s[0] * factor.get(s[2], 1.0))
-            return best[0], best[2], best[3], best[4]
+            return _keep_best(scored, recipe.keep_margin, recipe.keep_rule)
 
         for r in range(1, recipe.loop_rounds + 1):
             best_rmse, best_label, best_c, _ = best_of(scored)

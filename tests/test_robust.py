@@ -31,6 +31,7 @@ TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, contr
     ("rig_snapshots", (0.5, 1.0), "rig_snapshots must be a tuple of fractions in \\(0, 1\\)"),
     ("rig_snapshots", [0.5], "rig_snapshots must be a tuple of fractions"),
     ("hold", "cubic", "hold must be 'linear' or 'zoh'"),
+    ("keep_rule", "all", "keep_rule must be 'mean' or 'every'"),
 ])
 def test_recipe_rejects_bad_options(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -102,9 +103,25 @@ def test_tiny_robust_design_counts_rig_time_and_keeps_the_best_candidate():
     # the start stays unless a trained candidate beats it by more than keep_margin
     margin = {"start": 1.0 - TINY.keep_margin}
     assert chosen == min(scores, key=lambda k: scores[k] * margin.get(k, 1.0))
+    per_ref = [h["rig_rmse_per_reference_deg"] for h in cfg["history"] if "candidate" in h]
+    assert all(len(r) == TINY.loop_references for r in per_ref)
+    assert [float(np.mean(r)) for r in per_ref] == list(scores.values())
     tuner = cfg["rig_time_s"] - (3 + len(scores)) * 1.0
     assert 0 < tuner <= TINY.tune_trials * 1.0 + 6.0 + 1e-9  # tuner budget: max(tune_trials x T, 6 s)
     assert isinstance(result.controller, NeuralODEController) or chosen == "start"
+
+
+def test_keep_rule_every_needs_a_win_on_each_loop_reference():
+    from anodec.pipeline import _keep_best
+
+    start = (10.0, [12.0, 8.0], "start", "pi", None)
+    lucky = (8.0, [6.0, 10.0], "round 0", "a", None)  # 20 % better on the mean, worse on the second reference
+    steady = (9.0, [10.8, 7.2], "round 0 @150", "b", None)  # 10 % better on both
+    assert _keep_best([start, lucky, steady], 0.05)[1] == "round 0"
+    assert _keep_best([start, lucky, steady], 0.05, "every")[1] == "round 0 @150"
+    assert _keep_best([start, lucky], 0.05, "every")[1] == "start"
+    assert _keep_best([start, steady], 0.15, "every")[1] == "start"  # 10 % is inside a 15 % margin
+    assert _keep_best([lucky, steady], 0.05, "every")[1] == "round 0"  # no start: the lowest mean
 
 
 def test_a_snapshot_is_what_the_shorter_run_returns():
