@@ -339,6 +339,44 @@ def _pi(args: argparse.Namespace, u_min: float, u_max: float) -> Any:
 # design / evaluate / tune-pid
 
 
+def _recipe_options(items: Sequence[str]) -> dict:
+    """``--recipe-option KEY=VALUE`` items as :class:`~anodec.robust.RobustRecipe` keyword arguments (typed by the defaults)."""
+    from dataclasses import fields
+
+    from .robust import ROBUST, RobustRecipe
+
+    kinds = {f.name: type(getattr(ROBUST, f.name)) for f in fields(RobustRecipe)}
+    out: dict = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in kinds:
+            raise ArgumentError(f"--recipe-option {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(kinds))}")
+        kind, raw = kinds[key], raw.strip()
+        try:
+            if kind is bool:
+                value: Any = {"true": True, "yes": True, "1": True, "false": False, "no": False, "0": False}[raw.lower()]
+            elif kind is tuple:
+                value = tuple(float(x) for x in raw.split(",") if x.strip())
+            else:
+                value = kind(raw)
+        except (KeyError, ValueError):
+            what = {bool: "true or false", tuple: "comma-separated numbers (or nothing)"}.get(kind, kind.__name__)
+            raise ArgumentError(f"--recipe-option {key}: expected {what}, got {raw!r}") from None
+        out[key] = value
+    try:
+        RobustRecipe(**out)
+    except ValueError as exc:
+        raise ArgumentError(f"--recipe-option: {exc}") from None
+    return out
+
+
+def _robust_recipe(options: dict):
+    from .robust import RobustRecipe
+
+    return RobustRecipe(**options)
+
+
 def _design(args: argparse.Namespace) -> int:
     import torch
 
@@ -347,6 +385,9 @@ def _design(args: argparse.Namespace) -> int:
     from .metrics import rmse_in_unit
 
     out = Path(args.out)
+    options = _recipe_options(args.recipe_option or [])
+    if options and args.recipe != "robust":
+        raise ArgumentError("--recipe-option sets options of the robust recipe; add --recipe robust")
     if args.data and args.recipe != "paper":
         raise ArgumentError(f"--recipe {args.recipe} runs trials on the plant; it cannot design from --data {args.data} "
                             "(use --recipe paper, or a plant)")
@@ -358,12 +399,13 @@ def _design(args: argparse.Namespace) -> int:
         dataset = None
         rig, where, unit = _plant(args)
     steps = (f"{args.model_steps:,} model steps, {args.controller_steps:,} controller steps" if args.recipe == "paper"
-             else "the robust recipe's defaults")
+             else "the robust recipe's defaults" if not options
+             else "the robust recipe with " + ", ".join(f"{k}={v!r}" for k, v in options.items()))
     _log(f"design: {where}; {steps}, seed {args.seed}")
     try:
         result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps,
                         trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress,
-                        recipe=args.recipe)
+                        recipe=_robust_recipe(options) if options else args.recipe)
         data = result.dataset
         with torch.no_grad():
             prediction = simulate_model(result.model, torch.as_tensor(data.u).to(result.model.A1.dtype), dt=data.dt).double().numpy()
@@ -654,6 +696,9 @@ def build_parser() -> argparse.ArgumentParser:
     des.add_argument("--recipe", choices=("paper", "robust"), default="paper",
                      help="paper: the paper's Algorithm (default); robust: anodec.robust (PI start with integral action, feedthrough and anti-windup, "
                           "ensemble, data in the loop; needs a plant to run, not --data; ignores the step counts)")
+    des.add_argument("--recipe-option", action="append", metavar="KEY=VALUE", default=None,
+                     help="with --recipe robust: one option of anodec.robust.RobustRecipe (repeatable), e.g. tuner_data=true, "
+                          "keep_rule=every, rig_snapshots=0.1,0.33 (default: none, the recipe's defaults)")
     des.add_argument("--model-steps", type=int, default=50_000, help="Adam steps of model learning (paper: 50,000)")
     des.add_argument("--controller-steps", type=int, default=12_000, help="Adam steps of controller learning (paper: 12,000)")
     des.add_argument("--trial-duration", type=float, default=5.0, help="length of each probing trial and the training horizon in s (paper: 5)")

@@ -55,3 +55,42 @@ def test_unwritable_or_occupied_output_fails_before_training(tmp_path, capsys, n
 def test_reproduce_arguments_checked(capsys):
     assert _status(["reproduce", "--model-steps", "0"]) == 2
     assert "model-steps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--recipe", "robust", "--recipe-option", "tuner-data"], "expected KEY=VALUE with KEY one of"),
+    (["--recipe", "robust", "--recipe-option", "speed=3"], "expected KEY=VALUE with KEY one of"),
+    (["--recipe", "robust", "--recipe-option", "tuner_data=maybe"], "tuner_data: expected true or false, got 'maybe'"),
+    (["--recipe", "robust", "--recipe-option", "ensemble=two"], "ensemble: expected int, got 'two'"),
+    (["--recipe", "robust", "--recipe-option", "keep_rule=all"], "keep_rule must be 'mean' or 'every'"),
+    (["--recipe", "robust", "--recipe-option", "rig_snapshots=0.5,2"], "rig_snapshots must be a tuple of fractions"),
+    (["--recipe-option", "tuner_data=true"], "add --recipe robust"),
+])
+def test_bad_recipe_options_are_clear_errors(args, match, capsys, no_training):
+    assert _status(["design", *args]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_recipe_options_are_typed_by_the_recipe_defaults():
+    opts = cli._recipe_options(["tuner-data=yes", "keep_rule=every", "rig_snapshots=0.2", "ensemble=4", "lam=0.01",
+                                "hold=zoh"])
+    assert opts == {"tuner_data": True, "keep_rule": "every", "rig_snapshots": (0.2,), "ensemble": 4, "lam": 0.01,
+                    "hold": "zoh"}
+    assert cli._recipe_options(["rig_snapshots="]) == {"rig_snapshots": ()}
+
+
+def test_recipe_options_reach_design(monkeypatch, tmp_path):
+    import anodec
+    from anodec.robust import RobustRecipe
+
+    seen = {}
+
+    def capture(rig, **kw):
+        seen.update(kw)
+        raise KeyboardInterrupt  # stop before any training
+
+    monkeypatch.setattr(anodec, "design", capture)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main(["design", "--recipe", "robust", "--recipe-option", "tuner_data=true", "--recipe-option", "keep_rule=every",
+                  "--out", str(tmp_path / "d"), "--no-progress"])
+    assert seen["recipe"] == RobustRecipe(tuner_data=True, keep_rule="every")
