@@ -153,7 +153,7 @@ class RobustRecipe:
     loop_references: int = 2
     stop_tolerance: float = 0.1
     keep_margin: float = 0.05
-    keep_rule: str = "mean"
+    keep_rule: str = "every"
     n_trials: int = 6
     model_steps: int = 3000
     refit_steps: int = 1000
@@ -170,7 +170,7 @@ class RobustRecipe:
     rig_snapshots: tuple = (0.1, 0.33)
     hold: str = "linear"
     lag_perturbation: float = 0.0
-    tuner_data: bool = False
+    tuner_data: bool = True
 
     @property
     def snapshot_steps(self) -> tuple[int, ...]:

@@ -244,7 +244,8 @@ def test_tuner_trials_join_the_models_data_masked():
     result = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, tuner_data=True), trial_duration=1.0,
                     progress=False)
     assert result.config["tuner_data"] is True and result.dataset.u.shape[0] == TINY.n_trials  # probing data only
-    plain = design(make_plant("dead_time", 0), seed=0, recipe=TINY, trial_duration=1.0, progress=False)
+    plain = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, tuner_data=False), trial_duration=1.0,
+                   progress=False)
     assert not torch.equal(result.ensemble[0].A1, plain.ensemble[0].A1)  # the models saw more data
 
 
@@ -253,6 +254,7 @@ def test_defaults_are_the_recipe():
     assert ROBUST.anti_windup and ROBUST.feedthrough and ROBUST.keep_margin == 0.05
     assert ROBUST.rig_snapshots == (0.1, 0.33) and ROBUST.hold == "linear"
     assert ROBUST.gain_perturbation == 0.0 and ROBUST.lag_perturbation == 0.0
+    assert ROBUST.tuner_data and ROBUST.keep_rule == "every"
 
 
 def test_cli_refuses_the_robust_recipe_on_recorded_data(tmp_path, capsys):

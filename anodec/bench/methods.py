@@ -240,26 +240,43 @@ def _anodec_paper(task: Task) -> Design:
     return Design(result.controller, rig_time_s=anodec_rig_time(task.plant, b), design_time_s=elapsed, info=info)
 
 
+#: Earlier defaults. Each variant is stated against the default it was measured beside, so its scoreboard row
+#: stays reproducible by name after the default moves on: before the tuner's trials joined the models' data and
+#: the keep rule became per reference (``_PREVIOUS``); before the rig snapshots (``_BEFORE_SNAPSHOTS``); and the
+#: paper's controller class with no keep margin (``_PAPER_CLASS``, ``benchmarks/robust/paper_class``).
+_PREVIOUS: dict[str, Any] = {"tuner_data": False, "keep_rule": "mean"}
+_BEFORE_SNAPSHOTS: dict[str, Any] = {**_PREVIOUS, "rig_snapshots": ()}
+_PAPER_CLASS: dict[str, Any] = {**_BEFORE_SNAPSHOTS, "anti_windup": False, "feedthrough": False, "keep_margin": 0.0}
+
+
+def _against(base: dict[str, Any], variants: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    return {name: {**base, **changes} for name, changes in variants.items()}
+
+
 #: the robust recipe and its ablations (``anodec.robust.RobustRecipe`` options that differ from the default)
 ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "anodec_robust": {},
-    "robust_no_loop": {"loop_rounds": 0},
-    "robust_single_model": {"ensemble": 1},
-    "robust_no_integral": {"integral": False},
-    "robust_no_anti_windup": {"anti_windup": False},
-    "robust_no_feedthrough": {"feedthrough": False},
-    "robust_paper_class": {"anti_windup": False, "feedthrough": False, "keep_margin": 0.0},
-    "robust_no_margin": {"keep_margin": 0.0},
-    "robust_constant_refs": {"references": "constant"},
-    "robust_gain_30": {"gain_perturbation": 0.3},
-    "robust_loop_2": {"loop_rounds": 2, "loop_references": 3},
-    "robust_no_snapshots": {"rig_snapshots": ()},
-    "robust_loop_refs_3": {"loop_references": 3},
-    "robust_zoh": {"hold": "zoh"},
-    "robust_lag_20ms": {"lag_perturbation": 0.02},
-    "robust_tuner_data": {"tuner_data": True},
-    "robust_keep_every": {"keep_rule": "every"},
-    "robust_tuner_every": {"tuner_data": True, "keep_rule": "every"},
+    "robust_no_tuner_data": {"tuner_data": False},
+    "robust_keep_mean": {"keep_rule": "mean"},
+    "robust_previous_default": dict(_PREVIOUS),
+    **_against(_PREVIOUS, {"robust_loop_refs_3": {"loop_references": 3}}),
+    **_against(_BEFORE_SNAPSHOTS, {
+        "robust_no_snapshots": {},
+        "robust_no_anti_windup": {"anti_windup": False},
+        "robust_no_feedthrough": {"feedthrough": False},
+        "robust_paper_class": {"anti_windup": False, "feedthrough": False, "keep_margin": 0.0},
+        "robust_no_margin": {"keep_margin": 0.0},
+        "robust_gain_30": {"gain_perturbation": 0.3},
+        "robust_loop_2": {"loop_rounds": 2, "loop_references": 3},
+        "robust_zoh": {"hold": "zoh"},
+        "robust_lag_20ms": {"lag_perturbation": 0.02},
+    }),
+    **_against(_PAPER_CLASS, {
+        "robust_no_loop": {"loop_rounds": 0},
+        "robust_single_model": {"ensemble": 1},
+        "robust_no_integral": {"integral": False},
+        "robust_constant_refs": {"references": "constant"},
+    }),
 }
 
 
