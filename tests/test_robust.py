@@ -262,3 +262,22 @@ def test_cli_refuses_the_robust_recipe_on_recorded_data(tmp_path, capsys):
 
     assert cli.main(["design", "--recipe", "robust", "--data", str(tmp_path), "--no-progress"]) == 2
     assert "--recipe robust runs trials on the plant; it cannot design from --data" in capsys.readouterr().err
+
+
+def test_every_scoreboard_variant_is_a_valid_recipe_stated_against_its_base():
+    from dataclasses import replace
+
+    from anodec.bench import METHODS
+    from anodec.bench.methods import ROBUST_VARIANTS
+
+    recipes = {name: RobustRecipe(**changes) for name, changes in ROBUST_VARIANTS.items()}
+    assert recipes["anodec_robust"] == ROBUST
+    assert all(r != ROBUST for name, r in recipes.items() if name != "anodec_robust")
+    assert len(set(recipes.values())) == len(recipes)  # no two names for one recipe
+    assert set(ROBUST_VARIANTS) <= set(METHODS)
+    previous = RobustRecipe(tuner_data=False, keep_rule="mean")
+    assert recipes["robust_previous_default"] == previous
+    # the rows measured beside an earlier default keep that default's options
+    assert recipes["robust_no_snapshots"] == replace(previous, rig_snapshots=())
+    assert recipes["robust_zoh"] == replace(previous, rig_snapshots=(), hold="zoh")
+    assert recipes["robust_loop_refs_3"] == replace(previous, loop_references=3)
