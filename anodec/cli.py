@@ -371,18 +371,13 @@ def _recipe_options(items: Sequence[str]) -> dict:
     return out
 
 
-def _robust_recipe(options: dict):
-    from .robust import RobustRecipe
-
-    return RobustRecipe(**options)
-
-
 def _design(args: argparse.Namespace) -> int:
     import torch
 
     from . import checkpoint, design
     from .integration import simulate_model
     from .metrics import rmse_in_unit
+    from .robust import RobustRecipe
 
     out = Path(args.out)
     options = _recipe_options(args.recipe_option or [])
@@ -405,7 +400,7 @@ def _design(args: argparse.Namespace) -> int:
     try:
         result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps,
                         trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress,
-                        recipe=_robust_recipe(options) if options else args.recipe)
+                        recipe=RobustRecipe(**options) if options else args.recipe)
         data = result.dataset
         with torch.no_grad():
             prediction = simulate_model(result.model, torch.as_tensor(data.u).to(result.model.A1.dtype), dt=data.dt).double().numpy()
@@ -697,8 +692,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="paper: the paper's Algorithm (default); robust: anodec.robust (PI start with integral action, feedthrough and anti-windup, "
                           "ensemble, data in the loop; needs a plant to run, not --data; ignores the step counts)")
     des.add_argument("--recipe-option", action="append", metavar="KEY=VALUE", default=None,
-                     help="with --recipe robust: one option of anodec.robust.RobustRecipe (repeatable), e.g. tuner_data=true, "
-                          "keep_rule=every, rig_snapshots=0.1,0.33 (default: none, the recipe's defaults)")
+                     help="with --recipe robust: one option of anodec.robust.RobustRecipe (repeatable), e.g. ensemble=5, "
+                          "keep_rule=mean, tuner_data=false, rig_snapshots=0.1,0.33 (default: none, the recipe's defaults)")
     des.add_argument("--model-steps", type=int, default=50_000, help="Adam steps of model learning (paper: 50,000)")
     des.add_argument("--controller-steps", type=int, default=12_000, help="Adam steps of controller learning (paper: 12,000)")
     des.add_argument("--trial-duration", type=float, default=5.0, help="length of each probing trial and the training horizon in s (paper: 5)")

@@ -829,11 +829,8 @@ def _design_robust(
             scored.append((*_rig_trials(rig, c, loop_refs, data, history, label, rig_time), label, c, fit))
         stopped = "rounds done"
 
-        def best_of(scored):
-            return _keep_best(scored, recipe.keep_margin, recipe.keep_rule)
-
         for r in range(1, recipe.loop_rounds + 1):
-            best_rmse, best_label, best_c, _ = best_of(scored)
+            best_rmse, best_label, best_c, _ = _keep_best(scored, recipe.keep_margin, recipe.keep_rule)
             predicted = math.nan
             if isinstance(best_c, NeuralODEController):
                 predicted = math.degrees(math.sqrt(_model_cost(models, best_c, torch.as_tensor(loop_refs, dtype=dtype), dt,
@@ -847,7 +844,7 @@ def _design_robust(
                            recipe.retrain_steps, seed + 100 * r)
             keep = data if r < recipe.loop_rounds else None  # the last round's trials only score it
             scored.append((*_rig_trials(rig, c, loop_refs, keep, history, f"round {r}", rig_time), f"round {r}", c, fit))
-        _, chosen, controller, fit = best_of(scored)
+        _, chosen, controller, fit = _keep_best(scored, recipe.keep_margin, recipe.keep_rule)
         controller_fit = fit if fit is not None else FitResult(stopped="start kept")
         history.append({"chosen": chosen})
     config = {"recipe": "robust", "seed": int(seed), "trial_duration": float(trial_duration), **asdict(recipe),
