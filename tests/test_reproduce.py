@@ -63,6 +63,15 @@ def test_training_cache_hits_on_the_same_config_and_misses_on_another(tmp_path, 
     assert not c1 and c2
 
 
+def test_robust_design_cache_hits_on_the_second_call(tmp_path, monkeypatch):
+    monkeypatch.setenv("ANODEC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("ANODEC_QUICK", "1")  # the tiny recipe (its rig_snapshots tuple must survive the JSON sidecar)
+    first, config, cached = rp.robust_design(1, 0, progress=False)
+    assert not cached
+    again, config2, cached2 = rp.robust_design(1, 0, progress=False)
+    assert cached2 and config2 == config and type(again) is type(first)
+
+
 def test_recording_the_probing_trials_again_gives_the_committed_data():
     for setup in rp.SETUPS:
         committed, again = rp.probing_data(setup), rp.record_probing(setup)

@@ -596,6 +596,7 @@ def _robust_cache(setup: int, seed: int, recipe) -> tuple[dict, Path]:
     """Cache key and path stem of a robust-recipe design of the twin."""
     key = {"kind": "robust", "setup": setup, "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
            "first_trial": ROBUST_TRIAL_BASE, "version": __version__}
+    key = json.loads(json.dumps(key))  # as the sidecar stores it (tuples become lists), so a stored key compares equal
     return key, _cache_paths("robust", key)[0]
 
 
