@@ -26,17 +26,25 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="design seed (default 0, as notebook 08)")
     a = p.parse_args(argv)
     _, trials, config = rp.run_robust_evaluation(a.setup, a.seed, progress=False)
+    controller, _, _ = rp.robust_design(a.setup, a.seed, progress=False)  # cached by the evaluation above
+    aw = float(getattr(controller, "anti_windup", 0.0))
+    lo, hi = float(getattr(controller, "u_min", -1.0)), float(getattr(controller, "u_max", 1.0))
     chosen = next((h["chosen"] for h in config["history"] if "chosen" in h), "?")
-    print(f"Setup {a.setup}, seed {a.seed}: the robust recipe kept {chosen!r}")
-    print("| reference | controller | mean error, last 1 s (deg) | mean u, last 1 s |")
-    print("|---|---|---|---|")
+    print(f"Setup {a.setup}, seed {a.seed}: the robust recipe kept {chosen!r} (anti-windup gain aw = {aw:.3f})")
+    print("| reference | controller | mean error, last 1 s (deg) | mean u, last 1 s | predicted atanh(aw (v - tanh v)) (deg) |")
+    print("|---|---|---|---|---|")
     for (family, index, who), tr in sorted(trials.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
         if family == "spline":
             continue
         k = int(round(1.0 / (tr.t[1] - tr.t[0])))
         e = (tr.reference - tr.phi)[-k:]
+        u = float(np.mean(tr.u[-k:]))
+        predicted = "–"
+        if who == "anodec" and aw > 0:
+            v = math.atanh((u - 0.5 * (hi + lo)) / (0.5 * (hi - lo)))
+            predicted = f"{math.degrees(math.atanh(aw * (v - math.tanh(v)))):+.2f}"
         name = "robust recipe" if who == "anodec" else "PI (2, 30)"
-        print(f"| {family} {index} | {name} | {math.degrees(float(np.mean(e))):+.2f} | {float(np.mean(tr.u[-k:])):+.2f} |")
+        print(f"| {family} {index} | {name} | {math.degrees(float(np.mean(e))):+.2f} | {u:+.2f} | {predicted} |")
     return 0
 
 
