@@ -35,7 +35,12 @@ class NeuralODEController(nn.Module):
     vanishes where the output is linear (``tanh(v) = v`` to first order) and,
     when state 0 is an integrator (:func:`pi_controller`), pulls it back while
     the output saturates, like the clipped PID's anti-windup. It is a fixed
-    hyperparameter, not trained.
+    hyperparameter, not trained. The tanh form leaks: ``tanh(v) - v`` is nonzero
+    for every ``v != 0``, so an integrator that must hold a large command settles
+    with a steady offset (``benchmarks/steady_offset.py``). With
+    ``anti_windup_zone = c > 0`` the term is ``anti_windup (clip(v, -c, c) - v)``
+    instead: exactly zero while ``|v| <= c`` (the command within ``tanh(c)`` of
+    the half-range), a pull back beyond.
 
     ``feedthrough=True`` adds direct feedthrough: ``v = A2 xi + D [phi; phi_ref] + b2``
     with a trained ``D`` of shape ``(1, 2)`` (48 parameters at latent size 5),
@@ -54,6 +59,9 @@ class NeuralODEController(nn.Module):
         Floating-point type of the parameters.
     anti_windup : float
         Back-calculation gain on state 0 (1/s); 0 (default) is the paper's class.
+    anti_windup_zone : float
+        0 (default): the term ``anti_windup (tanh(v) - v)``; ``c > 0``: the
+        leak-free ``anti_windup (clip(v, -c, c) - v)``.
     feedthrough : bool
         Direct feedthrough of ``[phi; phi_ref]`` to the output (False: the paper's class).
 
@@ -76,6 +84,7 @@ class NeuralODEController(nn.Module):
         dtype: torch.dtype = torch.float64,
         anti_windup: float = 0.0,
         feedthrough: bool = False,
+        anti_windup_zone: float = 0.0,
     ) -> None:
         super().__init__()
         if not isinstance(feedthrough, (bool, np.bool_)):
@@ -85,6 +94,11 @@ class NeuralODEController(nn.Module):
                 or not math.isfinite(anti_windup) or anti_windup < 0:
             raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
         self.anti_windup = float(anti_windup)
+        if isinstance(anti_windup_zone, bool) or not isinstance(anti_windup_zone, (int, float)) \
+                or not math.isfinite(anti_windup_zone) or anti_windup_zone < 0:
+            raise ValueError(f"anti_windup_zone must be a finite pre-activation >= 0 (0: the tanh form), "
+                             f"got {anti_windup_zone!r}")
+        self.anti_windup_zone = float(anti_windup_zone)
         if int(latent_size) != latent_size or latent_size < 1:
             raise ValueError(f"latent_size must be a positive integer, got {latent_size!r}")
         if not (math.isfinite(u_min) and math.isfinite(u_max)) or u_min >= u_max:
@@ -112,8 +126,14 @@ class NeuralODEController(nn.Module):
         d = xi @ self.A1[:, :n].T + phi[:, None] * self.A1[:, n] + reference[:, None] * self.A1[:, n + 1] + self.b1
         if self.anti_windup:
             v = self.preactivation(xi, phi, reference) if pre is None else pre
-            d = torch.cat([d[:, :1] + (self.anti_windup * (torch.tanh(v) - v))[:, None], d[:, 1:]], dim=1)
+            d = torch.cat([d[:, :1] + self.anti_windup_term(v)[:, None], d[:, 1:]], dim=1)
         return d
+
+    def anti_windup_term(self, v: torch.Tensor) -> torch.Tensor:
+        """The back-calculation term added to ``dxi_0/dt`` for pre-activation ``v`` (zero without anti-windup)."""
+        c = self.anti_windup_zone
+        sat = torch.clamp(v, -c, c) if c > 0 else torch.tanh(v)
+        return self.anti_windup * (sat - v)
 
     def preactivation(self, xi: torch.Tensor, phi: torch.Tensor | None = None,
                       reference: torch.Tensor | None = None) -> torch.Tensor:
@@ -154,6 +174,8 @@ class NeuralODEController(nn.Module):
         }
         if self.anti_windup:  # absent for the paper's class: its sidecars stay as they were
             hp["anti_windup"] = self.anti_windup
+        if self.anti_windup_zone:
+            hp["anti_windup_zone"] = self.anti_windup_zone
         if self.feedthrough:
             hp["feedthrough"] = True
         return hp
@@ -172,6 +194,7 @@ def pi_controller(
     anti_windup: bool = False,
     tracking_time: float | None = None,
     feedthrough: bool = False,
+    anti_windup_zone: float = 0.0,
 ) -> NeuralODEController:
     """A :class:`NeuralODEController` that starts as a PI controller with an integrator state.
 
@@ -207,6 +230,10 @@ def pi_controller(
         with ``u_lin`` the unsaturated command, i.e. gain ``half / (ki T_t)``.
     tracking_time : float or None
         ``T_t`` (s); default ``kp / ki`` (the integral time), or 0.1 s if ``kp`` is 0.
+    anti_windup_zone : float
+        The anti-windup term's form (:class:`NeuralODEController`): 0, ``tanh(v) - v``
+        (it leaks a steady offset where the held command is large); ``c > 0``,
+        ``clip(v, -c, c) - v`` (none while ``|v| <= c``).
     feedthrough : bool
         The proportional path as direct feedthrough, ``D = kp / half [-1, 1]``
         (no low-pass, no sample of delay); state 1 then starts as the same
@@ -238,7 +265,7 @@ def pi_controller(
             raise ValueError(f"tracking_time must be a finite time > 0 (s), got {tracking_time!r}")
         aw = half / (ki * tt)
     c = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype, anti_windup=aw,
-                            feedthrough=feedthrough)
+                            feedthrough=feedthrough, anti_windup_zone=anti_windup_zone if aw else 0.0)
     gen = torch.Generator().manual_seed(int(seed) + 7)
     A1 = torch.zeros(n, n + 2, dtype=torch.float64)
     A1[0, n], A1[0, n + 1] = -1.0, 1.0  # integrator of e = ref - phi
@@ -270,7 +297,8 @@ class NeuralControllerRuntime:
     by one RK4 step with ``phi_k`` and ``phi_ref,k`` held. The step is folded
     into ``xi <- M xi + N [phi, ref, 1]`` (see :func:`fold_linear_rk4`); with
     anti-windup, ``N`` has a fourth column for the held term
-    ``anti_windup (tanh(v_k) - v_k)``.
+    ``anti_windup (tanh(v_k) - v_k)`` (``anti_windup (clip(v_k, -c, c) - v_k)``
+    with ``anti_windup_zone = c > 0``).
 
     Parameters
     ----------
@@ -285,6 +313,7 @@ class NeuralControllerRuntime:
         A1 = controller.A1.detach().double().numpy()
         b1 = controller.b1.detach().double().numpy()
         self.anti_windup = controller.anti_windup
+        self.anti_windup_zone = controller.anti_windup_zone
         cols = [A1[:, n], A1[:, n + 1], b1]
         if self.anti_windup:  # a fourth held input: aw (tanh(v_k) - v_k) into state 0
             cols.append(np.eye(n)[0])
@@ -310,7 +339,8 @@ class NeuralControllerRuntime:
         self._w[0] = phi
         self._w[1] = reference
         if self.anti_windup:
-            self._w[3] = self.anti_windup * (u_bar - v)
+            c = self.anti_windup_zone
+            self._w[3] = self.anti_windup * ((min(max(v, -c), c) if c > 0 else u_bar) - v)
         self.xi = self.M @ self.xi + self.N @ self._w
         return u
 

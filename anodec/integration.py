@@ -216,7 +216,7 @@ def model_rollout_torchdiffeq(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tens
 def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
                                     u_min: float, u_max: float, *, method: str = "rk4", hold: str = "linear",
                                     anti_windup: float = 0.0, cD: torch.Tensor | None = None,
-                                    **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
+                                    anti_windup_zone: float = 0.0, **odeint_kwargs) -> tuple[torch.Tensor, torch.Tensor]:
     """The closed loop by :func:`torchdiffeq.odeint`: the reference for :func:`anodec.kernels.closed_loop_rollout`.
 
     Joint state ``[xi_m; xi_c]`` from zero, ``phi_hat = mA2 xi_m + mb2``,
@@ -226,7 +226,8 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
     With ``hold="zoh"``, the sampled loop: ``u`` and ``phi_hat`` at ``t_k``
     and ``ref_k`` held over ``[t_k, t_k+1]`` (integrated one period at a time).
     ``anti_windup`` adds ``anti_windup (tanh(v) - v)`` to controller state 0,
-    ``v = cA2 xi_c + cb2`` (held from ``t_k`` with ``"zoh"``); ``cD`` ``(1, 2)``
+    ``v = cA2 xi_c + cb2`` (held from ``t_k`` with ``"zoh"``; with ``anti_windup_zone = c > 0``,
+    ``anti_windup (clip(v, -c, c) - v)``); ``cD`` ``(1, 2)``
     adds direct feedthrough, ``v += cD [phi_hat; ref]``.
 
     Returns
@@ -255,7 +256,8 @@ def closed_loop_rollout_torchdiffeq(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref:
         xc = x[:, lm:]
         dc = xc @ cA1[:, :lc].T + phi[:, None] * cA1[:, lc] + r[:, None] * cA1[:, lc + 1] + cb1
         if anti_windup:
-            dc = torch.cat([dc[:, :1] + (anti_windup * (torch.tanh(v) - v))[:, None], dc[:, 1:]], dim=1)
+            sat = torch.clamp(v, -anti_windup_zone, anti_windup_zone) if anti_windup_zone > 0 else torch.tanh(v)
+            dc = torch.cat([dc[:, :1] + (anti_windup * (sat - v))[:, None], dc[:, 1:]], dim=1)
         return torch.cat([dm, dc], dim=1)
 
     def f(t, x):
@@ -379,6 +381,7 @@ def simulate_closed_loop(
             controller.A1, controller.b1, controller.A2, controller.b2,
             reference, dt, controller.u_min, controller.u_max, hold=hold,
             anti_windup=getattr(controller, "anti_windup", 0.0), cD=getattr(controller, "D", None),
+            anti_windup_zone=getattr(controller, "anti_windup_zone", 0.0),
         )
     ref_of_t = linear_interpolant(reference, dt)
     lm = model.latent_size
@@ -396,7 +399,8 @@ def simulate_closed_loop(
             model.A1, model.b1, model.A2, model.b2,
             controller.A1, controller.b1, controller.A2, controller.b2,
             reference, dt, controller.u_min, controller.u_max, method=method, hold=hold,
-            anti_windup=getattr(controller, "anti_windup", 0.0), cD=getattr(controller, "D", None), **odeint_kwargs,
+            anti_windup=getattr(controller, "anti_windup", 0.0), cD=getattr(controller, "D", None),
+            anti_windup_zone=getattr(controller, "anti_windup_zone", 0.0), **odeint_kwargs,
         )
     x0 = torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype)
     if zoh:

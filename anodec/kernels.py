@@ -212,14 +212,17 @@ LANES = 8
 # hold); ``_HOLD`` is 1 in the sampled closed loop (controller output and the
 # angle it sees held over the step, see :func:`closed_loop_rollout`), else 0.
 # ``_AW`` is the back-calculation anti-windup gain on the controller's state 0
-# (``dxi_0/dt += aw (tanh(v) - v)``, ``v`` the output pre-activation; 0: off).
+# (``dxi_0/dt += aw (tanh(v) - v)``, ``v`` the output pre-activation; 0: off);
+# ``_AWC`` > 0 replaces ``tanh(v)`` there by ``clip(v, -AWC, AWC)`` (the leak-free form),
+# with ``_AWT = tanh(AWC)``: the kernels test ``|tanh(v)| > AWT``, which forward and
+# reverse pass both hold, so they take the same branch.
 # ``_FT`` is 1 when the controller output has direct feedthrough of phi and ref
 # (``v = cA2 xi_c + d0 phi + d1 ref + cb2``), else 0.
-_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD, _AW, _FT = range(15)
-_NCS = 15
+_H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD, _AW, _FT, _AWC, _AWT = range(17)
+_NCS = 17
 
 def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: bool = False,
-            aw: float = 0.0, ft: bool = False) -> np.ndarray:
+            aw: float = 0.0, ft: bool = False, awz: float = 0.0) -> np.ndarray:
     cs = np.zeros(_NCS, dtype=np.float64)
     cs[_H] = dt
     cs[_H3] = dt / 3.0
@@ -233,6 +236,8 @@ def _consts(dt: float, dtype: np.dtype, c0: float = 0.0, c1: float = 0.0, zoh: b
     cs[_HOLD] = 1.0 if zoh else 0.0
     cs[_AW] = aw
     cs[_FT] = 1.0 if ft else 0.0
+    cs[_AWC] = awz
+    cs[_AWT] = math.tanh(awz)
     return cs.astype(dtype)
 
 
@@ -573,8 +578,13 @@ def _make_model_bwd(fixed: int):
     return njit(**_JIT)(model_bwd)
 
 
-def _make_cl_fwd(fixed: int):
-    """Build the forward closed-loop rollout entry point for lane width ``fixed`` (0: runtime width)."""
+def _make_cl_fwd(fixed: int, zone: bool = False):
+    """Build the forward closed-loop rollout entry point for lane width ``fixed`` (0: runtime width).
+
+    ``zone``: the leak-free anti-windup form (``_AWC``), a separate entry point, so that the
+    other one compiles exactly as before it existed (``fastmath``: any new branch in the loop
+    could change its instruction selection, and with it the rounding of every result).
+    """
 
     def cl_fwd(mW, mb1, ma2, mb2, cW, cb1, ca2, cb2, cd, rT, cs, X, K, TN, PH, phiT, uoT, TG, c_lo, c_hi,
             y, z, rs, ph, tn, us, pv):
@@ -598,6 +608,8 @@ def _make_cl_fwd(fixed: int):
         held = cs[_HOLD] != cs[_ZERO]
         aw = cs[_AW]
         use_aw = aw != cs[_ZERO]
+        awc = cs[_AWC]
+        awt = cs[_AWT]
         for c in range(c_lo, c_hi):
             Xc = X[c]
             Kc = K[c]
@@ -628,7 +640,13 @@ def _make_cl_fwd(fixed: int):
                             wij = cW[i, j]
                             for b in range(nl):
                                 z[b] += wij * y[L + j, b]
-                        if i == 0 and use_aw:  # back-calculation: pulls xi_0 back while tanh saturates
+                        if zone and i == 0 and use_aw:  # leak-free: zero while |v| <= awc
+                            for b in range(nl):
+                                if tn[b] > awt:
+                                    z[b] += aw * (awc - pv[b])
+                                elif tn[b] < -awt:
+                                    z[b] += aw * (-awc - pv[b])
+                        elif i == 0 and use_aw:  # back-calculation: pulls xi_0 back while tanh saturates
                             for b in range(nl):
                                 z[b] += aw * (tn[b] - pv[b])
                         for b in range(nl):
@@ -658,8 +676,11 @@ def _make_cl_fwd(fixed: int):
     return njit(**_JIT)(cl_fwd)
 
 
-def _make_cl_bwd(fixed: int):
-    """Build the discrete adjoint of the closed loop entry point for lane width ``fixed`` (0: runtime width)."""
+def _make_cl_bwd(fixed: int, zone: bool = False):
+    """Build the discrete adjoint of the closed loop entry point for lane width ``fixed`` (0: runtime width).
+
+    ``zone``: as in :func:`_make_cl_fwd`.
+    """
 
     def cl_bwd(mW, ma2, cW, ca2, cd, rT, cs, X, K, TN, PH, TG, PO, gphiT, guoT, want_m, want_r,
                 gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gcd, grT, c_lo, c_hi,
@@ -687,6 +708,7 @@ def _make_cl_bwd(fixed: int):
         held = cs[_HOLD] != zero
         aw = cs[_AW]
         use_aw = aw != zero
+        awt = cs[_AWT]
         use_ft = cs[_FT] != zero
         d0 = cd[0]
         d1 = cd[1]
@@ -774,7 +796,14 @@ def _make_cl_bwd(fixed: int):
                                 for b in range(nl):
                                     gcWc[i, j, b] += gk[s, L + i, b] * y[L + j, b]
                         # cotangent of the output pre-activation v (u = c0 + c1 tanh(v))
-                        if use_aw:  # d/dv aw (tanh v - v) = -aw tanh(v)^2
+                        if zone and use_aw:  # d/dv aw (clip(v) - v) = -aw where clipped, else 0
+                            for b in range(nl):
+                                t = TNc[k, s, b]
+                                gs[b] = gu[b] * c1 * (one - t * t)
+                                if t > awt or t < -awt:
+                                    gs[b] -= aw * gk[s, L, b]
+                                gcb2c[b] += gs[b]
+                        elif use_aw:  # d/dv aw (tanh v - v) = -aw tanh(v)^2
                             for b in range(nl):
                                 t = TNc[k, s, b]
                                 gs[b] = gu[b] * c1 * (one - t * t) - aw * t * t * gk[s, L, b]
@@ -892,13 +921,15 @@ def _make_cl_bwd(fixed: int):
     return njit(**_JIT)(cl_bwd)
 
 
-_MAKERS = {"mf": _make_model_fwd, "mb": _make_model_bwd, "cf": _make_cl_fwd, "cb": _make_cl_bwd}
+_MAKERS = {"mf": _make_model_fwd, "mb": _make_model_bwd, "cf": _make_cl_fwd, "cb": _make_cl_bwd,
+           "cfz": lambda fixed: _make_cl_fwd(fixed, True), "cbz": lambda fixed: _make_cl_bwd(fixed, True)}
 _ENTRIES: dict = {}
 _ENTRIES_LOCK = threading.Lock()
 
 
 def _entry(kind: str, width: int):
-    """The compiled entry point ``kind`` (``"mf"``, ``"mb"``, ``"cf"``, ``"cb"``) for a lane width.
+    """The compiled entry point ``kind`` (``"mf"``, ``"mb"``, ``"cf"``, ``"cb"``; ``"cfz"``, ``"cbz"``: the
+    closed loop with the anti-windup zone) for a lane width.
 
     Built on first use; numba compiles it on its first call per dtype (or
     loads it from its cache).
@@ -1039,7 +1070,7 @@ class _ModelRollout(torch.autograd.Function):
 
 class _ClosedLoopRollout(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max, zoh, aw, cD):
+    def forward(ctx, mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, dt, u_min, u_max, zoh, aw, cD, awz):
         B, N = ref.shape
         L, Lc = mA1.shape[0], cA1.shape[0]
         nx = L + Lc
@@ -1047,7 +1078,8 @@ class _ClosedLoopRollout(torch.autograd.Function):
         cW, cbb1, ca2, cbb2 = _np(cA1), _np(cb1), _np(cA2).reshape(-1), _np(cb2).reshape(-1)
         npd = mW.dtype
         nch, w = _layout(B)
-        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min), zoh=zoh, aw=aw, ft=cD is not None)
+        cs = _consts(dt, npd, 0.5 * (u_max + u_min), 0.5 * (u_max - u_min), zoh=zoh, aw=aw, ft=cD is not None,
+                     awz=awz)
         cd = np.zeros(2, npd) if cD is None else _np(cD).reshape(-1).copy()
         rL = _to_lanes(ref.detach().numpy(), nch, w)
         n1 = max(N - 1, 0)
@@ -1057,17 +1089,17 @@ class _ClosedLoopRollout(torch.autograd.Function):
         X, K, TN, PH, TG = lease.bufs
         phiL = np.empty((nch, N, w), npd)
         uL = np.empty((nch, N, w), npd)
-        fn = _entry("cf", w)
+        fn = _entry("cfz" if awz else "cf", w)
         _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, cd, rL, cs, X, K, TN, PH, phiL, uL, TG,
                                       lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w, w)), nch)
         ctx.save_for_backward(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2)
-        ctx.state = (lease, rL, cs, B, N, L, Lc, nch, cd, phiL, cD is not None)
+        ctx.state = (lease, rL, cs, B, N, L, Lc, nch, cd, phiL, cD is not None, awz > 0)
         return _from_lanes(phiL, B), _from_lanes(uL, B)
 
     @staticmethod
     def backward(ctx, gphi, gu):
         mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2 = ctx.saved_tensors
-        lease, rL, cs, B, N, L, Lc, nch, cd, phiL, has_d = ctx.state
+        lease, rL, cs, B, N, L, Lc, nch, cd, phiL, has_d, zone = ctx.state
         X, K, TN, PH, TG = lease.bufs
         w = X.shape[3]
         nx = L + Lc
@@ -1091,7 +1123,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         gmb2 = np.empty((mc, w), npd)
         gr = np.empty((nch if want_r else 1, N, w), npd)
         gcd = np.empty((nch, 2, w), npd)
-        fn = _entry("cb", w)
+        fn = _entry("cbz" if zone else "cb", w)
         _run_chunks(lambda lo, hi: fn(mW, ma2, cW, ca2, cd, rL, cs, X, K, TN, PH, TG, phiL, gpL, guL, want_m, want_r,
                                       gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gcd, gr, lo, hi,
                                       *_scratch(npd, (nx, w), (nx, w), (4, nx, w), (nx, w), (L, w),
@@ -1101,7 +1133,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         grads = [torch.from_numpy(np.asarray(_lane_sum(a))).to(dtp).reshape(s) if ni[i] else None
                  for i, (a, s) in enumerate(zip(accs, shapes))]
         g_d = torch.from_numpy(np.asarray(_lane_sum(gcd))).to(dtp).reshape(1, 2) if has_d and ni[14] else None
-        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None, None, None, g_d)
+        return (*grads, _from_lanes(gr, B) if want_r else None, None, None, None, None, None, g_d, None)
 
 
 # --------------------------------------------------------------------------
@@ -1152,7 +1184,8 @@ def model_rollout(A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torc
 
 def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tensor, dt: float,
                         u_min: float, u_max: float, hold: str = "linear",
-                        anti_windup: float = 0.0, cD: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                        anti_windup: float = 0.0, cD: torch.Tensor | None = None,
+                        anti_windup_zone: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll out the closed loop of model and neural-ODE controller (fused RK4).
 
     Joint ODE in ``[xi_m; xi_c]`` from zero:
@@ -1162,7 +1195,8 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
     ``dxi_c/dt = cA1 [xi_c; phi_hat; ref(t)] + cb1``, plus
     ``anti_windup (tanh(v) - v)`` on the controller's state 0 with
     ``v = cA2 xi_c + cb2`` (back-calculation: with ``anti_windup > 0`` an
-    integrator in state 0 stops winding up while the output saturates).
+    integrator in state 0 stops winding up while the output saturates;
+    ``anti_windup (clip(v, -c, c) - v)`` with ``anti_windup_zone = c > 0``).
     With ``cD`` (``(1, 2)``, direct feedthrough) ``v`` also holds
     ``cD [phi_hat; ref]`` of the same instant.
 
@@ -1191,6 +1225,8 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
         Back-calculation gain on controller state 0 (1/s; 0: none, the paper's class).
     cD : torch.Tensor or None
         Feedthrough weights ``(1, 2)`` on ``[phi_hat; ref]`` (None: none, the paper's class).
+    anti_windup_zone : float
+        0: the term ``tanh(v) - v``; ``c > 0``: ``clip(v, -c, c) - v`` (zero while ``|v| <= c``).
 
     Returns
     -------
@@ -1210,12 +1246,15 @@ def closed_loop_rollout(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref: torch.Tenso
     aw = float(anti_windup)
     if not math.isfinite(aw) or aw < 0:
         raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
+    awz = float(anti_windup_zone)
+    if not math.isfinite(awz) or awz < 0:
+        raise ValueError(f"anti_windup_zone must be a finite pre-activation >= 0, got {anti_windup_zone!r}")
     if cD is not None:
         _check_dtype(mA1, cD)
         if cD.numel() != 2:
             raise ValueError(f"controller feedthrough cD must have 2 entries (phi, ref), got shape {tuple(cD.shape)}")
     return _ClosedLoopRollout.apply(mA1, mb1, mA2, mb2, cA1, cb1, cA2, cb2, ref, float(dt),
-                                    float(u_min), float(u_max), zoh, aw, cD)
+                                    float(u_min), float(u_max), zoh, aw, cD, awz)
 
 
 def warmup(dtypes=(np.float32,), model_batches=(5,), closed_loop_batches=(16, 50)) -> None:

@@ -753,25 +753,15 @@ def _design_robust(
     if recipe.integral and recipe.pi_start == "rig":
         pid = tuned()
         pi_gains = (float(pid.kp), float(pid.ki))
-    # 1. probing: open loop (Algorithm 1) unless the first trial shows the plant must be stabilised
-    inputs = probing_inputs(recipe.n_trials, trial_duration, dt, u_min, u_max, seed=seed)
-    first = run_trial(rig, inputs[0])
-    rig_time[0] += n * dt
-    if not needs_closed_loop(first.phi, p_min, p_max):
-        data.add(first.u, first.phi)
-        for row in inputs[1:]:
-            tr = run_trial(rig, row)
-            rig_time[0] += n * dt
-            data.add(tr.u, tr.phi)
-    else:
-        identification = "closed-loop"
+    def closed_loop_trials(count: int) -> None:
+        # the tuned PI holds the plant on four random levels while a spline dithers its output
+        nonlocal pid, pi_gains
         if pid is None:
             pid = tuned()
             pi_gains = (float(pid.kp), float(pid.ki))
         rng = np.random.default_rng(np.random.SeedSequence([seed, _CLID_TAG]))
         mid, half = 0.5 * (p_min + p_max), 0.3 * (p_max - p_min)
-        n_cl = max(recipe.ensemble + 1, recipe.n_trials - 1)
-        for _ in range(n_cl):
+        for _ in range(count):
             levels = rng.uniform(mid - half, mid + half, size=4)
             ref = np.repeat(levels, int(math.ceil(n / 4)))[:n]
             dither = draw_spline(trial_duration, rng, dt=dt, u_min=-0.25 * (u_max - u_min) / 2,
@@ -779,6 +769,24 @@ def _design_robust(
             tr = run_trial(rig, controller=_Dithered(pid.runtime(dt), dither), reference=ref)
             rig_time[0] += n * dt
             data.add(tr.u, tr.phi)
+
+    # 1. probing: open loop (Algorithm 1) unless the first trial shows the plant must be stabilised;
+    # the last ``closed_loop_probing`` trials run in closed loop with the tuned PI
+    inputs = probing_inputs(recipe.n_trials, trial_duration, dt, u_min, u_max, seed=seed)
+    first = run_trial(rig, inputs[0])
+    rig_time[0] += n * dt
+    if not needs_closed_loop(first.phi, p_min, p_max):
+        data.add(first.u, first.phi)
+        for row in inputs[1:recipe.n_trials - recipe.closed_loop_probing]:
+            tr = run_trial(rig, row)
+            rig_time[0] += n * dt
+            data.add(tr.u, tr.phi)
+        if recipe.closed_loop_probing:
+            identification = "open-loop + closed-loop"
+            closed_loop_trials(recipe.closed_loop_probing)
+    else:
+        identification = "closed-loop"
+        closed_loop_trials(max(recipe.ensemble + 1, recipe.n_trials - 1))
     data.n_probe = len(data.u)
     if recipe.ensemble > data.n_probe - 1:
         raise ValueError(f"recipe.ensemble={recipe.ensemble} needs {recipe.ensemble + 1} probing trials, "
@@ -800,10 +808,12 @@ def _design_robust(
     if recipe.integral:
         if pi_gains is None:
             kp, ki, _ = _model_pi_gains(models, u_min, u_max, lo, hi, val_t, dt, anti_windup=recipe.anti_windup,
-                                        feedthrough=recipe.feedthrough, hold=recipe.hold)
+                                        feedthrough=recipe.feedthrough, hold=recipe.hold,
+                                        anti_windup_zone=recipe.anti_windup_zone)
             pi_gains = (kp, ki)
         start_c = pi_controller(pi_gains[0], pi_gains[1], u_min, u_max, seed=seed, dtype=dtype,
-                                anti_windup=recipe.anti_windup, feedthrough=recipe.feedthrough)
+                                anti_windup=recipe.anti_windup, feedthrough=recipe.feedthrough,
+                                anti_windup_zone=recipe.anti_windup_zone)
     else:
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
 

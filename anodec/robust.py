@@ -77,6 +77,11 @@ class RobustRecipe:
     anti_windup : bool
         Back-calculation anti-windup on that integrator (``pi_controller(anti_windup=True)``,
         tracking time ``kp / ki``); False: the integrator winds up while the output saturates.
+    anti_windup_zone : float
+        The anti-windup term's form (:class:`anodec.controllers.NeuralODEController`):
+        0, ``tanh(v) - v``, which leaks a steady offset wherever holding the reference
+        needs a command away from mid-range (``benchmarks/steady_offset.py``); ``c > 0``,
+        ``clip(v, -c, c) - v``, zero while the command is within ``tanh(c)`` of the half-range.
     feedthrough : bool
         Direct feedthrough of ``[phi; phi_ref]`` to the output (``pi_controller(feedthrough=True)``):
         the PI's proportional path without the state path's sample of delay. With both
@@ -137,6 +142,12 @@ class RobustRecipe:
         How the models see the input: linearly interpolated between samples (the
         paper's choice) or held over each sample as the plant applies it, with the
         controller then trained on the sampled loop exactly as deployed.
+    closed_loop_probing : int
+        Of the ``n_trials`` probing trials, run the last this many in closed loop
+        with the tuned PI start and a spline dithering its output (as closed-loop
+        identification does): data near the loop the controller is trained on,
+        with the fast dynamics that limit its gain; the rest stay open loop
+        (Algorithm 1). 0: open loop only (unless the plant needs closed-loop probing).
     pi_start : {"rig", "model"}
         Where the PI start's gains come from: :func:`anodec.tune_pid` on the rig
         (``tune_trials`` of rig time), or a grid on the models' closed loop (no rig
@@ -147,6 +158,7 @@ class RobustRecipe:
     worst_case: bool = False
     integral: bool = True
     anti_windup: bool = True
+    anti_windup_zone: float = 0.0
     feedthrough: bool = True
     references: str = "mixed"
     loop_rounds: int = 1
@@ -171,6 +183,7 @@ class RobustRecipe:
     hold: str = "linear"
     lag_perturbation: float = 0.0
     tuner_data: bool = True
+    closed_loop_probing: int = 0
 
     @property
     def snapshot_steps(self) -> tuple[int, ...]:
@@ -184,7 +197,7 @@ class RobustRecipe:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"RobustRecipe.{name} must be an integer >= 1, got {value!r}")
-        for name in ("loop_rounds", "refit_steps", "retrain_steps"):
+        for name in ("loop_rounds", "refit_steps", "retrain_steps", "closed_loop_probing"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 0:
                 raise ValueError(f"RobustRecipe.{name} must be an integer >= 0, got {value!r}")
@@ -204,11 +217,14 @@ class RobustRecipe:
             raise ValueError(f"RobustRecipe.rig_snapshots must be a tuple of fractions in (0, 1), got {snaps!r}")
         if self.n_trials < 2:
             raise ValueError(f"RobustRecipe.n_trials must be >= 2 (one validates), got {self.n_trials!r}")
+        if self.closed_loop_probing > self.n_trials - 1:
+            raise ValueError(f"RobustRecipe.closed_loop_probing={self.closed_loop_probing} leaves no open-loop probing "
+                             f"trial: it must be <= n_trials - 1 = {self.n_trials - 1}")
         if self.ensemble > self.n_trials - 1:
             raise ValueError(f"RobustRecipe.ensemble={self.ensemble} needs at least ensemble + 1 = "
                              f"{self.ensemble + 1} probing trials, got n_trials={self.n_trials}")
         for name in ("lam", "model_lr", "controller_lr", "stop_tolerance", "tune_trials", "keep_margin",
-                     "gain_perturbation", "lag_perturbation"):
+                     "gain_perturbation", "lag_perturbation", "anti_windup_zone"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"RobustRecipe.{name} must be finite and >= 0, got {value!r}")
@@ -438,7 +454,8 @@ def _model_cost(models, controller: NeuralODEController, refs: torch.Tensor, dt:
 
 
 def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, refs: torch.Tensor, dt: float,
-                    anti_windup: bool = False, feedthrough: bool = False, hold: str = "linear"):
+                    anti_windup: bool = False, feedthrough: bool = False, hold: str = "linear",
+                    anti_windup_zone: float = 0.0):
     """PI gains minimising the ensemble's closed-loop MSE on ``refs``: a log grid, then two 3 x 3 refinements."""
     scale = (u_max - u_min) / (hi - lo)
     dtype = models[0].A1.dtype
@@ -448,7 +465,7 @@ def _model_pi_gains(models, u_min: float, u_max: float, lo: float, hi: float, re
         key = (round(math.log(kp), 9), round(math.log(ki), 9))
         if key not in costs:
             costs[key] = (_model_cost(models, pi_controller(kp, ki, u_min, u_max, dtype=dtype, anti_windup=anti_windup,
-                                                       feedthrough=feedthrough),
+                                                       feedthrough=feedthrough, anti_windup_zone=anti_windup_zone),
                                          refs, dt, hold), kp, ki)
         return costs[key][0]
 

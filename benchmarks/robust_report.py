@@ -21,9 +21,9 @@ import pandas as pd
 
 ORDER = ["pi_paper", "pi_tuned", "pi_tuned_robust", "pi_oracle", "anodec_paper", "anodec_robust", "robust_no_loop",
          "robust_single_model", "robust_no_integral", "robust_constant_refs", "robust_paper_class",
-         "robust_no_feedthrough", "robust_no_anti_windup", "robust_no_margin", "robust_no_tuner_data",
+         "robust_no_feedthrough", "robust_no_anti_windup", "robust_aw_zone", "robust_no_margin", "robust_no_tuner_data",
          "robust_keep_mean", "robust_previous_default", "robust_loop_refs_3", "robust_no_snapshots", "robust_loop_2",
-         "robust_zoh", "robust_lag_20ms", "robust_gain_30"]
+         "robust_zoh", "robust_lag_20ms", "robust_gain_30", "robust_cl_probe_2", "robust_cl_probe_3"]
 
 
 def _read(spec: str) -> tuple[pd.DataFrame, pd.DataFrame]:

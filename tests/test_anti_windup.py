@@ -20,7 +20,7 @@ DT = 0.01
 AW = 3.0
 
 
-def _cl_case(dtype, hold, aw, B=11, N=80, seed=1, feedthrough=False):
+def _cl_case(dtype, hold, aw, B=11, N=80, seed=1, feedthrough=False, zone=0.0):
     """Fused kernel and torchdiffeq reference on one random closed loop: (phi, u, gradients) of each."""
     g = torch.Generator().manual_seed(seed)
     mp = _model_params(9, dtype, g)
@@ -34,7 +34,7 @@ def _cl_case(dtype, hold, aw, B=11, N=80, seed=1, feedthrough=False):
     wrt = [*mp, *cp] + ([cD] if feedthrough else []) + [ref]
     out = []
     for f in (K.closed_loop_rollout, closed_loop_rollout_torchdiffeq):
-        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0, hold=hold, anti_windup=aw, cD=cD)
+        phi, u = f(*mp, *cp, ref, DT, -6.0, 6.0, hold=hold, anti_windup=aw, cD=cD, anti_windup_zone=zone)
         loss = ((phi - ref) ** 2).mean() + 1e-3 * (u**2).mean()
         out.append((phi.detach(), u.detach(), torch.autograd.grad(loss, wrt)))
     return out
@@ -167,3 +167,80 @@ def test_feedthrough_trains_and_survives_checkpoint_and_export(tmp_path):
     assert back.feedthrough and torch.equal(back.D, c.D)
     with pytest.raises(ValueError, match="feedthrough must be True or False"):
         NeuralODEController(5, feedthrough="yes")
+
+
+# ---------------------------------------------------------------------------
+# the leak-free form: anti_windup (clip(v, -c, c) - v)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+@pytest.mark.parametrize("feedthrough", [False, True])
+def test_anti_windup_zone_kernel_parity(dtype, hold, feedthrough):
+    _assert_parity(_cl_case(dtype, hold, AW, seed=4, feedthrough=feedthrough, zone=1.0), dtype)
+
+
+def test_anti_windup_zone_acts_only_beyond_it():
+    """The zone's term changes a saturating loop, and a zone wider than every |v| is no anti-windup at all."""
+    (p0, _, _), _ = _cl_case(torch.float64, "linear", 0.0, seed=4)
+    (pz, _, _), _ = _cl_case(torch.float64, "linear", AW, seed=4, zone=1.0)
+    (pw, _, gw), _ = _cl_case(torch.float64, "linear", AW, seed=4, zone=1e6)
+    (_, _, g0), _ = _cl_case(torch.float64, "linear", 0.0, seed=4)
+    assert _rel(pz, p0) > 1e-4
+    assert torch.equal(pw, p0)  # the reverse pass compiles to other instructions: equal to rounding
+    assert all(torch.allclose(a, b, rtol=1e-12, atol=1e-17) for a, b in zip(gw, g0))
+
+
+class _Lever:
+    """A first-order plant, phi' = (0.1 u - phi) / 0.2: holding phi = 0.3 rad needs u = 3 (half the range)."""
+
+    dt, u_min, u_max, phi_min, phi_max = DT, -6.0, 6.0, -1.0, 1.0
+
+    def reset(self) -> float:
+        self.phi = 0.0
+        return self.phi
+
+    def step(self, u: float) -> float:
+        self.phi += DT * (0.1 * u - self.phi) / 0.2
+        return self.phi
+
+
+@pytest.mark.parametrize("zone", [0.0, 2.0])
+def test_anti_windup_zone_removes_the_steady_offset(zone):
+    """The tanh form leaks the integrator where the held command is away from mid-range; the zone does not."""
+    c = pi_controller(5.0, 20.0, -6.0, 6.0, anti_windup=True, feedthrough=True, anti_windup_zone=zone)
+    trial = evaluate(_Lever(), c, np.full(800, 0.3))
+    err, u = float(np.mean(0.3 - trial.phi[-100:])), float(np.mean(trial.u[-100:]))
+    if zone:
+        assert abs(err) < 1e-4 and abs(u - 3.0) < 1e-3
+    else:  # about atanh(aw (v - tanh v)) / ki-scaled: 2 degrees here
+        assert err > 0.02 and u < 2.8
+
+
+def test_sampled_loop_with_anti_windup_zone_is_the_deployed_loop():
+    model = NeuralODEModel(9, seed=2, dtype=torch.float64)
+    controller = pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=True, feedthrough=True, anti_windup_zone=1.5)
+    ref = np.concatenate([np.full(60, 1.5), np.linspace(1.5, -1.0, 60)])
+    rig = ModelRig(model, DT, -6.0, 6.0, -30.0, 30.0)
+    trial = evaluate(rig, controller, ref)
+    assert np.mean(np.abs(trial.u) > 5.9) > 0.2
+    assert_sampled_loop_is(trial, model, controller, ref)
+
+
+def test_anti_windup_zone_survives_the_checkpoint_and_is_validated(tmp_path):
+    from anodec.checkpoint import load, save
+
+    c = pi_controller(2.0, 30.0, -6.0, 6.0, anti_windup=True, anti_windup_zone=2.0)
+    assert c.anti_windup_zone == 2.0
+    save(c, tmp_path / "c", seed=0)
+    assert load(tmp_path / "c").anti_windup_zone == 2.0
+    assert "anti_windup_zone" not in pi_controller(2.0, 30.0, -6.0, 6.0, anti_windup=True).hyperparameters()
+    assert pi_controller(2.0, 30.0, -6.0, 6.0, anti_windup_zone=2.0).anti_windup_zone == 0.0  # no anti-windup
+    for bad in (-1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="anti_windup_zone must be a finite pre-activation >= 0"):
+            NeuralODEController(5, anti_windup=1.0, anti_windup_zone=bad)
+    mp = _model_params(9, torch.float64, torch.Generator().manual_seed(0))
+    cp = _ctrl_params(5, torch.float64, torch.Generator().manual_seed(1))
+    with pytest.raises(ValueError, match="anti_windup_zone must be a finite pre-activation >= 0"):
+        K.closed_loop_rollout(*mp, *cp, torch.zeros(2, 10, dtype=torch.float64), DT, -6.0, 6.0, anti_windup=1.0,
+                              anti_windup_zone=-1.0)

@@ -214,10 +214,10 @@ def test_cli_without_dt_is_refused(tmp_path, controller, capsys):
     assert json.loads((tmp_path / "out" / "anodec_controller.json").read_text())["dt"] == 0.01
 
 
-def make_aw_controller(feedthrough: bool = False) -> NeuralODEController:
+def make_aw_controller(feedthrough: bool = False, zone: float = 0.0) -> NeuralODEController:
     from anodec.controllers import pi_controller
 
-    c = pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=True, feedthrough=feedthrough)
+    c = pi_controller(8.0, 60.0, -6.0, 6.0, anti_windup=True, feedthrough=feedthrough, anti_windup_zone=zone)
     if feedthrough:
         with torch.no_grad():
             c.D[0, 1] *= 1.3  # reference and angle weights differ, as after training
@@ -226,14 +226,18 @@ def make_aw_controller(feedthrough: bool = False) -> NeuralODEController:
 
 @pytest.mark.skipif(CC is None, reason="no system C compiler (cc)")
 @pytest.mark.parametrize("feedthrough", [False, True])
-def test_c_export_with_anti_windup_matches_python_runtime(tmp_path, feedthrough):
-    c = make_aw_controller(feedthrough)
+@pytest.mark.parametrize("zone", [0.0, 2.0])
+def test_c_export_with_anti_windup_matches_python_runtime(tmp_path, feedthrough, zone):
+    c = make_aw_controller(feedthrough, zone)
     paths = export(c, tmp_path / "out", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0})
     assert "ANODEC_AW" in paths["c"].read_text()
+    assert ("ANODEC_AW_ZONE" in paths["c"].read_text()) == bool(zone)
     assert ("anodec_d[2]" in paths["c"].read_text()) == feedthrough
     doc = json.loads(paths["json"].read_text())
     assert doc["discrete"]["anti_windup"] == c.anti_windup and len(doc["discrete"]["n_aw"]) == 5
     assert ("d" in doc["discrete"]) == feedthrough
+    assert doc["discrete"].get("anti_windup_zone", 0.0) == zone
+    assert doc["hyperparameters"].get("anti_windup_zone", 0.0) == zone
     (tmp_path / "out" / "driver.c").write_text(DRIVER)
     exe = tmp_path / "driver"
     subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe),
@@ -255,9 +259,10 @@ def test_plain_controller_c_source_has_no_anti_windup(controller):
 
 
 @pytest.mark.parametrize("feedthrough", [False, True])
-def test_statespace_with_anti_windup_has_the_feedback_input(feedthrough):
+@pytest.mark.parametrize("zone", [0.0, 2.0])
+def test_statespace_with_anti_windup_has_the_feedback_input(feedthrough, zone):
     pytest.importorskip("control")
-    c = make_aw_controller(feedthrough)
+    c = make_aw_controller(feedthrough, zone)
     sys_, out_map = to_statespace(c, dt=DT)
     assert sys_.ninputs == 4
     phi, ref = signals(800, seed=2)
@@ -267,7 +272,7 @@ def test_statespace_with_anti_windup_has_the_feedback_input(feedthrough):
     us = []
     for p, r in zip(phi, ref):  # close the aw input around the linear part by hand
         z = float((C @ x + D[:, :3] @ np.array([p, r, 1.0]))[0])
-        w = c.anti_windup * (np.tanh(z) - z)
+        w = c.anti_windup * ((np.clip(z, -zone, zone) if zone else np.tanh(z)) - z)
         us.append(float(out_map(z)))
         x = A @ x + B @ np.array([p, r, 1.0, w])
     np.testing.assert_allclose(us, python_run(c, phi, ref), atol=1e-10, rtol=0)

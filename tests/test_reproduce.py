@@ -70,6 +70,13 @@ def test_robust_design_cache_hits_on_the_second_call(tmp_path, monkeypatch):
     assert not cached
     again, config2, cached2 = rp.robust_design(1, 0, progress=False)
     assert cached2 and config2 == config and type(again) is type(first)
+    # another recipe is cached under its own key, not served from notebook 08's entry
+    from dataclasses import replace
+
+    other = replace(rp.robust_recipe(), anti_windup_zone=2.0)
+    _, config3, cached3 = rp.robust_design(1, 0, progress=False, recipe=other)
+    assert not cached3 and config3["anti_windup_zone"] == 2.0 and config["anti_windup_zone"] == 0.0
+    assert rp.robust_design(1, 0, progress=False, recipe=other)[2]
 
 
 def test_recording_the_probing_trials_again_gives_the_committed_data():

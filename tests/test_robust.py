@@ -32,6 +32,9 @@ TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, contr
     ("rig_snapshots", [0.5], "rig_snapshots must be a tuple of fractions"),
     ("hold", "cubic", "hold must be 'linear' or 'zoh'"),
     ("keep_rule", "all", "keep_rule must be 'mean' or 'every'"),
+    ("closed_loop_probing", 6, "closed_loop_probing=6 leaves no open-loop probing trial"),
+    ("closed_loop_probing", -1, "closed_loop_probing must be an integer >= 0"),
+    ("anti_windup_zone", -1.0, "anti_windup_zone must be finite and >= 0"),
 ])
 def test_recipe_rejects_bad_options(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -192,6 +195,33 @@ def test_rig_snapshots_are_scored_as_candidates():
     result = design(make_plant("dead_time", 0), seed=0, recipe=recipe, trial_duration=1.0, progress=False)
     scores = [h["candidate"] for h in result.config["history"] if "candidate" in h]
     assert scores[:3] == ["start", "round 0 @3", "round 0"]
+
+
+def test_closed_loop_probing_replaces_the_last_open_loop_trials():
+    from dataclasses import replace
+
+    from anodec.plants.suite import make_plant
+
+    plain = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, tuner_data=False), trial_duration=1.0,
+                   progress=False)
+    mixed = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, tuner_data=False, closed_loop_probing=1),
+                   trial_duration=1.0, progress=False)
+    assert plain.config["identification"] == "open-loop"
+    assert mixed.config["identification"] == "open-loop + closed-loop"
+    assert mixed.dataset.u.shape == plain.dataset.u.shape  # the same number of probing trials, the same rig time
+    np.testing.assert_array_equal(mixed.dataset.u[:2], plain.dataset.u[:2])  # Algorithm 1's first two
+    assert not np.array_equal(mixed.dataset.u[2], plain.dataset.u[2])  # the third: the tuned PI's command
+    assert mixed.config["rig_time_s"] == pytest.approx(plain.config["rig_time_s"])
+
+
+def test_anti_windup_zone_reaches_the_pi_start():
+    from dataclasses import replace
+
+    from anodec.plants.suite import make_plant
+
+    result = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, anti_windup_zone=2.0, keep_margin=0.0,
+                                                                      loop_rounds=0), trial_duration=1.0, progress=False)
+    assert result.controller.anti_windup > 0 and result.controller.anti_windup_zone == 2.0
 
 
 def test_zoh_recipe_trains_on_the_sampled_loop():

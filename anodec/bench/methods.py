@@ -259,6 +259,9 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_no_tuner_data": {"tuner_data": False},
     "robust_keep_mean": {"keep_rule": "mean"},
     "robust_previous_default": dict(_PREVIOUS),
+    "robust_cl_probe_2": {"closed_loop_probing": 2},
+    "robust_cl_probe_3": {"closed_loop_probing": 3},
+    "robust_aw_zone": {"anti_windup_zone": 2.0},
     **_against(_PREVIOUS, {"robust_loop_refs_3": {"loop_references": 3}}),
     **_against(_BEFORE_SNAPSHOTS, {
         "robust_no_snapshots": {},

@@ -600,11 +600,14 @@ def _robust_cache(setup: int, seed: int, recipe) -> tuple[dict, Path]:
     return key, _cache_paths("robust", key)[0]
 
 
-def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True) -> tuple[Any, dict, bool]:
+def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True,
+                  recipe=None) -> tuple[Any, dict, bool]:
     """Design a controller for the twin of ``setup`` with ``design(rig, recipe="robust")``, cached under ``cache/``.
 
     The recipe probes and runs its loop trials on the twin itself (trial numbers from
-    ``ROBUST_TRIAL_BASE``), with the setup's trial length.
+    ``ROBUST_TRIAL_BASE``), with the setup's trial length. ``recipe``: a
+    :class:`~anodec.robust.RobustRecipe` other than notebook 08's (:func:`robust_recipe`),
+    cached under its own key.
 
     Returns
     -------
@@ -619,7 +622,7 @@ def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: b
     from .._io import atomic_write
 
     setup = check_setup(setup)
-    recipe = robust_recipe()
+    recipe = robust_recipe() if recipe is None else recipe
     key, path = _robust_cache(setup, seed, recipe)
     sidecar = path.with_suffix(".design.json")
     if not force and sidecar.exists():
@@ -657,8 +660,10 @@ def robust_ensemble(setup: int, seed: int = 0) -> list[NeuralODEModel]:
     return [checkpoint.load(path.with_name(f"{path.name}-model{k}")) for k in range(recipe.ensemble)]  # pyright: ignore[reportReturnType]
 
 
-def run_robust_evaluation(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True):
+def run_robust_evaluation(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True, recipe=None):
     """The robust recipe's controller and the PI (2, 30) on every committed reference of ``setup``.
+
+    ``recipe``: as in :func:`robust_design`.
 
     Returns
     -------
@@ -670,7 +675,7 @@ def run_robust_evaluation(setup: int, seed: int = 0, *, force: bool = False, pro
     config : dict
         The design's ``config``.
     """
-    controller, config, _ = robust_design(setup, seed, force=force, progress=progress)
+    controller, config, _ = robust_design(setup, seed, force=force, progress=progress, recipe=recipe)
     rmse, trials = evaluate_references(setup, {"pid": baseline_pid(), "anodec": controller})
     return wide_rmse(rmse), trials, config
 
