@@ -215,7 +215,9 @@ LANES = 8
 # (``dxi_0/dt += aw (tanh(v) - v)``, ``v`` the output pre-activation; 0: off);
 # ``_AWC`` > 0 replaces ``tanh(v)`` there by ``clip(v, -AWC, AWC)`` (the leak-free form),
 # with ``_AWT = tanh(AWC)``: the kernels test ``|tanh(v)| > AWT``, which forward and
-# reverse pass both hold, so they take the same branch.
+# reverse pass both hold, so they take the same branch (in float32 tanh rounds to 1 from
+# about |v| = 9, so a zone that wide never acts there, where the torch reference would clip).
+# The form is a separate compiled entry point (``"cfz"``, ``"cbz"``), chosen in Python.
 # ``_FT`` is 1 when the controller output has direct feedthrough of phi and ref
 # (``v = cA2 xi_c + d0 phi + d1 ref + cb2``), else 0.
 _H, _H3, _H8, _H38, _F0, _F1, _F2, _F3, _ONE, _C0, _C1, _ZERO, _HOLD, _AW, _FT, _AWC, _AWT = range(17)
