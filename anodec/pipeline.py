@@ -669,6 +669,37 @@ def _keep_best(scored: list, keep_margin: float, keep_rule: str = "mean") -> tup
     return best[0], best[2], best[3], best[4]
 
 
+def _check_tuner_pick(rig, pid, count: int, refs: np.ndarray, data, log: list, rig_time: list):
+    """Run the tuner's best ``count`` distinct PI gains on ``refs``; the lowest mean RMSE wins.
+
+    Returns the winner (a :class:`~anodec.controllers.PID` like the tuner's) and its ``(mean, per-reference)``
+    RMSEs. The tuner's own pick runs first; its runners-up are taken by the tuner's score, aborted trials excluded.
+    """
+    from .controllers import PID
+
+    tried = sorted((h for h in pid.tuning.history if not h["aborted"] and math.isfinite(h["cost"])),
+                   key=lambda h: h["cost"])
+    gains = [(float(pid.kp), float(pid.ki))]
+    for h in tried:
+        g = (float(h["kp"]), float(h["ki"]))
+        if len(gains) >= count:
+            break
+        if all(not (math.isclose(g[0], k[0]) and math.isclose(g[1], k[1])) for k in gains):
+            gains.append(g)
+    best = None
+    for i, (kp, ki) in enumerate(gains):
+        c = pid if i == 0 else PID(kp=kp, ki=ki, kd=0.0, u_min=pid.u_min, u_max=pid.u_max)
+        label = "tuned PI" if i == 0 else f"tuned PI, runner-up {i}"
+        rmse, rmses = _rig_trials(rig, c, refs, data, log, label, rig_time)
+        log[-1].update(kp=kp, ki=ki)
+        if best is None or rmse < best[0]:
+            best = (rmse, rmses, c)
+    assert best is not None
+    if best[2] is not pid:
+        best[2].tuning = pid.tuning
+    return best[2], (best[0], best[1])
+
+
 def _design_robust(
     rig: Rig,
     *,
@@ -817,6 +848,17 @@ def _design_robust(
     else:
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
 
+    # the tuner's runners-up checked on the loop references: the best there is the start (and its trials score it)
+    loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
+    start_scored = None
+    if recipe.start_candidates > 1 and recipe.loop_rounds > 0 and pid is not None and recipe.pi_start == "rig":
+        pid, start_scored = _check_tuner_pick(rig, pid, recipe.start_candidates, loop_refs, data, history, rig_time)
+        if (float(pid.kp), float(pid.ki)) != pi_gains:
+            pi_gains = (float(pid.kp), float(pid.ki))
+            start_c = pi_controller(pi_gains[0], pi_gains[1], u_min, u_max, seed=seed, dtype=dtype,
+                                    anti_windup=recipe.anti_windup, feedthrough=recipe.feedthrough,
+                                    anti_windup_zone=recipe.anti_windup_zone)
+
     def train(init, models, steps, round_seed, snapshot_steps=()):
         models = perturbed_models(models, recipe.gain_perturbation, recipe.lag_perturbation)
         return fit_controller_ensemble(models, init, refs_t, val_t, dt=dt, steps=max(1, steps), batch_size=recipe.batch_size, lam=recipe.lam,
@@ -830,11 +872,10 @@ def _design_robust(
     # 4. data in the loop: the plant chooses
     stopped = "no rounds"
     if recipe.loop_rounds > 0:
-        loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
         first = pid if pid is not None else start_c  # the tuned PI itself (with its anti-windup) when there is one
-        candidates = ([("start", first, None)] if recipe.integral else []) + snapshots + \
+        candidates = ([("start", first, None)] if recipe.integral and start_scored is None else []) + snapshots + \
             [("round 0", controller, controller_fit)]
-        scored = []
+        scored: list[tuple[Any, ...]] = [] if start_scored is None else [(*start_scored, "start", pid, None)]
         for label, c, fit in candidates:
             scored.append((*_rig_trials(rig, c, loop_refs, data, history, label, rig_time), label, c, fit))
         stopped = "rounds done"

@@ -152,6 +152,13 @@ class RobustRecipe:
         Where the PI start's gains come from: :func:`anodec.tune_pid` on the rig
         (``tune_trials`` of rig time), or a grid on the models' closed loop (no rig
         time; the rig is still used when the plant needs closed-loop probing).
+    start_candidates : int
+        With ``pi_start="rig"`` and ``loop_rounds >= 1``: the tuner's best this many
+        distinct PI gains (by its own score on its single training reference) are all
+        run on the loop references before the controller is trained, and the one with
+        the lowest mean RMSE there becomes the PI start (a check of the tuner's pick
+        on references it did not search on; ``loop_references`` trials each). 1: the
+        tuner's pick.
     """
 
     ensemble: int = 3
@@ -184,6 +191,7 @@ class RobustRecipe:
     lag_perturbation: float = 0.0
     tuner_data: bool = True
     closed_loop_probing: int = 0
+    start_candidates: int = 1
 
     @property
     def snapshot_steps(self) -> tuple[int, ...]:
@@ -193,7 +201,7 @@ class RobustRecipe:
 
     def __post_init__(self) -> None:
         for name in ("ensemble", "n_trials", "model_steps", "controller_steps", "batch_size", "pool_size",
-                     "loop_references"):
+                     "loop_references", "start_candidates"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"RobustRecipe.{name} must be an integer >= 1, got {value!r}")

@@ -21,7 +21,8 @@ import pandas as pd
 
 ORDER = ["pi_paper", "pi_tuned", "pi_tuned_robust", "pi_oracle", "anodec_paper", "anodec_robust", "robust_no_loop",
          "robust_single_model", "robust_no_integral", "robust_constant_refs", "robust_paper_class",
-         "robust_no_feedthrough", "robust_no_anti_windup", "robust_aw_zone", "robust_no_margin", "robust_no_tuner_data",
+         "robust_no_feedthrough", "robust_no_anti_windup", "robust_aw_zone", "robust_tune_6", "robust_tune_6_check", "robust_check_tuner",
+         "robust_no_margin", "robust_no_tuner_data",
          "robust_keep_mean", "robust_previous_default", "robust_loop_refs_3", "robust_no_snapshots", "robust_loop_2",
          "robust_zoh", "robust_lag_20ms", "robust_gain_30", "robust_cl_probe_2", "robust_cl_probe_3"]
 
@@ -66,7 +67,9 @@ def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | 
     if paper is not None:
         quality = pd.concat([quality, paper], ignore_index=True)
     per_seed = quality.groupby(["plant", "method", "seed"], sort=False).rmse.mean().reset_index()
-    methods = [m for m in ORDER if m in set(per_seed.method)] + sorted(set(per_seed.method) - set(ORDER))
+    # `pi_tuned_<variant>`: the tuned PI given that variant's (larger) rig time; a baseline, not a column
+    methods = [m for m in ORDER if m in set(per_seed.method)] + sorted(
+        m for m in set(per_seed.method) - set(ORDER) if not _is_matched_pi(m))
     seeds = sorted(set(per_seed.seed))
     head = ["Mean tracking RMSE over each plant's 16 evaluation references (deg), mean ± std over seeds "
             f"({', '.join(map(str, seeds))}); in brackets: change of the mean against `pi_tuned_robust` "
@@ -89,6 +92,10 @@ def summary(quality: pd.DataFrame, designs: pd.DataFrame, paper: pd.DataFrame | 
         lines += _table(quality, per_seed[per_seed.seed.isin(s0)], cols)
     lines += _costs(designs, methods)
     return "\n".join(lines) + "\n"
+
+
+def _is_matched_pi(method: str) -> bool:
+    return method.startswith("pi_tuned_robust_")
 
 
 def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) -> list[str]:
@@ -122,6 +129,19 @@ def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) ->
         f"{np.mean(ratios[m]):.2f} ({len(ratios[m])} plants)" if ratios[m] else "–" for m in methods) + " |")
     lines.append("| **plants better than `pi_tuned_robust`** | " + " | ".join(
         f"{sum(r < 1 for r in ratios[m])} of {len(ratios[m])}" if ratios[m] else "–" for m in methods) + " |")
+    # variants that use more rig time than the default: against the tuned PI given that rig time too
+    matched = {m: f"pi_tuned_{m}" for m in methods if f"pi_tuned_{m}" in set(per_seed.method)}
+    if matched:
+        rm: dict[str, list[float]] = {m: [] for m in methods}
+        for m in methods:
+            bm = per_seed[per_seed.method == matched.get(m, "pi_tuned_robust")].set_index(["plant", "seed"]).rmse
+            for plant in plants:
+                rows = per_seed[(per_seed.plant == plant) & (per_seed.method == m)]
+                keys = [(plant, s) for s in rows.seed]
+                if m.startswith(("anodec_robust", "robust_")) and len(keys) and all(k in bm.index for k in keys):
+                    rm[m].append(rows.rmse.mean() / float(np.mean([bm[k] for k in keys])))
+        lines.append("| mean ratio to the tuned PI given the same rig time; plants better | " + " | ".join(
+            f"{np.mean(rm[m]):.2f}; {sum(r < 1 for r in rm[m])} of {len(rm[m])}" if rm[m] else "–" for m in methods) + " |")
     # against the 30-s tuned PI as well
     base30 = per_seed[per_seed.method == "pi_tuned"].groupby("plant").rmse.mean()
     r30 = {m: [per_seed[(per_seed.plant == p) & (per_seed.method == m)].rmse.mean() / base30[p] for p in plants

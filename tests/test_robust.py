@@ -35,6 +35,8 @@ TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, contr
     ("closed_loop_probing", 6, "closed_loop_probing=6 leaves no open-loop probing trial"),
     ("closed_loop_probing", -1, "closed_loop_probing must be an integer >= 0"),
     ("anti_windup_zone", -1.0, "anti_windup_zone must be finite and >= 0"),
+    ("start_candidates", 0, "start_candidates must be an integer >= 1"),
+    ("start_candidates", 1.5, "start_candidates must be an integer >= 1"),
 ])
 def test_recipe_rejects_bad_options(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -311,3 +313,71 @@ def test_every_scoreboard_variant_is_a_valid_recipe_stated_against_its_base():
     assert recipes["robust_no_snapshots"] == replace(previous, rig_snapshots=())
     assert recipes["robust_zoh"] == replace(previous, rig_snapshots=(), hold="zoh")
     assert recipes["robust_loop_refs_3"] == replace(previous, loop_references=3)
+
+
+def test_check_tuner_pick_runs_distinct_unaborted_runners_up_and_keeps_the_best():
+    from types import SimpleNamespace
+
+    from anodec.controllers import PID
+    from anodec.pipeline import _check_tuner_pick
+
+    pid = PID(kp=2.0, ki=8.0, kd=0.0, u_min=-1.0, u_max=1.0)
+    pid.tuning = SimpleNamespace(history=[
+        {"kp": 2.0, "ki": 8.0, "cost": 1.0, "aborted": False},  # the pick itself
+        {"kp": 9.0, "ki": 9.0, "cost": 0.5, "aborted": True},  # aborted: never a candidate
+        {"kp": 1.0, "ki": 4.0, "cost": 1.5, "aborted": False},
+        {"kp": 4.0, "ki": 16.0, "cost": 2.0, "aborted": False},
+        {"kp": 0.5, "ki": 2.0, "cost": math.inf, "aborted": False},
+    ])
+
+    class Rig:  # a first-order plant: the tracking error is lowest for the highest gains here
+        dt, u_min, u_max, phi_min, phi_max = 0.01, -1.0, 1.0, -1.0, 1.0
+
+        def reset(self):
+            self.phi = 0.0
+            return self.phi
+
+        def step(self, u):
+            self.phi += self.dt * 5.0 * (u - self.phi)
+            return self.phi
+
+    refs = np.full((1, 100), 0.3)
+    log, rig_time = [], [0.0]
+    best, (rmse, per_ref) = _check_tuner_pick(Rig(), pid, 3, refs, None, log, rig_time)
+    assert [(h["kp"], h["ki"]) for h in log] == [(2.0, 8.0), (1.0, 4.0), (4.0, 16.0)]
+    assert [h["candidate"] for h in log] == ["tuned PI", "tuned PI, runner-up 1", "tuned PI, runner-up 2"]
+    assert rig_time[0] == pytest.approx(3.0)
+    scores = [h["rig_rmse_deg"] for h in log]
+    assert rmse == min(scores) and per_ref == log[int(np.argmin(scores))]["rig_rmse_per_reference_deg"]
+    assert (best.kp, best.ki) == (4.0, 16.0) and best.tuning is pid.tuning
+    same, _ = _check_tuner_pick(Rig(), pid, 1, refs, None, [], [0.0])
+    assert same is pid
+
+
+def test_start_candidates_score_the_tuners_runners_up_before_training():
+    from dataclasses import replace
+
+    from anodec.plants.suite import make_plant
+
+    base = replace(TINY, tune_trials=12.0)  # 12 s of tuning at 1-s trials: the tuner tries several gains
+    recipe = replace(base, start_candidates=2)
+    result = design(make_plant("dead_time", 0), seed=0, recipe=recipe, trial_duration=1.0, progress=False)
+    cfg = result.config
+    cands = [h for h in cfg["history"] if "candidate" in h]
+    assert [h["candidate"] for h in cands[:2]] == ["tuned PI", "tuned PI, runner-up 1"]
+    assert "start" not in [h["candidate"] for h in cands]  # the start's trials are the winner's
+    winner = min(cands[:2], key=lambda h: h["rig_rmse_deg"])
+    assert cfg["pi_start"] == {"kp": winner["kp"], "ki": winner["ki"]}
+    plain = design(make_plant("dead_time", 0), seed=0, recipe=base, trial_duration=1.0, progress=False).config
+    assert cfg["rig_time_s"] == pytest.approx(plain["rig_time_s"] + recipe.loop_references * 1.0)
+
+
+def test_robust_rig_time_counts_the_tuners_runners_up():
+    from anodec.bench.methods import Budget, robust_rig_time
+    from anodec.plants.suite import PLANTS
+
+    T = PLANTS["dead_time"].duration
+    base = robust_rig_time("dead_time", Budget())
+    assert base == pytest.approx((ROBUST.tune_trials + ROBUST.n_trials + 5 * ROBUST.loop_references) * T)
+    assert robust_rig_time("dead_time", Budget(), "robust_check_tuner") == pytest.approx(base + ROBUST.loop_references * T)
+    assert robust_rig_time("dead_time", Budget(), "robust_tune_6") == pytest.approx(base + 3 * T)

@@ -262,6 +262,9 @@ ROBUST_VARIANTS: dict[str, dict[str, Any]] = {
     "robust_cl_probe_2": {"closed_loop_probing": 2},
     "robust_cl_probe_3": {"closed_loop_probing": 3},
     "robust_aw_zone": {"anti_windup_zone": 2.0},
+    "robust_tune_6": {"tune_trials": 6.0},
+    "robust_check_tuner": {"start_candidates": 2},
+    "robust_tune_6_check": {"tune_trials": 6.0, "start_candidates": 2},
     **_against(_PREVIOUS, {"robust_loop_refs_3": {"loop_references": 3}}),
     **_against(_BEFORE_SNAPSHOTS, {
         "robust_no_snapshots": {},
@@ -304,12 +307,14 @@ def robust_recipe(task: Task, **changes):
                    pool_size=r.pool_size if scale_c == 1.0 else 32)
 
 
-def robust_rig_time(plant: str, budget: Budget) -> float:
-    """Nominal rig time (s) of ``anodec_robust`` on ``plant``: tuner, probing and loop trials."""
+def robust_rig_time(plant: str, budget: Budget, variant: str = "anodec_robust") -> float:
+    """Nominal rig time (s) of ``variant`` (one of :data:`ROBUST_VARIANTS`) on ``plant``: tuner, probing and loop trials."""
     from ..plants.suite import PLANTS
 
-    r = robust_recipe(Task(plant, 0, "anodec_robust", budget))
+    r = robust_recipe(Task(plant, 0, variant, budget), **ROBUST_VARIANTS[variant])
     candidates = (2 + len(r.snapshot_steps) + r.loop_rounds) if r.loop_rounds > 0 else 0
+    if r.loop_rounds > 0 and r.integral and r.pi_start == "rig":
+        candidates += r.start_candidates - 1  # the tuner's runners-up on the loop references
     trials = r.tune_trials + r.n_trials + candidates * r.loop_references
     return trials * PLANTS[plant].duration
 
@@ -348,3 +353,16 @@ for _name, _changes in ROBUST_VARIANTS.items():
 def _pi_tuned_robust(task: Task) -> Design:
     """:func:`anodec.tune_pid` given the rig time of ``anodec_robust`` (the fair baseline for that recipe)."""
     return _tuned_design(task, robust_rig_time(task.plant, task.budget))
+
+
+def _matched_pi(variant: str) -> Callable[[Task], Design]:
+    def method(task: Task) -> Design:
+        return _tuned_design(task, robust_rig_time(task.plant, task.budget, variant))
+
+    method.__doc__ = f":func:`anodec.tune_pid` given the rig time of ``{variant}`` (its fair baseline)."
+    return method
+
+
+#: tuned PIs given the rig time of robust variants that use more of it than the default
+for _variant in ("robust_tune_6", "robust_check_tuner", "robust_tune_6_check"):
+    register_method(f"pi_tuned_{_variant}")(_matched_pi(_variant))
