@@ -26,19 +26,12 @@ import os
 import sys
 import time
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-try:
-    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
-except (AttributeError, OSError):  # not Linux
-    pass
+# train_speed pins one thread and one core when it is imported, before numpy and torch load
+sys.path.insert(0, os.path.dirname(__file__))
+from train_speed import DT, L, machine_info, make_problem  # noqa: E402, I001
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-sys.path.insert(0, os.path.dirname(__file__))
-from train_speed import DT, L, machine_info, make_problem  # noqa: E402
 
 from anodec import kernels  # noqa: E402
 from anodec.models import NeuralODEModel  # noqa: E402
