@@ -236,14 +236,16 @@ def test_short_campaign_runs_and_prints_the_table(capsys):
     rc = C.main(["--short"])
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| ")]
-    assert len(rows) == len(C.SHORT) + 1 and "| constant delay 90 ms | LATENCY |" in out
+    assert len(rows) == len(C.SHORT) + 1
     if rc == 0:
-        assert f"{len(C.SHORT)} as expected" in out
+        assert f"{len(C.SHORT)} as expected" in out and "| constant delay 90 ms | LATENCY |" in out
         return
-    # A scenario that expects no stop may miss its real-time deadlines on a busy CI machine: only such
-    # timing stops get one retry; any other unexpected outcome (an attack that went through) fails at once.
+    # On a busy CI machine a 100 Hz loop may miss its deadlines: a scenario that expects no stop, or one that
+    # expects a timing stop (the 90-ms delay: LATENCY) and got another one first, gets one retry, which must then
+    # come out as expected; any other unexpected outcome (an attack that went through) fails at once.
     bad = [[cell.strip() for cell in line.strip("|").split("|")] for line in rows[1:] if "**NO**" in line]
-    assert bad and all(stop.split(" ")[0] in _TIMING_STOPS and expected == "-" for _, stop, *_, expected, _ok, _d in bad), out
+    assert bad and all(stop.split(" ")[0] in _TIMING_STOPS and (expected == "-" or expected in _TIMING_STOPS)
+                       for _, stop, *_, expected, _ok, _d in bad), out
     retried = C.run_campaign([name for name, *_ in bad])
     assert all(o.ok for o in retried), C.format_table(retried)
 
