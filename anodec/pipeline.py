@@ -836,6 +836,13 @@ def _design_robust(
     val = reference_pool(lo, hi, n, 24, dt=dt, seed=seed + 1, kind=recipe.references)
     dtype = models[0].A1.dtype
     refs_t, val_t = torch.as_tensor(pool, dtype=dtype), torch.as_tensor(val, dtype=dtype)
+    # the tuner's runners-up checked on the loop references: the best there is the start (and its trials score it)
+    loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
+    start_scored = None
+    if recipe.start_candidates > 1 and recipe.loop_rounds > 0 and recipe.integral and recipe.pi_start == "rig" \
+            and pid is not None:
+        pid, start_scored = _check_tuner_pick(rig, pid, recipe.start_candidates, loop_refs, data, history, rig_time)
+        pi_gains = (float(pid.kp), float(pid.ki))
     if recipe.integral:
         if pi_gains is None:
             kp, ki, _ = _model_pi_gains(models, u_min, u_max, lo, hi, val_t, dt, anti_windup=recipe.anti_windup,
@@ -847,17 +854,6 @@ def _design_robust(
                                 anti_windup_zone=recipe.anti_windup_zone)
     else:
         start_c = NeuralODEController(5, u_min, u_max, seed=seed, dtype=dtype)
-
-    # the tuner's runners-up checked on the loop references: the best there is the start (and its trials score it)
-    loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
-    start_scored = None
-    if recipe.start_candidates > 1 and recipe.loop_rounds > 0 and pid is not None and recipe.pi_start == "rig":
-        pid, start_scored = _check_tuner_pick(rig, pid, recipe.start_candidates, loop_refs, data, history, rig_time)
-        if (float(pid.kp), float(pid.ki)) != pi_gains:
-            pi_gains = (float(pid.kp), float(pid.ki))
-            start_c = pi_controller(pi_gains[0], pi_gains[1], u_min, u_max, seed=seed, dtype=dtype,
-                                    anti_windup=recipe.anti_windup, feedthrough=recipe.feedthrough,
-                                    anti_windup_zone=recipe.anti_windup_zone)
 
     def train(init, models, steps, round_seed, snapshot_steps=()):
         models = perturbed_models(models, recipe.gain_perturbation, recipe.lag_perturbation)

@@ -98,6 +98,15 @@ def _is_matched_pi(method: str) -> bool:
     return method.startswith("pi_tuned_robust_")
 
 
+def _ratio(per_seed: pd.DataFrame, plant: str, method: str, baseline: str) -> float | None:
+    """Mean RMSE of ``method`` on ``plant`` over that of ``baseline`` on the same seeds (None: no common seeds)."""
+    rows = per_seed[(per_seed.plant == plant) & (per_seed.method == method)]
+    base = per_seed[(per_seed.plant == plant) & (per_seed.method == baseline)].set_index("seed").rmse
+    if method == baseline or rows.empty or not all(s in base.index for s in rows.seed):
+        return None
+    return float(rows.rmse.mean() / float(np.mean([base[s] for s in rows.seed])))
+
+
 def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) -> list[str]:
     plants = list(dict.fromkeys(quality.plant))
     all_seeds = set(per_seed.seed)
@@ -107,7 +116,6 @@ def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) ->
         return f"`{m}`" if set(s) == all_seeds else f"`{m}` (seed {', '.join(map(str, s))})"
 
     lines = ["| plant | " + " | ".join(label(m) for m in methods) + " |", "|---|" + "---|" * len(methods)]
-    base = per_seed[per_seed.method == "pi_tuned_robust"].set_index(["plant", "seed"]).rmse
     ratios: dict[str, list[float]] = {m: [] for m in methods}
     for plant in plants:
         cells = []
@@ -118,9 +126,8 @@ def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) ->
                 cells.append("–")
                 continue
             rel = ""
-            keys = [(plant, s) for s in rows.seed]
-            if m != "pi_tuned_robust" and all(k in base.index for k in keys):
-                r = v.mean() / float(np.mean([base[k] for k in keys]))  # against the baseline on the same seeds
+            r = _ratio(per_seed, plant, m, "pi_tuned_robust")  # against the baseline on the same seeds
+            if r is not None:
                 ratios[m].append(r)
                 rel = f" ({100 * (r - 1):+.0f} %)"
             cells.append(_cell(v) + rel)
@@ -132,14 +139,8 @@ def _table(quality: pd.DataFrame, per_seed: pd.DataFrame, methods: list[str]) ->
     # variants that use more rig time than the default: against the tuned PI given that rig time too
     matched = {m: f"pi_tuned_{m}" for m in methods if f"pi_tuned_{m}" in set(per_seed.method)}
     if matched:
-        rm: dict[str, list[float]] = {m: [] for m in methods}
-        for m in methods:
-            bm = per_seed[per_seed.method == matched.get(m, "pi_tuned_robust")].set_index(["plant", "seed"]).rmse
-            for plant in plants:
-                rows = per_seed[(per_seed.plant == plant) & (per_seed.method == m)]
-                keys = [(plant, s) for s in rows.seed]
-                if m.startswith(("anodec_robust", "robust_")) and len(keys) and all(k in bm.index for k in keys):
-                    rm[m].append(rows.rmse.mean() / float(np.mean([bm[k] for k in keys])))
+        rm = {m: [r for p in plants if (r := _ratio(per_seed, p, m, matched.get(m, "pi_tuned_robust"))) is not None]
+              if m.startswith(("anodec_robust", "robust_")) else [] for m in methods}
         lines.append("| mean ratio to the tuned PI given the same rig time; plants better | " + " | ".join(
             f"{np.mean(rm[m]):.2f}; {sum(r < 1 for r in rm[m])} of {len(rm[m])}" if rm[m] else "–" for m in methods) + " |")
     # against the 30-s tuned PI as well
