@@ -56,7 +56,10 @@ Implementation notes
 * Compilation is lazy: an entry point is built and compiled the first time a
   rollout needs its (kind, lane width, dtype); numba's on-disk cache keeps
   it (``cache=True``). When the package folder is not writable, the cache
-  goes to a user cache folder (see :func:`_ensure_cache_dir`).
+  goes to a user cache folder (see :func:`_ensure_cache_dir`). The
+  closed-loop kernels a design needs next compile in the background while
+  its model trains, in a separate process when the cache is writable
+  (:func:`_prefetch_closed_loop`).
 * Weight gradients are accumulated per lane and reduced once at the end (in
   float64, over chunks and lanes in a fixed order).
 * Chunks can be split over threads (:func:`set_num_threads`, default 1); the
@@ -67,11 +70,14 @@ Implementation notes
 from __future__ import annotations
 
 import atexit
+import contextlib
 import math
 import os
+import subprocess
 import sys
 import tempfile
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -1035,6 +1041,8 @@ class _ModelRollout(torch.autograd.Function):
             np.empty((nch, N, L, w), npd), np.empty((nch, max(N - 1, 0), 4, L, w), npd)))
         X, K = lease.bufs
         phiL = np.empty((nch, N, w), npd)
+        if any(ctx.needs_input_grad[:4]):  # a model in training: its controller's kernels come next
+            _prefetch_closed_loop(A1.dtype, early=True)
         fn = _entry("mf", w)
         _run_chunks(lambda lo, hi: fn(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi,
                                       *_scratch(npd, (L, w), w, L * w)), nch)
@@ -1061,7 +1069,7 @@ class _ModelRollout(torch.autograd.Function):
         fn = _entry("mb", w)
         _run_chunks(lambda lo, hi: fn(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi,
                                       *_scratch(npd, (L, w), (L, w), (4, L, w), (L, w), (L, w), w, w, w)), nch)
-        _prefetch_closed_loop(dtp)  # after this compile: numba compiles under one global lock
+        _prefetch_closed_loop(dtp)  # a thread only after this compile: numba compiles under one global lock
 
         def out(i, g, shape):  # float64 sums rounded to the dtype (numpy's cast: the same rounding as torch's)
             return torch.from_numpy(_lane_sum(g).astype(npd).reshape(shape)) if ni[i] else None
@@ -1091,6 +1099,8 @@ class _ClosedLoopRollout(torch.autograd.Function):
         X, K, TN, PH, TG = lease.bufs
         phiL = np.empty((nch, N, w), npd)
         uL = np.empty((nch, N, w), npd)
+        if _PREFETCH_PROCS and not awz:
+            _await_prefetch((mA1.dtype, w))
         fn = _entry("cfz" if awz else "cf", w)
         _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, cd, rL, cs, X, K, TN, PH, phiL, uL, TG,
                                       lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w, w)), nch)
@@ -1300,34 +1310,157 @@ def _warm_closed_loop(td: torch.dtype, batch: int) -> None:
 
 
 _PREFETCH_THREADS: list = []
-_PREFETCHED: set = set()
+_PREFETCH_PROCS: dict = {}  # (torch dtype, lane width) -> (the process compiling those closed-loop kernels, start)
+_PREFETCHED: set = set()  # (torch dtype, lane width) prefetched in this process
+_NO_PROCESS: set = set()  # (torch dtype, lane width) for which a thread does it (cached, or no process possible)
+#: What each background compile did: dtype, "process" or "thread", wall seconds from its start to the end of the
+#: thread, or for a process to the foreground's first closed loop of that layout (or exit), and the exit code.
+_PREFETCH_LOG: list = []
+_PREFETCH_BATCH = 50  # the paper recipe's controller batch (validation: 25, the same 64-lane layout)
+_PREFETCH_CHILD = (
+    "import sys, torch\n"
+    "torch.set_num_threads(1)\n"
+    "from anodec import kernels\n"
+    "kernels._warm_closed_loop(getattr(torch, sys.argv[1]), int(sys.argv[2]))\n"
+)
 
 
-def _prefetch_closed_loop(td: torch.dtype) -> None:
-    """Compile the closed-loop kernels of a controller design in a background thread.
+def _prefetch_closed_loop(td: torch.dtype, early: bool = False) -> None:
+    """Compile the closed-loop kernels of a controller design in the background.
 
-    Called when a model is first trained with the fast kernels (a model's
-    first backward pass): ``design()`` trains a controller next, and its
-    kernels (training batch 50 and validation batch 25: one 64-lane chunk)
-    then compile on the second core while the model trains, instead of
-    blocking the controller phase. Loading from numba's cache instead takes
-    a fraction of a second. Set ``ANODEC_KERNEL_PREFETCH=0`` to switch it
-    off. Numba compiles under a global lock, and the entry points are
-    self-contained, so the code is the same as compiled in the foreground.
+    Called when a model is first trained with the fast kernels: ``design()``
+    trains a controller next, and its
+    kernels (the paper recipe's training batch 50 and validation batch 25:
+    one 64-lane chunk; the robust recipe's 16 and 24: 8-lane chunks, see
+    :func:`_prefetch_for`) then compile on the second core while the model
+    trains, instead of blocking the controller phase.
+
+    When numba's cache folder is writable and the kernels are not in it, the
+    compile runs in a separate Python process that fills the cache, started
+    at the model's first training forward pass (``early``), so it overlaps
+    the foreground's compile of the model kernels too; the foreground's
+    first closed loop of that layout waits for it and loads the kernels from
+    the cache. A process, not a thread: numba's compiler runs mostly in
+    Python and holds the GIL, so a compiling thread slows the model
+    training it overlaps (``benchmarks/first_run.md``). Otherwise (cache
+    already filled, folder not writable, no ``sys.executable``, or
+    ``ANODEC_KERNEL_PREFETCH=thread``) a thread compiles or loads them, from
+    the model's first backward pass on (numba compiles under one global
+    lock, so a thread started earlier would hold up the model kernels). ``ANODEC_KERNEL_PREFETCH=0`` switches the
+    prefetch off. Either way the code is the same: the entry points are
+    self-contained, and loaded and compiled kernels give the same bits
+    (``tests/test_determinism.py``).
     """
-    if td in _PREFETCHED or os.environ.get("ANODEC_KERNEL_PREFETCH", "1") == "0":
+    mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
+    batch = _PREFETCH_BATCH
+    key = (td, _layout(batch)[1])
+    if key in _PREFETCHED or mode == "0" or (early and key in _NO_PROCESS):
         return
-    _PREFETCHED.add(td)
+    t0 = time.perf_counter()
+    if mode != "thread" and key not in _NO_PROCESS and not _closed_loop_cached(td, batch):
+        proc = _spawn_prefetch(td, batch)
+        if proc is not None:
+            _PREFETCHED.add(key)
+            _PREFETCH_PROCS[key] = (proc, t0)
+            return
+    _NO_PROCESS.add(key)
+    if early:
+        return
+    _PREFETCHED.add(key)
 
     def run():
         try:
-            _warm_closed_loop(td, 50)
+            _warm_closed_loop(td, batch)
         except Exception:  # a prefetch only: the foreground compiles on demand and reports errors
             pass
+        _PREFETCH_LOG.append((str(td), "thread", time.perf_counter() - t0, 0))
 
     t = threading.Thread(target=run, name="anodec-kernels-prefetch", daemon=True)
     _PREFETCH_THREADS.append(t)
     t.start()
+
+
+def _closed_loop_cached(td: torch.dtype, batch: int) -> bool:
+    """Whether numba's cache holds the closed-loop forward and backward entry points for ``batch`` and ``td``.
+
+    Reads numba's cache index (the same check numba makes before it
+    compiles); any doubt answers False.
+    """
+    npname = "float32" if td is torch.float32 else "float64"
+    w = _layout(batch)[1]
+    try:
+        for kind in ("cf", "cb"):
+            fn = _entry(kind, w)
+            cache, codegen = fn._cache, fn.targetctx.codegen()
+            index = cache._cache_file._load_index()
+            if not any(key[1] == codegen.magic_tuple() and key == cache._index_key(key[0], codegen)
+                       and npname in str(key[0][0]) for key in index):
+                return False
+    except Exception:
+        return False
+    return True
+
+
+def _spawn_prefetch(td: torch.dtype, batch: int):
+    """Start a Python process that compiles the closed-loop kernels into numba's cache (None: not possible)."""
+    from numba.core import config
+
+    if not sys.executable:
+        return None
+    package_parent = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cache = config.CACHE_DIR or os.environ.get("NUMBA_CACHE_DIR") or ""
+    if not _writable(cache or os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")):
+        return None
+    env = dict(os.environ, ANODEC_KERNEL_PREFETCH="0", OMP_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join(p for p in (package_parent, os.environ.get("PYTHONPATH")) if p))
+    if cache:
+        env["NUMBA_CACHE_DIR"] = cache
+    try:  # cwd: the folder holding this package, so the child imports this very copy of it
+        return subprocess.Popen([sys.executable, "-c", _PREFETCH_CHILD, str(td).rsplit(".", 1)[-1], str(batch)],
+                                cwd=package_parent, env=env, stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+
+
+#: Seconds the foreground waits for a compile process before it stops it and compiles itself.
+_PREFETCH_TIMEOUT_S = 600.0
+
+
+def _await_prefetch(key: tuple) -> None:
+    """Wait for the process compiling the closed-loop kernels of ``key`` = (dtype, lane width), if one runs
+    (numba then loads them from its cache; if it failed or timed out, the caller compiles them).
+
+    An interrupt while waiting (Ctrl-C) stops the process: numba writes its
+    cache files whole (a temporary file, then a rename), so a stopped
+    compile leaves no partial entry.
+    """
+    entry = _PREFETCH_PROCS.pop(key, None)
+    if entry is None:
+        return
+    proc, t0 = entry
+    try:
+        rc = proc.wait(timeout=_PREFETCH_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        rc = proc.wait()
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
+    _PREFETCH_LOG.append((str(key[0]), "process", time.perf_counter() - t0, rc))
+
+
+@contextlib.contextmanager
+def _prefetch_for(batch: int):
+    """Within the block, the background compile prepares the closed-loop layout of ``batch`` references
+    (``design()`` with the robust recipe: its controller batch)."""
+    global _PREFETCH_BATCH
+    previous, _PREFETCH_BATCH = _PREFETCH_BATCH, int(batch)
+    try:
+        yield
+    finally:
+        _PREFETCH_BATCH = previous
 
 
 @atexit.register
@@ -1335,6 +1468,8 @@ def _join_prefetch() -> None:
     """Wait for background compilations (never leave numba mid-compile at exit)."""
     while _PREFETCH_THREADS:
         _PREFETCH_THREADS.pop().join()
+    for key in list(_PREFETCH_PROCS):
+        _await_prefetch(key)
 
 
 # --------------------------------------------------------------------------

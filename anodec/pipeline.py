@@ -479,7 +479,11 @@ def design(
         if hold != "linear":
             raise ValueError(f"hold={hold!r} applies to recipe='paper' only; the robust recipe's hold is "
                              f"RobustRecipe.hold (this recipe's: {recipe.hold!r})")
-        return _design_robust(rig, seed=int(seed), recipe=recipe, trial_duration=float(trial_duration), progress=progress)
+        from . import kernels
+
+        with kernels._prefetch_for(recipe.batch_size):  # the closed-loop layout its controller training uses
+            return _design_robust(rig, seed=int(seed), recipe=recipe, trial_duration=float(trial_duration),
+                                  progress=progress)
     for name, value, low in (("seed", seed, 0), ("model_steps", model_steps, 1), ("controller_steps", controller_steps, 1),
                              ("n_trials", n_trials, 2)):
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < low or \

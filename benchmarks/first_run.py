@@ -11,8 +11,13 @@ runs ``anodec warmup`` into an empty cache first. Reported:
   compilation, the number the 5 s goal is about), in wall time per phase and in
   CPU time of the main thread (which excludes the background prefetch and is
   far less sensitive to other processes on a shared machine);
-* total CPU seconds numba spent compiling (foreground plus the background
-  prefetch of the closed-loop kernels, which overlaps model training).
+* CPU seconds numba spent compiling in the ``design()`` process (with the
+  default prefetch the closed-loop kernels compile in a separate process,
+  which is not counted there; its wall time is reported instead);
+* with ``--prefetch process thread`` (the default), the same cold/cached pairs
+  with the closed loop's background compile in a separate process (the
+  default, ``ANODEC_KERNEL_PREFETCH=1``) and in a thread of the ``design()``
+  process (``ANODEC_KERNEL_PREFETCH=thread``), alternating in one run.
 
 Usage::
 
@@ -74,19 +79,24 @@ for fn in kernels._ENTRIES.values():
         md = fn.get_metadata(sig) or {}  # None when loaded from the cache
         cpu += sum(v.run for d in md.get("pipeline_times", {}).values() for v in d.values())
 marks["numba_pipeline_cpu_s"] = cpu
+marks["prefetch"] = kernels._PREFETCH_LOG
 print(json.dumps(marks))
 """
 
 
-def _env(cache: str) -> dict:
+MODES = {"process": "1", "thread": "thread"}  # --prefetch name -> ANODEC_KERNEL_PREFETCH
+
+
+def _env(cache: str, prefetch: str = "process") -> dict:
     """A child's environment: numba's cache at ``cache``, one thread, this checkout importable."""
     return dict(os.environ, NUMBA_CACHE_DIR=cache, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1",
+                ANODEC_KERNEL_PREFETCH=MODES[prefetch],
                 PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
 
 
-def _run(cache: str, ms: int, cs: int) -> dict:
-    out = subprocess.run([sys.executable, "-c", CHILD, str(ms), str(cs)], env=_env(cache), capture_output=True,
-                         text=True, cwd=ROOT)
+def _run(cache: str, ms: int, cs: int, prefetch: str = "process") -> dict:
+    out = subprocess.run([sys.executable, "-c", CHILD, str(ms), str(cs)], env=_env(cache, prefetch),
+                         capture_output=True, text=True, cwd=ROOT)
     if out.returncode:
         raise SystemExit(f"design() subprocess failed:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -111,29 +121,41 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=2, help="cold/cached pairs; the minimum is reported")
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
+    ap.add_argument("--prefetch", nargs="+", choices=sorted(MODES), default=["process", "thread"],
+                    help="where the closed loop compiles in the background (the first one is the main table)")
     a = ap.parse_args(argv)
     load_before = os.getloadavg()[0]
-    pairs, warmed = [], []
+    runs: dict = {m: [] for m in a.prefetch}
+    warmed = []
     for _ in range(a.repeats):
-        with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
-            cold = _run(cache, a.model_steps, a.controller_steps)
-            cached = _run(cache, a.model_steps, a.controller_steps)
+        for mode in a.prefetch:
+            with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
+                cold = _run(cache, a.model_steps, a.controller_steps, mode)
+                cached = _run(cache, a.model_steps, a.controller_steps, mode)
+            runs[mode].append((cold, cached))
         with tempfile.TemporaryDirectory(prefix="anodec-numba-") as cache:
             w = _warmup(cache)
-            after = _run(cache, a.model_steps, a.controller_steps)
-        pairs.append((cold, cached))
+            after = _run(cache, a.model_steps, a.controller_steps, a.prefetch[0])
         warmed.append((w, after))
     keys = ("model_s", "controller_s", "design_s", "design_main_thread_cpu_s")
-    best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
-    wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
-    cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
+
+    def summary(pairs):
+        best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
+        wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
+        cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
+        bg = [e[2] for c, _ in pairs for e in c["prefetch"]]
+        return best, wait, cpu, (min(bg) if bg else float("nan"))
+
+    pairs = runs[a.prefetch[0]]
+    best, wait, cpu, bg = summary(pairs)
     after = {k: min(w[k] for _, w in warmed) for k in keys}
     wait_after = {k: min(w[k] - c[k] for (_, w), (_, c) in zip(warmed, pairs)) for k in keys}
     lines = [f"First `design()` on the README's `Tank`, {a.model_steps} model + {a.controller_steps} controller steps, "
              f"float32, 1 thread, fresh subprocesses; minimum over {a.repeats} cold/cached pairs; load average "
              f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 cores, shared). Command: "
              f"`python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
-             f"--repeats {a.repeats}`.", "",
+             f"--repeats {a.repeats} --prefetch {' '.join(a.prefetch)}`. Background compile of the closed loop: "
+             f"{a.prefetch[0]} (the library's default: process).", "",
              "| phase | cold cache s | cached s | compile wait s | after `anodec warmup` s | its compile wait s |",
              "|---|---|---|---|---|---|"]
     names = {"model_s": "model phase (wall)", "controller_s": "controller phase (wall)", "design_s": "design() (wall)",
@@ -145,17 +167,26 @@ def main(argv=None) -> dict:
               "`design()` after it, in a fresh process, and its difference to the cached run (about 0: nothing left "
               "to compile)."]
     lines += ["", "The main-thread CPU row is the least sensitive to other processes: its difference is the "
-              "compilation done in the foreground (the closed-loop kernels compile in a background thread while "
+              "compilation done in the foreground (the closed-loop kernels compile in the background while "
               "the model trains; a wait for them would show in the controller phase's wall time)."]
-    lines += ["", f"CPU seconds in numba's compile pipelines (foreground + background prefetch of the closed loop, "
-              f"which overlaps model training): {cpu:.1f}."]
+    lines += ["", f"CPU seconds in numba's compile pipelines of the `design()` process: {cpu:.1f}; the background "
+              f"compile of the closed loop, from its start to the controller phase's first closed loop (wall): "
+              f"{bg:.1f} s."]
+    if len(a.prefetch) > 1:
+        sums = {m: summary(runs[m]) for m in a.prefetch}
+        lines += ["", "Compile wait (cold - cached, s; minimum over the repeats) with the closed loop's background "
+                  "compile in each place, the runs alternating in this one run:", "",
+                  "| phase | " + " | ".join(a.prefetch) + " |", "|---|" + "---|" * len(a.prefetch)]
+        lines += [f"| {names[k]} | " + " | ".join(f"{sums[m][1][k]:.2f}" for m in a.prefetch) + " |" for k in keys]
+        lines += ["| numba pipeline CPU s in the design() process | "
+                  + " | ".join(f"{sums[m][2]:.1f}" for m in a.prefetch) + " |"]
     text = "\n".join(lines) + "\n"
     print(text)
     if a.markdown:
         with open(a.markdown, "w") as f:
             f.write(text)
-    res = dict(pairs=pairs, warmed=warmed, compile_wait_s=wait, compile_wait_after_warmup_s=wait_after, numba_pipeline_cpu_s=cpu, model_steps=a.model_steps,
-               controller_steps=a.controller_steps)
+    res = dict(pairs=pairs, runs=runs, warmed=warmed, compile_wait_s=wait, compile_wait_after_warmup_s=wait_after,
+               numba_pipeline_cpu_s=cpu, model_steps=a.model_steps, controller_steps=a.controller_steps)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=2)

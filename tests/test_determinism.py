@@ -23,9 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBE = Path(__file__).with_name("determinism_probe.py")
 
 
-def _probe(cache: Path, *args: str) -> dict:
-    # the model-only case switches off the background compile of the closed loop (it would only add time)
-    prefetch = "1" if "--controller" in args else "0"
+def _probe(cache: Path, *args: str, prefetch: str | None = None) -> dict:
+    # the model-only case switches off the background compile of the closed loop (it would only add time);
+    # with the controller, the closed loop compiles in the background thread, in this process (a cold cache's
+    # default, a compile process, leaves the foreground only loading: see the last test)
+    if prefetch is None:
+        prefetch = "thread" if "--controller" in args else "0"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), OMP_NUM_THREADS="1", NUMBA_DEBUG_CACHE="1",
                ANODEC_KERNEL_PREFETCH=prefetch,
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
@@ -58,8 +61,13 @@ def test_model_training_bit_identical_cold_and_cached(tmp_path):
 @pytest.mark.slow
 def test_design_training_bit_identical_cold_and_cached_and_threads(tmp_path):
     """Model and controller kernels (both lane layouts, closed loop compiled in the background
-    prefetch thread in the cold run); then 2 threads give the same bits too."""
+    prefetch thread in the cold run); then 2 threads give the same bits too, and so does a cold run
+    whose closed loop compiles in the prefetch process."""
     _cold_vs_cached(tmp_path, "--controller")
     one = _probe(tmp_path / "numba-cache", "--controller")
     two = _probe(tmp_path / "numba-cache", "--controller", "--threads", "2")
     assert (one["model"], one["controller"]) == (two["model"], two["controller"])
+    # a cold cache with the default prefetch: the closed loop compiled in a separate process, loaded here
+    other = _probe(tmp_path / "other-cache", "--controller", prefetch="1")
+    assert other["saved"] > 0 and other["loaded"] > 0
+    assert (other["model"], other["controller"]) == (one["model"], one["controller"])
