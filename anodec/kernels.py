@@ -105,6 +105,9 @@ def _writable(folder: str) -> bool:
     return True
 
 
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+
+
 def _ensure_cache_dir() -> str | None:
     """Point numba's cache at a user-writable folder if the package folder is read-only.
 
@@ -123,7 +126,7 @@ def _ensure_cache_dir() -> str | None:
     """
     if os.environ.get("NUMBA_CACHE_DIR"):
         return None
-    if _writable(os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")):
+    if _writable(os.path.join(_PACKAGE_DIR, "__pycache__")):
         return None
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     folder = os.path.join(base, "anodec", "numba")
@@ -1351,19 +1354,19 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False) -> None:
     self-contained, and loaded and compiled kernels give the same bits
     (``tests/test_determinism.py``).
     """
-    mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
     batch = _PREFETCH_BATCH
     key = (td, _layout(batch)[1])
-    if key in _PREFETCHED or mode == "0" or (early and key in _NO_PROCESS):
+    mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
+    if key in _PREFETCHED or mode == "0":
         return
     t0 = time.perf_counter()
-    if mode != "thread" and key not in _NO_PROCESS and not _closed_loop_cached(td, batch):
-        proc = _spawn_prefetch(td, batch)
+    if key not in _NO_PROCESS:  # decided once per layout: a process, or a thread later
+        proc = None if mode == "thread" or _closed_loop_cached(td, batch) else _spawn_prefetch(td, batch)
         if proc is not None:
             _PREFETCHED.add(key)
             _PREFETCH_PROCS[key] = (proc, t0)
             return
-    _NO_PROCESS.add(key)
+        _NO_PROCESS.add(key)
     if early:
         return
     _PREFETCHED.add(key)
@@ -1407,9 +1410,9 @@ def _spawn_prefetch(td: torch.dtype, batch: int):
 
     if not sys.executable:
         return None
-    package_parent = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    cache = config.CACHE_DIR or os.environ.get("NUMBA_CACHE_DIR") or ""
-    if not _writable(cache or os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")):
+    package_parent = os.path.dirname(_PACKAGE_DIR)
+    cache = config.CACHE_DIR or ""  # numba's own setting (from NUMBA_CACHE_DIR, or _ensure_cache_dir)
+    if not _writable(cache or os.path.join(_PACKAGE_DIR, "__pycache__")):
         return None
     env = dict(os.environ, ANODEC_KERNEL_PREFETCH="0", OMP_NUM_THREADS="1",
                PYTHONPATH=os.pathsep.join(p for p in (package_parent, os.environ.get("PYTHONPATH")) if p))

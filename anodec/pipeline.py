@@ -843,8 +843,7 @@ def _design_robust(
     # the tuner's runners-up checked on the loop references: the best there is the start (and its trials score it)
     loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
     start_scored = None
-    if recipe.start_candidates > 1 and recipe.loop_rounds > 0 and recipe.integral and recipe.pi_start == "rig" \
-            and pid is not None:
+    if recipe._checks_tuner_pick and pid is not None:
         pid, start_scored = _check_tuner_pick(rig, pid, recipe.start_candidates, loop_refs, data, history, rig_time)
         pi_gains = (float(pid.kp), float(pid.ki))
     if recipe.integral:

@@ -194,6 +194,11 @@ class RobustRecipe:
     start_candidates: int = 1
 
     @property
+    def _checks_tuner_pick(self) -> bool:
+        """Whether the tuner's runners-up are run on the loop references (``start_candidates``)."""
+        return self.start_candidates > 1 and self.loop_rounds > 0 and self.integral and self.pi_start == "rig"
+
+    @property
     def snapshot_steps(self) -> tuple[int, ...]:
         """The step counts of ``rig_snapshots`` (rounded; only those strictly inside ``1 .. controller_steps - 1``)."""
         steps = {int(round(f * self.controller_steps)) for f in self.rig_snapshots}

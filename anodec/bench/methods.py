@@ -313,7 +313,7 @@ def robust_rig_time(plant: str, budget: Budget, variant: str = "anodec_robust") 
 
     r = robust_recipe(Task(plant, 0, variant, budget), **ROBUST_VARIANTS[variant])
     candidates = (2 + len(r.snapshot_steps) + r.loop_rounds) if r.loop_rounds > 0 else 0
-    if r.loop_rounds > 0 and r.integral and r.pi_start == "rig":
+    if r._checks_tuner_pick:
         candidates += r.start_candidates - 1  # the tuner's runners-up on the loop references
     trials = r.tune_trials + r.n_trials + candidates * r.loop_references
     return trials * PLANTS[plant].duration
