@@ -114,6 +114,10 @@ def _warmup(cache: str) -> float:
     return time.perf_counter() - t
 
 
+def _span(lo_hi: tuple[float, float]) -> str:
+    return f"{lo_hi[0]:.2f} to {lo_hi[1]:.2f}"
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model-steps", type=int, default=2000)
@@ -141,13 +145,14 @@ def main(argv=None) -> dict:
 
     def summary(pairs):
         best = {k: (min(c[k] for c, _ in pairs), min(w[k] for _, w in pairs)) for k in keys}
-        wait = {k: min(c[k] - w[k] for c, w in pairs) for k in keys}
+        wait = {k: (min(c[k] - w[k] for c, w in pairs), max(c[k] - w[k] for c, w in pairs)) for k in keys}
         cpu = min(c["numba_pipeline_cpu_s"] for c, _ in pairs)
-        bg = [e[2] for c, _ in pairs for e in c["prefetch"]]
-        return best, wait, cpu, (min(bg) if bg else float("nan"))
+        bg = [e[2] for c, _ in pairs for e in c["prefetch"] if e[1] in ("process", "thread")]
+        mb = [e[2] for c, _ in pairs for e in c["prefetch"] if e[1] == "process: model backward"]
+        return best, wait, cpu, (min(bg) if bg else float("nan")), (min(mb) if mb else float("nan"))
 
     pairs = runs[a.prefetch[0]]
-    best, wait, cpu, bg = summary(pairs)
+    best, wait, cpu, bg, mb = summary(pairs)
     after = {k: min(w[k] for _, w in warmed) for k in keys}
     wait_after = {k: min(w[k] - c[k] for (_, w), (_, c) in zip(warmed, pairs)) for k in keys}
     lines = [f"First `design()` on the README's `Tank`, {a.model_steps} model + {a.controller_steps} controller steps, "
@@ -156,11 +161,11 @@ def main(argv=None) -> dict:
              f"`python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
              f"--repeats {a.repeats} --prefetch {' '.join(a.prefetch)}`. Background compile of the closed loop: "
              f"{a.prefetch[0]} (the library's default: process).", "",
-             "| phase | cold cache s | cached s | compile wait s | after `anodec warmup` s | its compile wait s |",
+             "| phase | cold cache s | cached s | compile wait s (min-max over the pairs) | after `anodec warmup` s | its compile wait s |",
              "|---|---|---|---|---|---|"]
     names = {"model_s": "model phase (wall)", "controller_s": "controller phase (wall)", "design_s": "design() (wall)",
              "design_main_thread_cpu_s": "design(), main-thread CPU"}
-    lines += [f"| {names[k]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {wait[k]:.2f} | {after[k]:.2f} | {wait_after[k]:.2f} |"
+    lines += [f"| {names[k]} | {best[k][0]:.2f} | {best[k][1]:.2f} | {_span(wait[k])} | {after[k]:.2f} | {wait_after[k]:.2f} |"
               for k in keys]
     lines += ["", f"`anodec warmup` into an empty cache (what `make venv` runs after installing), wall time: "
               f"{min(w for w, _ in warmed):.1f} s (minimum over {a.repeats}). The last two columns are the first "
@@ -171,13 +176,14 @@ def main(argv=None) -> dict:
               "the model trains; a wait for them would show in the controller phase's wall time)."]
     lines += ["", f"CPU seconds in numba's compile pipelines of the `design()` process: {cpu:.1f}; the background "
               f"compile of the closed loop, from its start to the controller phase's first closed loop (wall): "
-              f"{bg:.1f} s."]
+              f"{bg:.1f} s; of the model's backward kernel (in the same process, first; until the model's first "
+              f"backward pass, wall): {mb:.1f} s."]
     if len(a.prefetch) > 1:
         sums = {m: summary(runs[m]) for m in a.prefetch}
-        lines += ["", "Compile wait (cold - cached, s; minimum over the repeats) with the closed loop's background "
+        lines += ["", "Compile wait (cold - cached, s; minimum-maximum over the pairs) with the closed loop's background "
                   "compile in each place, the runs alternating in this one run:", "",
                   "| phase | " + " | ".join(a.prefetch) + " |", "|---|" + "---|" * len(a.prefetch)]
-        lines += [f"| {names[k]} | " + " | ".join(f"{sums[m][1][k]:.2f}" for m in a.prefetch) + " |" for k in keys]
+        lines += [f"| {names[k]} | " + " | ".join(_span(sums[m][1][k]) for m in a.prefetch) + " |" for k in keys]
         lines += ["| numba pipeline CPU s in the design() process | "
                   + " | ".join(f"{sums[m][2]:.1f}" for m in a.prefetch) + " |"]
     text = "\n".join(lines) + "\n"

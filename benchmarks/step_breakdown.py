@@ -33,7 +33,7 @@ from train_speed import DT, L, machine_info, make_problem  # noqa: E402, I001
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from anodec import kernels  # noqa: E402
+from anodec import _rk4, kernels  # noqa: E402
 from anodec.models import NeuralODEModel  # noqa: E402
 from anodec.training import model_loss  # noqa: E402
 
@@ -101,10 +101,16 @@ def measure(repeats: int) -> dict[str, float]:
     def kb():
         bwd(W, a2, uL, cs, X, K, gL, False, gW, gb1, ga2, gb2, gu, 0, nch, *s_b)
 
+    # the same backward entry point from numba's default pipeline (no SLP vectoriser), for comparison
+    bwd_default = _rk4._make_model_bwd(w, dict(_rk4._JIT, cache=False))
+
+    def kb_default():
+        bwd_default(W, a2, uL, cs, X, K, gL, False, gW, gb1, ga2, gb2, gu, 0, nch, *s_b)
+
     kf()  # the backward reads the forward's states
     return {"whole step": _min_ms(step, repeats), "loss forward + backward": _min_ms(loss_fb, repeats),
             "loss forward": _min_ms(loss_f, repeats), "forward kernel": _min_ms(kf, repeats),
-            "backward kernel": _min_ms(kb, repeats)}
+            "backward kernel": _min_ms(kb, repeats), "backward kernel, default pipeline": _min_ms(kb_default, repeats)}
 
 
 def report(r: dict[str, float], info: dict, repeats: int) -> str:
@@ -122,14 +128,21 @@ def report(r: dict[str, float], info: dict, repeats: int) -> str:
              "| part | ms | share of the step |", "|---|---|---|"]
     lines += [f"| {name} | {ms:.3f} | {100 * ms / r['whole step']:.0f} % |" for name, ms in rows]
     ratio = r["backward kernel"] / r["forward kernel"]
+    rest = r["whole step"] - kern
     if kern > 1.0:
-        verdict = (f"The two kernels alone take {kern:.2f} ms, above the 1-ms target of issue 14, so removing every "
-                   "Python-side cost would not reach it: it needs faster kernel arithmetic, and under `fastmath` any "
-                   "change to the kernels' arithmetic changes the rounding of every committed result.")
+        verdict = (f"The two kernels alone take {kern:.2f} ms, above the 1 ms that issue 14 asks for the whole step, so "
+                   "no Python-side saving reaches it.")
     else:
-        verdict = (f"The two kernels alone take {kern:.2f} ms, within the 1-ms target of issue 14: the rest is "
-                   "Python-side cost (glue and optimizer).")
-    lines += ["", f"The backward kernel takes {ratio:.1f} times the forward kernel. {verdict}"]
+        verdict = (f"The two kernels take {kern:.2f} ms; the other {rest:.2f} ms of the step are Python-side cost "
+                   "(autograd glue, zero_grad, clip and Adam), so the 1 ms that issue 14 asks for the whole step "
+                   "needs that cost removed too.")
+    verdict += (" The model entry points are compiled with LLVM's SLP vectoriser (`anodec._rk4._SLPCompiler`), which "
+                "gives the same bits as numba's default pipeline (`tests/test_kernels.py`); any other change to the "
+                "kernels' arithmetic that does not keep every bit would change every committed result.")
+    lines += ["", f"The backward kernel takes {ratio:.1f} times the forward kernel. {verdict}", "",
+              "The same backward entry point compiled by numba's default pipeline (no SLP vectoriser: what the "
+              f"kernels were before), measured in this run: {r['backward kernel, default pipeline']:.3f} ms, "
+              f"{r['backward kernel, default pipeline'] / r['backward kernel']:.1f} times the vectorised one."]
     return "\n".join(lines) + "\n"
 
 

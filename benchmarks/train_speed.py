@@ -32,6 +32,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+# No background compile process: it would inherit the pinned core below and compete with the timed steps.
+os.environ.setdefault("ANODEC_KERNEL_PREFETCH", "0")
 try:
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
 except (AttributeError, OSError):  # not Linux

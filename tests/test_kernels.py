@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from anodec import _rk4
 from anodec import kernels as K
 from anodec.integration import closed_loop_rollout_torchdiffeq, model_rollout_torchdiffeq
 
@@ -118,8 +119,8 @@ def test_fixed_width_entries_match_runtime_width(dtype, monkeypatch):
     """The lane-width-specialised entries (8 and 64 lanes) match the runtime-width ones."""
     assert K._layout(5) == (1, 8) and K._layout(50) == (1, 64) and K._layout(20) == (3, 8)
     fixed = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
-    monkeypatch.setattr(K, "_FIXED_WIDTHS", ())
-    monkeypatch.setattr(K, "_ENTRIES", {})
+    monkeypatch.setattr(_rk4, "_FIXED_WIDTHS", ())  # the numba side reads them in its own module
+    monkeypatch.setattr(_rk4, "_ENTRIES", {})
     generic = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
     tol = {torch.float32: 1e-6, torch.float64: 1e-13}[dtype]
     (pf, gf), _ = fixed[0]
@@ -239,17 +240,75 @@ def test_cache_goes_to_user_folder_when_package_is_read_only(tmp_path, monkeypat
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setattr(nconfig, "CACHE_DIR", nconfig.CACHE_DIR)
     # writable package folder: numba's default (next to the source) is kept
-    assert K._ensure_cache_dir() is None
-    monkeypatch.setattr(K, "_writable", lambda folder: False)
-    folder = K._ensure_cache_dir()
+    assert _rk4._ensure_cache_dir() is None
+    monkeypatch.setattr(_rk4, "_writable", lambda folder: False)
+    folder = _rk4._ensure_cache_dir()
     assert folder == str(tmp_path / "anodec" / "numba")
     assert os.environ["NUMBA_CACHE_DIR"] == folder and nconfig.CACHE_DIR == folder
     # an explicit NUMBA_CACHE_DIR always wins
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
-    assert K._ensure_cache_dir() is None
+    assert _rk4._ensure_cache_dir() is None
 
 
 def test_writable_probe(tmp_path):
     assert K._writable(str(tmp_path / "new" / "__pycache__"))
     (tmp_path / "file.txt").write_text("x")
     assert not K._writable(str(tmp_path / "file.txt" / "__pycache__"))  # a file is in the way
+
+
+def _default_pipeline_makers():
+    """The entry-point factories with numba's default pipeline (no SLP vectoriser), not cached."""
+    jit = dict(_rk4._JIT, cache=False)
+    return {"mf": lambda f: _rk4._make_model_fwd(f, jit), "mb": lambda f: _rk4._make_model_bwd(f, jit),
+            "cf": lambda f: _rk4._make_cl_fwd(f, False, jit), "cb": lambda f: _rk4._make_cl_bwd(f, False, jit),
+            "cfz": lambda f: _rk4._make_cl_fwd(f, True, jit), "cbz": lambda f: _rk4._make_cl_bwd(f, True, jit)}
+
+
+def _slp_cases(dtype, closed_loop_kwargs):
+    """Outputs and gradients of the entry points that use the SLP vectoriser: the model's (8 and 64 lanes)
+    and the 64-lane closed loop's."""
+    g = torch.Generator().manual_seed(11)
+    L, Lc, N = 9, 5, 150
+    mp = [(0.4 * torch.randn(*s, generator=g, dtype=dtype)).requires_grad_() for s in ((L, L + 1), (L,), (1, L), (1,))]
+    cp = [(0.4 * torch.randn(*s, generator=g, dtype=dtype)).requires_grad_() for s in ((Lc, Lc + 2), (Lc,), (1, Lc), (1,))]
+    out = []
+    for B in (5, 30):
+        u = torch.randn(B, N, generator=g, dtype=dtype).requires_grad_()
+        for hold in ("linear", "zoh"):
+            phi = K.model_rollout(*mp, u, 0.01, hold=hold)
+            out += [phi, *torch.autograd.grad((phi * torch.linspace(-1, 1, N, dtype=dtype)).sum(), [*mp, u])]
+    ref = torch.rand(50, N, generator=g, dtype=dtype).requires_grad_()
+    for kw in closed_loop_kwargs:
+        kw = dict(kw)
+        if kw.pop("feedthrough", False):
+            kw["cD"] = (0.1 * torch.randn(1, 2, generator=g, dtype=dtype)).requires_grad_()
+        phi, u = K.closed_loop_rollout(*mp, *cp, ref, 0.01, -1.0, 1.0, **kw)
+        ins = [*mp, *cp, ref] + ([kw["cD"]] if "cD" in kw else [])
+        out += [phi, u, *torch.autograd.grad((phi * 1.3 + u * torch.linspace(-1, 1, N, dtype=dtype)).sum(), ins)]
+    return [t.detach().numpy().copy() for t in out]
+
+
+def _assert_slp_bits_equal_default(dtype, closed_loop_kwargs, monkeypatch):
+    monkeypatch.setenv("ANODEC_KERNEL_PREFETCH", "0")
+    slp = _slp_cases(dtype, closed_loop_kwargs)
+    monkeypatch.setattr(_rk4, "_MAKERS", _default_pipeline_makers())
+    monkeypatch.setattr(_rk4, "_ENTRIES", {})
+    default = _slp_cases(dtype, closed_loop_kwargs)
+    assert len(slp) == len(default)
+    differ = [i for i, (a, b) in enumerate(zip(slp, default)) if not np.array_equal(a, b)]
+    assert differ == [], f"outputs {differ} differ between the SLP and the default pipeline"
+
+
+def test_slp_entry_points_give_the_default_pipelines_bits(monkeypatch):
+    """The model entry points and the 64-lane closed loop's, compiled with LLVM's SLP vectoriser
+    (``_rk4._SLPCompiler``), give bit for bit what numba's default pipeline gives (float32, the training dtype)."""
+    _assert_slp_bits_equal_default(torch.float32, [{}, {"hold": "zoh"}], monkeypatch)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_slp_entry_points_give_the_default_pipelines_bits_all_forms(dtype, monkeypatch):
+    """The same in both dtypes and every closed-loop form (anti-windup, its leak-free zone, feedthrough)."""
+    forms = [{}, {"hold": "zoh"}, {"anti_windup": 0.5}, {"anti_windup": 0.5, "anti_windup_zone": 0.8},
+             {"feedthrough": True}]
+    _assert_slp_bits_equal_default(dtype, forms, monkeypatch)

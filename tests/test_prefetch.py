@@ -1,8 +1,9 @@
-"""The background compile of the closed-loop kernels (``kernels._prefetch_closed_loop``).
+"""The background compile of the model backward and closed-loop kernels (``kernels._prefetch_closed_loop``).
 
 With an empty, writable numba cache it runs in a separate process that fills
-the cache, and the foreground's first closed loop waits for it and loads the
-kernels; with the kernels cached, or no writable cache, a thread does the work.
+the cache, and the foreground's first model backward and first closed loop
+wait for it and load the kernels; with the kernels cached, or no writable
+cache, a thread does the closed loop's work.
 Each case runs in a subprocess with its own ``NUMBA_CACHE_DIR``.
 """
 
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from anodec import kernels
+from anodec import _rk4, kernels
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,11 +35,30 @@ print(json.dumps({"cached_before": before, "procs": procs, "log": kernels._PREFE
 """
 
 
-def _run(cache: Path, mode: str = "1") -> tuple[dict, str]:
+MODEL_CHILD = r"""
+import hashlib, json
+import torch
+from anodec import kernels
+torch.set_num_threads(1)
+g = torch.Generator().manual_seed(0)
+params = [(0.3 * torch.randn(*s, generator=g)).requires_grad_() for s in ((9, 10), (9,), (1, 9), (1,))]
+u = torch.randn(5, 300, generator=g)
+digest = hashlib.sha256()
+for _ in range(3):  # a model's first training steps
+    phi = kernels.model_rollout(*params, u, 0.01)
+    for grad in torch.autograd.grad((phi * phi).mean(), params):
+        digest.update(grad.numpy().tobytes())
+log = list(kernels._PREFETCH_LOG)
+kernels._join_prefetch()
+print(json.dumps({"digest": digest.hexdigest(), "log": log}))
+"""
+
+
+def _run(cache: Path, mode: str = "1", child: str = CHILD) -> tuple[dict, str]:
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), OMP_NUM_THREADS="1", NUMBA_DEBUG_CACHE="1",
                ANODEC_KERNEL_PREFETCH=mode,
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.run([sys.executable, "-c", CHILD], env=env, cwd=ROOT, capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-c", child], env=env, cwd=ROOT, capture_output=True, text=True,
                           timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr[-4000:]
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stdout + proc.stderr
@@ -66,6 +86,38 @@ def test_cold_cache_compiles_in_a_process_and_the_foreground_loads(tmp_path):
     assert off["procs"] == 0 and off["log"] == []
 
 
+def test_cold_model_backward_compiles_in_the_process(tmp_path):
+    """A model's first training forward pass starts the compile process, which compiles the model's backward
+    entry point first (while the foreground compiles the forward one); the foreground's first backward pass
+    waits for it and loads it, and the gradients are bit for bit those of an in-process compile."""
+    process, log = _run(tmp_path / "cache-process", child=MODEL_CHILD)
+    saved = [line for line in log.splitlines() if "data saved to" in line]
+    assert saved and not any("model_bwd" in line for line in saved), "the foreground must not compile the backward"
+    assert any("data loaded from" in line and "model_bwd" in line for line in log.splitlines())
+    (kind, how, seconds, rc), = [tuple(e) for e in process["log"]]
+    assert (kind, how, rc) == ("torch.float32", "process: model backward", 0) and seconds > 0
+    alone, log = _run(tmp_path / "cache-alone", "0", child=MODEL_CHILD)
+    assert any("data saved to" in line and "model_bwd" in line for line in log.splitlines())
+    assert alone["log"] == [] and alone["digest"] == process["digest"]
+
+
+def test_compile_process_compiles_the_foregrounds_specialisations():
+    """``_rk4.compile_entries`` (what the compile process runs) calls the entry points with exactly the types
+    the autograd functions pass: after the torch path compiled them, it adds no new specialisation."""
+    g = torch.Generator().manual_seed(0)
+    mp = [(0.3 * torch.randn(*s, generator=g)).requires_grad_() for s in ((3, 4), (3,), (1, 3), (1,))]
+    cp = [(0.3 * torch.randn(*s, generator=g)).requires_grad_() for s in ((2, 4), (2,), (1, 2), (1,))]
+    kernels.model_rollout(*mp, torch.randn(5, 6, generator=g), 0.01).sum().backward()
+    for batch in (16, 50):
+        phi, u = kernels.closed_loop_rollout(*mp, *cp, torch.rand(batch, 6, generator=g), 0.01, -1.0, 1.0)
+        (phi.sum() + u.sum()).backward()
+    before = {key: list(fn.signatures) for key, fn in _rk4._ENTRIES.items()}
+    _rk4.compile_entries(["mf", "mb"], "float32", 5)
+    for batch in (16, 50):
+        _rk4.compile_entries(["cf", "cb"], "float32", batch)
+    assert {key: list(fn.signatures) for key, fn in _rk4._ENTRIES.items()} == before
+
+
 def test_no_process_without_a_writable_cache(monkeypatch):
     monkeypatch.setattr(kernels, "_writable", lambda folder: False)
     assert kernels._spawn_prefetch(torch.float32, 50) is None
@@ -81,7 +133,7 @@ def test_robust_layout_hint(monkeypatch):
     monkeypatch.setattr(kernels, "_NO_PROCESS", set())
     monkeypatch.setattr(kernels, "_PREFETCH_PROCS", {})
     monkeypatch.setattr(kernels, "_closed_loop_cached", lambda td, batch: False)
-    monkeypatch.setattr(kernels, "_spawn_prefetch", lambda td, batch: asked.append(batch) or "proc")
+    monkeypatch.setattr(kernels, "_spawn_prefetch", lambda td, batch, model_batch=None: asked.append(batch) or "proc")
     with kernels._prefetch_for(16):
         kernels._prefetch_closed_loop(torch.float32, early=True)  # a model's first training forward pass
         kernels._prefetch_closed_loop(torch.float32)  # its first backward: once per (dtype, layout)
@@ -102,6 +154,9 @@ class _Hung:
             return -9
         raise subprocess.TimeoutExpired("compile", timeout)
 
+    def wait_job(self, job, timeout):
+        return False
+
     def kill(self):
         self.killed = True
 
@@ -114,3 +169,14 @@ def test_a_hung_compile_process_is_stopped(monkeypatch):
     kernels._await_prefetch((torch.float32, 64))
     assert hung.killed and kernels._PREFETCH_PROCS == {}
     assert kernels._PREFETCH_LOG[-1][1:] == ("process", kernels._PREFETCH_LOG[-1][2], -9)
+
+
+def test_a_model_backward_compile_that_never_reports_is_stopped(monkeypatch):
+    """If the compile process ends or times out without the model backward, it is stopped and logged as not
+    done (-1); the foreground then compiles the backward itself."""
+    hung = _Hung()
+    monkeypatch.setattr(kernels, "_MODEL_PROCS", {(torch.float32, 8): (hung, "mb:float32:5", 0.0)})
+    monkeypatch.setattr(kernels, "_PREFETCH_LOG", [])
+    kernels._await_model_backward((torch.float32, 8))
+    assert hung.killed and kernels._MODEL_PROCS == {}
+    assert kernels._PREFETCH_LOG[-1][1] == "process: model backward" and kernels._PREFETCH_LOG[-1][3] == -1
