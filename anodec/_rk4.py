@@ -23,6 +23,8 @@ from numba.core.compiler_machinery import register_pass
 from numba.core.typed_passes import NativeLowering
 from numba.extending import overload
 
+__all__ = ["LANES", "compile_entries", "CHILD_PROGRAM"]
+
 
 def _writable(folder: str) -> bool:
     """Whether files can be created in ``folder`` (created if missing), tested by creating one."""
