@@ -86,6 +86,14 @@ class _NoAliasCompiler(Compiler):
         self.state.flags.noalias = True
 
 
+def _nopython_pipeline_lowered_by(state, lowering):
+    """numba's nopython pipeline with its ``NativeLowering`` pass replaced by ``lowering`` (a subclass)."""
+    pm = DefaultPassBuilder.define_nopython_pipeline(state)
+    pm.passes = [(lowering, d) if p is NativeLowering else (p, d) for p, d in pm.passes]
+    pm.finalize()
+    return pm
+
+
 class _AlwaysInlineLower(_lowering.Lower):
     """Lowering that marks the function ``alwaysinline`` for LLVM."""
 
@@ -115,10 +123,7 @@ class _HelperCompiler(_NoAliasCompiler):
     """
 
     def define_pipelines(self):
-        pm = DefaultPassBuilder.define_nopython_pipeline(self.state)
-        pm.passes = [(_AlwaysInlineNativeLowering, d) if p is NativeLowering else (p, d) for p, d in pm.passes]
-        pm.finalize()
-        return [pm]
+        return [_nopython_pipeline_lowered_by(self.state, _AlwaysInlineNativeLowering)]
 
 
 @register_pass(mutates_CFG=True, analysis_only=False)
@@ -162,10 +167,7 @@ class _SLPCompiler(_NoAliasCompiler):
     """
 
     def define_pipelines(self):
-        pm = DefaultPassBuilder.define_nopython_pipeline(self.state)
-        pm.passes = [(_SLPNativeLowering, d) if p is NativeLowering else (p, d) for p, d in pm.passes]
-        pm.finalize()
-        return [pm]
+        return [_nopython_pipeline_lowered_by(self.state, _SLPNativeLowering)]
 
 
 # Entry points: compiled, cached, GIL released, no reference counting (they

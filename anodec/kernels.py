@@ -101,8 +101,6 @@ from ._rk4 import (  # noqa: F401 - the numba side, re-exported for the benchmar
     _ensure_cache_dir,
     _entry,
     _layout,
-    _make_tanh,
-    _tanh,
     _writable,
     tanh_kernel,
 )
