@@ -168,57 +168,135 @@ def _scratch(npd, *shapes):
 # --------------------------------------------------------------------------
 # autograd functions
 # --------------------------------------------------------------------------
+def _model_forward(W, bb1, a2, bb2, uL, cs, td: torch.dtype, batch: int, train: bool):
+    """Run the model's forward entry point on lane-laid inputs: ``(lease, phiL)``.
+
+    ``lease`` holds the states the backward reads; ``train``: the parameters
+    are being trained (start the background compile of what comes next).
+    """
+    nch, N, w = uL.shape
+    L, npd = W.shape[0], W.dtype
+    lease = _Lease(("m", L, N, nch, w, npd.str), lambda: (
+        np.empty((nch, N, L, w), npd), np.empty((nch, max(N - 1, 0), 4, L, w), npd)))
+    X, K = lease.bufs
+    phiL = np.empty((nch, N, w), npd)
+    if train:  # a model in training: its backward, then its controller's kernels
+        _prefetch_closed_loop(td, early=True, model_batch=batch)
+    fn = _entry("mf", w)
+    _run_chunks(lambda lo, hi: fn(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi,
+                                  *_scratch(npd, (L, w), w, L * w)), nch)
+    return lease, phiL
+
+
+def _model_backward(W, a2, uL, cs, lease, gL, want_u: bool, td: torch.dtype):
+    """Run the model's backward entry point: per-lane accumulators ``(gW, gb1, ga2, gb2, gu)``."""
+    X, K = lease.bufs
+    nch, N, L, w = X.shape
+    npd = W.dtype
+    gW = np.empty((nch, L, L + 1, w), npd)
+    gb1 = np.empty((nch, L, w), npd)
+    ga2 = np.empty((nch, L, w), npd)
+    gb2 = np.empty((nch, w), npd)
+    gu = np.empty((nch, N, w), npd) if want_u else np.empty((1, 1, w), npd)
+    if _MODEL_PROCS:
+        _await_model_backward((td, w))
+    fn = _entry("mb", w)
+    _run_chunks(lambda lo, hi: fn(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi,
+                                  *_scratch(npd, (L, w), (L, w), (4, L, w), (L, w), (L, w), w, w, w)), nch)
+    _prefetch_closed_loop(td)  # a thread only after this compile: numba compiles under one global lock
+    return gW, gb1, ga2, gb2, gu
+
+
+def _lane_grad(acc: np.ndarray, shape) -> torch.Tensor:
+    """A parameter's gradient from its per-lane accumulators: float64 sums rounded to the dtype (numpy's cast:
+    the same rounding as torch's)."""
+    return torch.from_numpy(_lane_sum(acc).astype(acc.dtype).reshape(shape))
+
+
 class _ModelRollout(torch.autograd.Function):
     @staticmethod
     def forward(ctx, A1, b1, A2, b2, u, dt, zoh):
-        B, N = u.shape
-        L = A1.shape[0]
+        B = u.shape[0]
         W, bb1, a2, bb2 = _np(A1), _np(b1), _np(A2).reshape(-1), _np(b2).reshape(-1)
-        npd = W.dtype
-        nch, w = _layout(B)
-        cs = _consts(dt, npd, zoh=zoh)
-        uL = _to_lanes(u.detach().numpy(), nch, w)
-        lease = _Lease(("m", L, N, nch, w, npd.str), lambda: (
-            np.empty((nch, N, L, w), npd), np.empty((nch, max(N - 1, 0), 4, L, w), npd)))
-        X, K = lease.bufs
-        phiL = np.empty((nch, N, w), npd)
-        if any(ctx.needs_input_grad[:4]):  # a model in training: its backward, then its controller's kernels
-            _prefetch_closed_loop(A1.dtype, early=True, model_batch=B)
-        fn = _entry("mf", w)
-        _run_chunks(lambda lo, hi: fn(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi,
-                                      *_scratch(npd, (L, w), w, L * w)), nch)
+        cs = _consts(dt, W.dtype, zoh=zoh)
+        uL = _to_lanes(u.detach().numpy(), *_layout(B))
+        lease, phiL = _model_forward(W, bb1, a2, bb2, uL, cs, A1.dtype, B, train=any(ctx.needs_input_grad[:4]))
         ctx.save_for_backward(A1, b1, A2, b2)
-        ctx.state = (lease, uL, cs, B, N, L, nch, W, a2)
+        ctx.state = (lease, uL, cs, B, W, a2)
         return _from_lanes(phiL, B)
 
     @staticmethod
     def backward(ctx, gphi):
         A1, b1, A2, b2 = ctx.saved_tensors  # (autograd's check that they were not modified in place)
-        lease, uL, cs, B, N, L, nch, W, a2 = ctx.state  # the forward's arrays of A1, A2
-        X, K = lease.bufs
-        w = X.shape[3]
-        npd = W.dtype
+        lease, uL, cs, B, W, a2 = ctx.state  # the forward's arrays of A1, A2
         dtp = A1.dtype
         ni = ctx.needs_input_grad
         want_u = bool(ni[4])
-        gL = _to_lanes(gphi.detach().to(dtp).numpy(), nch, w)
-        gW = np.empty((nch, L, L + 1, w), npd)
-        gb1 = np.empty((nch, L, w), npd)
-        ga2 = np.empty((nch, L, w), npd)
-        gb2 = np.empty((nch, w), npd)
-        gu = np.empty((nch, N, w), npd) if want_u else np.empty((1, 1, w), npd)
-        if _MODEL_PROCS:
-            _await_model_backward((dtp, w))
-        fn = _entry("mb", w)
-        _run_chunks(lambda lo, hi: fn(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi,
-                                      *_scratch(npd, (L, w), (L, w), (4, L, w), (L, w), (L, w), w, w, w)), nch)
-        _prefetch_closed_loop(dtp)  # a thread only after this compile: numba compiles under one global lock
+        gL = _to_lanes(gphi.detach().to(dtp).numpy(), uL.shape[0], uL.shape[2])
+        gW, gb1, ga2, gb2, gu = _model_backward(W, a2, uL, cs, lease, gL, want_u, dtp)
+        grads = [_lane_grad(g, p.shape) if ni[i] else None for i, (g, p) in enumerate(zip((gW, gb1, ga2, gb2),
+                                                                                         (A1, b1, A2, b2)))]
+        return (*grads, _from_lanes(gu, B) if want_u else None, None, None)
 
-        def out(i, g, shape):  # float64 sums rounded to the dtype (numpy's cast: the same rounding as torch's)
-            return torch.from_numpy(_lane_sum(g).astype(npd).reshape(shape)) if ni[i] else None
 
-        return (out(0, gW, A1.shape), out(1, gb1, b1.shape), out(2, ga2, A2.shape), out(3, gb2, b2.shape),
-                _from_lanes(gu, B) if want_u else None, None, None)
+class _ModelObjective:
+    """The model-learning loss on fixed data and its parameter gradients, without autograd.
+
+    ``objective(A1, b1, A2, b2)`` returns ``(loss, [gA1, gb1, gA2, gb2])``: the
+    value and the gradients that ``anodec.training.model_loss(...)`` and its
+    ``backward()`` give (``grads`` is None when the loss is not finite). It
+    runs the same kernels as :func:`model_rollout`, lays the inputs into lanes
+    once instead of every step, and forms the output cotangent with the
+    operations of torch's autograd formulas (``MeanBackward``/``DivBackward``,
+    ``SumBackward``, ``MulBackward``, ``PowBackward``), so the gradients are the
+    same bits (``tests/test_training.py``). Used by
+    :func:`~anodec.training.fit_model` with ``backend="fast"``.
+
+    Parameters
+    ----------
+    u, phi : torch.Tensor
+        ``(B, N)`` inputs and measured outputs, one dtype (float32 or float64).
+    dt : float
+        Sample period and RK4 step.
+    hold : {"linear", "zoh"}
+        How ``u`` is applied between samples.
+    weights : torch.Tensor, optional
+        ``(B, N)`` sample weights: the weighted mean instead of the mean.
+    """
+
+    def __init__(self, u: torch.Tensor, phi: torch.Tensor, dt: float, hold: str = "linear",
+                 weights: torch.Tensor | None = None) -> None:
+        zoh = _check_hold(hold)
+        self._td = _check_dtype(u, phi, *(() if weights is None else (weights,)))
+        if u.dim() != 2 or phi.shape != u.shape or (weights is not None and weights.shape != u.shape):
+            raise ValueError(f"u, phi (and weights) must share one (B, N) shape, got {tuple(u.shape)}, "
+                             f"{tuple(phi.shape)}" + ("" if weights is None else f", {tuple(weights.shape)}"))
+        self._batch = u.shape[0]
+        npd = np.dtype(np.float32 if self._td is torch.float32 else np.float64)
+        self._cs = _consts(float(dt), npd, zoh=zoh)
+        self._uL = _to_lanes(_np(u), *_layout(self._batch))
+        self._phi = phi.detach()
+        self._w = None if weights is None else weights.detach()
+        one = torch.ones((), dtype=self._td)
+        with torch.no_grad():
+            if self._w is None:  # MeanBackward: the incoming 1 divided by the number of samples
+                self._coef = (one / phi.numel()).numpy()
+            else:  # DivBackward (1 / sum w), SumBackward (expand), MulBackward (times w)
+                self._coef = ((one / self._w.sum()) * self._w).numpy()
+
+    def __call__(self, A1: torch.Tensor, b1: torch.Tensor, A2: torch.Tensor, b2: torch.Tensor):
+        W, bb1, a2, bb2 = _np(A1), _np(b1), _np(A2).reshape(-1), _np(b2).reshape(-1)
+        lease, phiL = _model_forward(W, bb1, a2, bb2, self._uL, self._cs, self._td, self._batch, train=True)
+        with torch.no_grad():
+            diff = _from_lanes(phiL, self._batch) - self._phi
+            err = diff**2
+            loss = float(torch.mean(err) if self._w is None else torch.sum(self._w * err) / self._w.sum())
+        if not math.isfinite(loss):
+            return loss, None
+        g = self._coef * (W.dtype.type(2) * diff.numpy())  # PowBackward: grad * (2 * diff ** 1)
+        gL = _to_lanes(g, self._uL.shape[0], self._uL.shape[2])
+        accs = _model_backward(W, a2, self._uL, self._cs, lease, gL, False, self._td)[:4]
+        return loss, [_lane_grad(acc, p.shape) for acc, p in zip(accs, (A1, b1, A2, b2))]
 
 
 class _ClosedLoopRollout(torch.autograd.Function):

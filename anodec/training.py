@@ -91,16 +91,100 @@ def _as_tensor(name: str, x, dtype: torch.dtype) -> torch.Tensor:
     return t
 
 
-def _adam_step(opt: torch.optim.Optimizer, params: list, clip: float, loss_fn) -> float:
-    """One optimizer step with global-norm clipping; a non-finite loss leaves the parameters alone."""
-    opt.zero_grad(set_to_none=True)
+class _Adam:
+    """Global-norm clipping and Adam, as ``clip_grad_norm_`` and ``torch.optim.Adam`` do them, op for op.
+
+    The same arithmetic in the same order as torch's foreach clip and
+    single-tensor Adam (default betas and eps, no weight decay; on CPU each
+    ``torch._foreach_*`` call runs the single-tensor op per tensor), without the
+    ``Optimizer`` machinery (hooks, profiler records, state dicts), which cost
+    about as much as the arithmetic on a model this small. The parameters come
+    out the same bits (``tests/test_training.py`` compares the two). A
+    parameter without a gradient is skipped, and its step count is its own, as
+    in torch.
+    """
+
+    def __init__(self, params, lr: float, clip: float, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8) -> None:
+        self.params = list(params)
+        self.lr, self.clip, self.eps = lr, float(clip), eps
+        self.beta1, self.beta2 = betas
+        self._state: dict[int, list] = {}  # parameter index -> [steps, exp_avg, exp_avg_sq]
+
+    @torch.no_grad()
+    def step(self, grads: list) -> None:
+        """Clip ``grads`` (one per parameter, None: no gradient) in place and update the parameters."""
+        live = [(i, g) for i, g in enumerate(grads) if g is not None]
+        if not live:
+            return
+        gs = [g for _, g in live]
+        norms = torch._foreach_norm(gs, 2.0)
+        total_norm = torch.linalg.vector_norm(torch.stack(norms), 2.0)
+        clip_coef = self.clip / (total_norm + 1e-6)
+        torch._foreach_mul_(gs, torch.clamp(clip_coef, max=1.0))
+        groups: dict[float, list] = {}  # parameters by step count (one group unless some had no gradient)
+        for i, grad in live:
+            state = self._state.get(i)
+            if state is None:
+                p = self.params[i]
+                state = self._state[i] = [0.0, torch.zeros_like(p, memory_format=torch.preserve_format),
+                                          torch.zeros_like(p, memory_format=torch.preserve_format)]
+            state[0] += 1.0
+            groups.setdefault(state[0], []).append((i, grad))
+        beta1, beta2, lr, eps = self.beta1, self.beta2, self.lr, self.eps
+        for step, members in groups.items():
+            # torch's single-tensor Adam per parameter: on CPU each foreach call runs that same kernel per tensor
+            params = [self.params[i] for i, _ in members]
+            grads_ = [g for _, g in members]
+            exp_avgs = [self._state[i][1] for i, _ in members]
+            exp_avg_sqs = [self._state[i][2] for i, _ in members]
+            torch._foreach_lerp_(exp_avgs, grads_, 1 - beta1)
+            torch._foreach_mul_(exp_avg_sqs, beta2)
+            torch._foreach_addcmul_(exp_avg_sqs, grads_, grads_, value=1 - beta2)
+            bias_correction1 = 1 - beta1**step
+            bias_correction2 = 1 - beta2**step
+            step_size = lr / bias_correction1
+            bias_correction2_sqrt = bias_correction2**0.5
+            denom = torch._foreach_sqrt(exp_avg_sqs)
+            torch._foreach_div_(denom, bias_correction2_sqrt)
+            torch._foreach_add_(denom, eps)
+            torch._foreach_addcdiv_(params, exp_avgs, denom, value=-step_size)
+
+
+def _adam_step(opt: _Adam, params: list, loss_fn) -> float:
+    """One optimizer step through autograd; a non-finite loss leaves the parameters alone."""
+    for p in params:
+        p.grad = None
     loss = loss_fn()
     value = float(loss.detach())
     if math.isfinite(value):
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, clip)
-        opt.step()
+        opt.step([p.grad for p in params])
     return value
+
+
+def _model_step_fn(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str, hold: str,
+                   weights: torch.Tensor | None, lr: float, clip: float):
+    """``fit_model``'s optimizer step as a function of no arguments returning the training loss.
+
+    With ``backend="fast"`` the loss and gradients come from the kernels
+    without autograd (:class:`anodec.kernels._ModelObjective`, the same bits).
+    """
+    params = list(model.parameters())
+    opt = _Adam(params, lr, clip)
+    if backend != "fast":
+        return lambda: _adam_step(opt, params, lambda: model_loss(model, u, phi, dt, backend, hold, weights=weights))
+    from .kernels import _ModelObjective
+
+    objective = _ModelObjective(u, phi, dt, hold, weights)
+
+    def step() -> float:
+        value, grads = objective(*params)
+        if grads is not None:
+            opt.step(grads)
+        return value
+
+    return step
 
 
 def _run(steps, step_fn, val_fn, val_every, params_of, progress, desc, snapshot_steps=()) -> tuple[FitResult, dict]:
@@ -229,9 +313,6 @@ def fit_model(
         model = NeuralODEModel(init.latent_size, seed=seed, dtype=dtype)
         model.load_state_dict({k: v.to(dtype) for k, v in init.state_dict().items()})
         model.requires_grad_(True)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    params = list(model.parameters())
-
     w = None
     if mask_train is not None:
         w = _as_tensor("mask_train", mask_train, dtype)
@@ -239,8 +320,7 @@ def fit_model(
             raise ValueError(f"mask_train must be non-negative weights of shape {tuple(u_tr.shape)}, not all 0; "
                              f"got shape {tuple(w.shape)}")
 
-    def step_fn() -> float:
-        return _adam_step(opt, params, clip, lambda: model_loss(model, u_tr, y_tr, dt, backend, hold, weights=w))
+    step_fn = _model_step_fn(model, u_tr, y_tr, dt, backend, hold, w, lr, clip)
 
     def val_fn() -> float:
         with torch.no_grad():
@@ -330,15 +410,15 @@ def fit_controller(
     n = int(round(duration / dt))
     frozen = copy.deepcopy(model).requires_grad_(False)
     controller = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype)
-    opt = torch.optim.Adam(controller.parameters(), lr=lr)
     params = list(controller.parameters())
+    opt = _Adam(params, lr, clip)
     gen = torch.Generator().manual_seed(int(seed) + 1)
     val_ref = torch.linspace(phi_min, phi_max, n_val, dtype=dtype)[:, None].expand(n_val, n).contiguous()
 
     def step_fn() -> float:
         levels = phi_min + (phi_max - phi_min) * torch.rand(batch_size, 1, generator=gen, dtype=torch.float64)
         reference = levels.to(dtype).expand(batch_size, n).contiguous()
-        return _adam_step(opt, params, clip, lambda: controller_loss(frozen, controller, reference, dt, backend, lam, hold))
+        return _adam_step(opt, params, lambda: controller_loss(frozen, controller, reference, dt, backend, lam, hold))
 
     def val_fn() -> float:
         with torch.no_grad():
@@ -431,8 +511,8 @@ def fit_controller_ensemble(
     masks = {name: mask.to(dtype) for name, mask in init.structural.items()}
     for name, mask in masks.items():
         getattr(controller, name).register_hook(functools.partial(torch.mul, other=mask))
-    opt = torch.optim.Adam(controller.parameters(), lr=lr)
     params = list(controller.parameters())
+    opt = _Adam(params, lr, clip)
     gen = torch.Generator().manual_seed(int(seed) + 11)
 
     def loss_on(reference: torch.Tensor) -> torch.Tensor:
@@ -446,7 +526,7 @@ def fit_controller_ensemble(
     def step_fn() -> float:
         idx = torch.randint(0, refs.shape[0], (int(batch_size),), generator=gen)
         batch = refs[idx].contiguous()
-        return _adam_step(opt, params, clip, lambda: loss_on(batch))
+        return _adam_step(opt, params, lambda: loss_on(batch))
 
     def val_fn() -> float:
         with torch.no_grad():

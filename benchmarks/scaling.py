@@ -1,7 +1,9 @@
 """How training cost grows with the work: probing trials, trial length, references per batch, threads.
 
-One optimizer step is what ``anodec.training`` runs: rollout (fast kernels) + loss +
-backward + ``clip_grad_norm_(1.0)`` + ``torch.optim.Adam``, float32.
+One optimizer step is what ``anodec.training`` runs, float32: for M, ``fit_model``'s
+step (``training._model_step_fn``: the kernels' loss and gradients without autograd,
+then clip 1.0 and Adam); for C, rollout (fast kernels) + loss + backward through
+autograd + clip 1.0 and Adam (``training._Adam``, torch's arithmetic op for op).
 
 * **M** (model step): batch = trials - 1 (one validation trial), ``N = duration / dt``.
 * **C** (controller step): batch = references per step, horizon ``N = duration / dt``,
@@ -58,12 +60,12 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from anodec import kernels  # noqa: E402
+from anodec import kernels, training  # noqa: E402
 from anodec.controllers import NeuralODEController, pi_controller  # noqa: E402
 from anodec.integration import simulate_closed_loop  # noqa: E402
 from anodec.models import NeuralODEModel  # noqa: E402
 from anodec.robust import ROBUST  # noqa: E402
-from anodec.training import controller_loss, model_loss  # noqa: E402
+from anodec.training import controller_loss  # noqa: E402
 
 torch.set_num_threads(1)
 DT = 0.01
@@ -85,15 +87,10 @@ def _min_ms(step, n: int, warm: int = 2, clock=time.process_time) -> float:
     return best * 1e3
 
 
-def _adam_step(params, opt, loss_fn):
-    def step():
-        opt.zero_grad(set_to_none=True)
-        loss = loss_fn()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-
-    return step
+def _adam_step(params, loss_fn):
+    """The controller loops' step (``anodec.training._adam_step``)."""
+    opt = training._Adam(params, 1e-3, 1.0)
+    return lambda: training._adam_step(opt, params, loss_fn)
 
 
 def model_step(trials: int, duration: float):
@@ -106,8 +103,7 @@ def model_step(trials: int, duration: float):
     y = 0.3 * np.tanh(np.cumsum(u, axis=1) * DT)
     u_t, y_t = torch.tensor(u, dtype=torch.float32), torch.tensor(y, dtype=torch.float32)
     model = NeuralODEModel(9, seed=0, dtype=torch.float32)
-    params = list(model.parameters())
-    return _adam_step(params, torch.optim.Adam(params, lr=1e-3), lambda: model_loss(model, u_t, y_t, DT, "fast"))
+    return training._model_step_fn(model, u_t, y_t, DT, "fast", "linear", None, 1e-3, 1.0)
 
 
 def controller_step(refs: int, duration: float):
@@ -121,7 +117,7 @@ def controller_step(refs: int, duration: float):
         levels = torch.rand(refs, 1, generator=gen, dtype=torch.float64) * 1.2 - 0.6
         return controller_loss(model, ctl, levels.to(torch.float32).expand(refs, n).contiguous(), DT, "fast", 4e-4)
 
-    return _adam_step(params, torch.optim.Adam(params, lr=1e-3), loss)
+    return _adam_step(params, loss)
 
 
 def ensemble_model_step(k: int, trials: int = BASE["trials"], duration: float = BASE["duration"]):
@@ -154,7 +150,7 @@ def ensemble_controller_step(k: int, duration: float = BASE["duration"], batch: 
         dist = torch.sqrt(sum(torch.sum((p - anchor[name]) ** 2) for name, p in ctl.named_parameters()) + 1e-12)
         return losses.mean() + ROBUST.lam * dist
 
-    return _adam_step(params, torch.optim.Adam(params, lr=1e-3), loss)
+    return _adam_step(params, loss)
 
 
 def _grads_bits(threads: int, refs: int, duration: float) -> list[bytes]:

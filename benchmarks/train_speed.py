@@ -108,40 +108,40 @@ def torch_steps(P: dict, dtype: torch.dtype, fast: bool):
     croll = kernels.closed_loop_rollout if fast else integration.closed_loop_rollout_torchdiffeq
     u, y, ref = T["u"], T["y"], T["ref"]
 
-    if fast:  # exactly as anodec.training.fit_model: model_loss -> simulate_model -> kernels.model_rollout
+    def closed_loop_loss():
+        phi, _ = croll(*frozen, *cp, ref, DT, U_MIN, U_MAX)
+        theta = torch.cat([p.reshape(-1) for p in cp])
+        return torch.mean((phi - ref) ** 2) + LAMBDA * torch.linalg.vector_norm(theta)
+
+    if fast:  # exactly as anodec.training: fit_model's step, and fit_controller's Adam and clip
+        from anodec import training
         from anodec.models import NeuralODEModel
-        from anodec.training import model_loss
 
         model = NeuralODEModel(L, dtype=dtype)
         with torch.no_grad():
             for name, k in (("A1", "mA1"), ("b1", "mb1"), ("A2", "mA2"), ("b2", "mb2")):
                 getattr(model, name).copy_(T[k].reshape(getattr(model, name).shape))
-        mp = list(model.parameters())
-        optm = torch.optim.Adam(model.parameters(), lr=1e-3)
+        model_step = training._model_step_fn(model, u, y, DT, "fast", "linear", None, 1e-3, 1.0)
+        adam_c = training._Adam(cp, 1e-3, 1.0)
 
-        def mloss():
-            return model_loss(model, u, y, DT, "fast")
+        def controller_step():
+            return training._adam_step(adam_c, cp, closed_loop_loss)
     else:
-        def mloss():
-            return torch.mean((mroll(*mp, u, DT) - y) ** 2)
+        def model_step():
+            optm.zero_grad(set_to_none=True)
+            loss = torch.mean((mroll(*mp, u, DT) - y) ** 2)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(mp, 1.0)
+            optm.step()
+            return loss
 
-    def model_step():
-        optm.zero_grad(set_to_none=True)
-        loss = mloss()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(mp, 1.0)
-        optm.step()
-        return loss
-
-    def controller_step():
-        optc.zero_grad(set_to_none=True)
-        phi, _ = croll(*frozen, *cp, ref, DT, U_MIN, U_MAX)
-        theta = torch.cat([p.reshape(-1) for p in cp])
-        loss = torch.mean((phi - ref) ** 2) + LAMBDA * torch.linalg.vector_norm(theta)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(cp, 1.0)
-        optc.step()
-        return loss
+        def controller_step():
+            optc.zero_grad(set_to_none=True)
+            loss = closed_loop_loss()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(cp, 1.0)
+            optc.step()
+            return loss
 
     return model_step, controller_step
 
