@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -106,8 +107,12 @@ class _Adam:
 
     def __init__(self, params, lr: float, clip: float, betas: tuple[float, float] = (0.9, 0.999),
                  eps: float = 1e-8) -> None:
+        if not (isinstance(lr, numbers.Real) and math.isfinite(lr) and lr >= 0):
+            raise ValueError(f"lr must be a finite learning rate >= 0, got {lr!r}")
+        if not (isinstance(clip, numbers.Real) and clip > 0):
+            raise ValueError(f"clip must be a gradient-norm bound > 0 (inf: no clipping), got {clip!r}")
         self.params = list(params)
-        self.lr, self.clip, self.eps = lr, float(clip), eps
+        self.lr, self.clip, self.eps = lr, float(clip), eps  # lr as given: torch computes its step size with it
         self.beta1, self.beta2 = betas
         self._state: dict[int, list] = {}  # parameter index -> [steps, exp_avg, exp_avg_sq]
 

@@ -132,3 +132,11 @@ def test_fit_model_gives_the_same_model_on_the_fast_and_the_autograd_path(monkey
     assert r_fast.history == r_slow.history and r_fast.best_step == r_slow.best_step
     for (name, a), b in zip(fast.state_dict().items(), slow.state_dict().values()):
         assert _equal(a, b), f"{name} differs"
+
+
+@pytest.mark.parametrize("kw, match", [(dict(lr=-1e-3), "lr must be"), (dict(lr=math.nan), "lr must be"),
+                                       (dict(clip=0.0), "clip must be"), (dict(clip=-1.0), "clip must be")])
+def test_fit_model_rejects_a_bad_learning_rate_or_clip(kw, match):
+    u, phi = _data(2, n=20)
+    with pytest.raises(ValueError, match=match):
+        fit_model(u[:1], phi[:1], u[1:], phi[1:], steps=1, progress=False, **kw)
