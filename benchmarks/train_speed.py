@@ -99,12 +99,8 @@ def _min_med_ms(step, n: int, warm: int) -> tuple[float, float]:
 def torch_steps(P: dict, dtype: torch.dtype, fast: bool):
     """Build (model_step, controller_step) closures for a torch implementation."""
     T = {k: torch.tensor(v, dtype=dtype) for k, v in P.items()}
-    mp = [T[k].clone().requires_grad_() for k in ("mA1", "mb1", "mA2", "mb2")]
     cp = [T[k].clone().requires_grad_() for k in ("cA1", "cb1", "cA2", "cb2")]
     frozen = [T[k] for k in ("mA1", "mb1", "mA2", "mb2")]
-    optm = torch.optim.Adam(mp, lr=1e-3)
-    optc = torch.optim.Adam(cp, lr=1e-3)
-    mroll = kernels.model_rollout if fast else integration.model_rollout_torchdiffeq
     croll = kernels.closed_loop_rollout if fast else integration.closed_loop_rollout_torchdiffeq
     u, y, ref = T["u"], T["y"], T["ref"]
 
@@ -126,7 +122,12 @@ def torch_steps(P: dict, dtype: torch.dtype, fast: bool):
 
         def controller_step():
             return training._adam_step(adam_c, cp, closed_loop_loss)
-    else:
+    else:  # the reference: autograd through torchdiffeq, clip_grad_norm_ and torch.optim.Adam
+        mp = [T[k].clone().requires_grad_() for k in ("mA1", "mb1", "mA2", "mb2")]
+        optm = torch.optim.Adam(mp, lr=1e-3)
+        optc = torch.optim.Adam(cp, lr=1e-3)
+        mroll = integration.model_rollout_torchdiffeq
+
         def model_step():
             optm.zero_grad(set_to_none=True)
             loss = torch.mean((mroll(*mp, u, DT) - y) ** 2)
