@@ -62,8 +62,10 @@ Implementation notes
   goes to a user cache folder (see :func:`_ensure_cache_dir`). When the
   cache is writable, a separate process compiles the model's backward entry
   point while the foreground compiles its forward one, then the closed-loop
-  kernels a design needs next while its model trains
-  (:func:`_prefetch_closed_loop`). The entry points and everything they are
+  kernels a design needs next while its model trains (the backward first;
+  if the foreground's first closed loop comes before the process reached
+  the forward, the foreground compiles that one itself:
+  :func:`_prefetch_closed_loop`, :func:`_await_closed_loop`). The entry points and everything they are
   built from live in :mod:`anodec._rk4`, which imports numpy and numba only,
   so that process starts in about a second.
 * Weight gradients are accumulated per lane and reduced once at the end (in
@@ -321,7 +323,7 @@ class _ClosedLoopRollout(torch.autograd.Function):
         phiL = np.empty((nch, N, w), npd)
         uL = np.empty((nch, N, w), npd)
         if _PREFETCH_PROCS and not awz:
-            _await_prefetch((mA1.dtype, w))
+            _await_closed_loop((mA1.dtype, w), forward=True)
         fn = _entry("cfz" if awz else "cf", w)
         _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, cd, rL, cs, X, K, TN, PH, phiL, uL, TG,
                                       lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w, w)), nch)
@@ -356,6 +358,8 @@ class _ClosedLoopRollout(torch.autograd.Function):
         gmb2 = np.empty((mc, w), npd)
         gr = np.empty((nch if want_r else 1, N, w), npd)
         gcd = np.empty((nch, 2, w), npd)
+        if _PREFETCH_PROCS and not zone:
+            _await_closed_loop((dtp, w), forward=False)
         fn = _entry("cbz" if zone else "cb", w)
         _run_chunks(lambda lo, hi: fn(mW, ma2, cW, ca2, cd, rL, cs, X, K, TN, PH, TG, phiL, gpL, guL, want_m, want_r,
                                       gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gcd, gr, lo, hi,
@@ -558,10 +562,16 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False, model_batch: int
     at the model's first training forward pass (``early``; ``model_batch``:
     its batch size). That process first compiles the model's backward entry
     point (when it is not cached either) while the foreground compiles the
-    forward one, then the closed loop's. It imports numba and
-    :mod:`anodec._rk4` only (no torch: about 1 s to start). The foreground's
-    first model backward and first closed loop of those layouts wait for
-    it and load the kernels from the cache. A process, not a thread: numba's
+    forward one, then the closed loop's backward, then its forward. It
+    imports numba and :mod:`anodec._rk4` only (no torch: about 1 s to
+    start). The foreground's first model backward and first closed loop of
+    those layouts wait for it and load the kernels from the cache, with one
+    exception: when the foreground's first closed loop comes while the
+    process is still on the closed loop's backward (a short model training),
+    the foreground compiles the closed loop's forward itself meanwhile
+    instead of waiting idle, and stops the process once it has the backward
+    (see :func:`_await_closed_loop`; ``ANODEC_KERNEL_PREFETCH=process``: the
+    foreground always waits, the behaviour before). A process, not a thread: numba's
     compiler runs mostly in Python and holds the GIL, so a compiling thread
     slows the model training it overlaps (``benchmarks/first_run.md``).
     Otherwise (cache already filled, folder not writable, no
@@ -575,7 +585,7 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False, model_batch: int
     """
     batch = _PREFETCH_BATCH
     key = (td, _layout(batch)[1])
-    mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1")
+    mode = _prefetch_mode()
     if key in _PREFETCHED or mode == "0":
         return
     t0 = time.perf_counter()
@@ -587,7 +597,8 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False, model_batch: int
             proc = _spawn_prefetch(td, batch, model_batch if mjob else None)
         if proc is not None:
             _PREFETCHED.add(key)
-            _PREFETCH_PROCS[key] = (proc, t0)
+            _PREFETCH_PROCS[key] = _ClosedLoopCompile(proc, t0, _job(("cf",), td, batch), _job(("cb",), td, batch),
+                                                      help_forward=mode == "1")
             if mjob is not None:
                 _MODEL_PROCS[(td, _layout(model_batch)[1])] = (proc, mjob, t0)
             return
@@ -606,6 +617,35 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False, model_batch: int
     t = threading.Thread(target=run, name="anodec-kernels-prefetch", daemon=True)
     _PREFETCH_THREADS.append(t)
     t.start()
+
+
+_PREFETCH_MODES = ("1", "process", "thread", "0")
+
+
+def _prefetch_mode() -> str:
+    """``ANODEC_KERNEL_PREFETCH`` (default ``"1"``), checked: one of :data:`_PREFETCH_MODES`."""
+    mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1").strip() or "1"
+    if mode not in _PREFETCH_MODES:
+        raise ValueError(f"environment variable ANODEC_KERNEL_PREFETCH={mode!r}: expected one of "
+                         f"{', '.join(_PREFETCH_MODES)} (1: the default background compile; process: the "
+                         "foreground never compiles the closed loop itself; thread; 0: off)")
+    return mode
+
+
+class _ClosedLoopCompile:
+    """A compile process working on one closed-loop layout, as :func:`_await_closed_loop` tracks it.
+
+    ``forward_job`` / ``backward_job``: the process's names of the two
+    entry points' jobs; ``help_forward``: whether the foreground may compile
+    the forward itself when the process has not reached it; ``helped``: it
+    did (the process is then stopped once it has the backward).
+    """
+
+    def __init__(self, proc, t0: float, forward_job: str, backward_job: str, help_forward: bool = True):
+        self.proc, self.t0 = proc, t0
+        self.forward_job, self.backward_job = forward_job, backward_job
+        self.help_forward = help_forward
+        self.helped = False
 
 
 def _np_name(td: torch.dtype) -> str:
@@ -653,7 +693,7 @@ class _CompileProcess:
 
     def __init__(self, popen: subprocess.Popen):
         self.popen = popen
-        self.done: set = set()
+        self.done: set = set()  # the jobs reported done (the reader thread adds to it)
         self.ended = False
         self._cond = threading.Condition()
         threading.Thread(target=self._read, name="anodec-kernels-compile-reader", daemon=True).start()
@@ -679,6 +719,11 @@ class _CompileProcess:
             self._cond.wait_for(lambda: job in self.done or self.ended, timeout)
             return job in self.done
 
+    def has(self, job: str) -> bool:
+        """Whether ``job`` is reported done (now, without waiting)."""
+        with self._cond:
+            return job in self.done
+
     def wait(self, timeout: float | None = None) -> int:
         return self.popen.wait(timeout)
 
@@ -688,7 +733,8 @@ class _CompileProcess:
 
 def _spawn_prefetch(td: torch.dtype, batch: int, model_batch: int | None = None):
     """Start a Python process that compiles into numba's cache the model backward entry point of
-    ``model_batch`` trajectories (if given), then the closed loop's of ``batch`` (None: not possible)."""
+    ``model_batch`` trajectories (if given), then the closed loop's backward and forward of ``batch`` (None:
+    not possible)."""
     from numba.core import config
 
     if not sys.executable:
@@ -699,7 +745,8 @@ def _spawn_prefetch(td: torch.dtype, batch: int, model_batch: int | None = None)
     env = dict(os.environ, ANODEC_KERNEL_PREFETCH="0", OMP_NUM_THREADS="1")
     if cache:
         env["NUMBA_CACHE_DIR"] = cache
-    jobs = ([_job(("mb",), td, model_batch)] if model_batch is not None else []) + [_job(("cf", "cb"), td, batch)]
+    jobs = ([_job(("mb",), td, model_batch)] if model_batch is not None else []) + [
+        _job(("cb",), td, batch), _job(("cf",), td, batch)]  # the backward first: the larger one
     try:  # cwd: the folder holding this package (not the package folder: its modules would shadow others)
         popen = subprocess.Popen([sys.executable, "-c", _rk4.CHILD_PROGRAM, _PACKAGE_DIR, *jobs],
                                  cwd=os.path.dirname(_PACKAGE_DIR), env=env, stdin=subprocess.DEVNULL,
@@ -713,18 +760,45 @@ def _spawn_prefetch(td: torch.dtype, batch: int, model_batch: int | None = None)
 _PREFETCH_TIMEOUT_S = 600.0
 
 
-def _await_prefetch(key: tuple) -> None:
-    """Wait for the process compiling the closed-loop kernels of ``key`` = (dtype, lane width), if one runs
-    (numba then loads them from its cache; if it failed or timed out, the caller compiles them).
+def _await_closed_loop(key: tuple, forward: bool) -> None:
+    """Before the foreground's closed-loop forward (``forward``) or backward entry point of ``key`` = (dtype,
+    lane width) runs: wait for the compile process working on that layout, if one does (numba then loads the
+    kernel from its cache; if the process failed or timed out, the caller compiles it).
 
-    An interrupt while waiting (Ctrl-C) stops the process: numba writes its
-    cache files whole (a temporary file, then a rename), so a stopped
-    compile leaves no partial entry.
+    The forward: if the process has reported neither entry point done (it
+    compiles the backward first), the foreground compiles the forward itself
+    (on the call that follows) instead of waiting, and the process is
+    stopped once it reports the backward; otherwise wait for the forward.
+    The backward: wait for it, then for the process to end (stopped if the
+    foreground compiled the forward). An interrupt while waiting (Ctrl-C)
+    stops the process: numba writes its cache files whole (a temporary file,
+    then a rename), so a stopped compile leaves no partial entry.
     """
-    entry = _PREFETCH_PROCS.pop(key, None)
+    entry = _PREFETCH_PROCS.get(key)
     if entry is None:
         return
-    proc, t0 = entry
+    proc = entry.proc
+    if forward:
+        if entry.helped:
+            return
+        if entry.help_forward and not proc.has(entry.forward_job) and not proc.has(entry.backward_job):
+            entry.helped = True
+            _PREFETCH_LOG.append((str(key[0]), "foreground: closed-loop forward", time.perf_counter() - entry.t0, 0))
+            return
+        job = entry.forward_job
+    else:
+        job = entry.backward_job
+    try:
+        ok = proc.wait_job(job, _PREFETCH_TIMEOUT_S)
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
+    if forward and ok:
+        return
+    _PREFETCH_PROCS.pop(key, None)
+    if not ok or entry.helped:  # failed or timed out; or only the forward is left, which the foreground has
+        proc.kill()
     try:
         rc = proc.wait(timeout=_PREFETCH_TIMEOUT_S)
     except subprocess.TimeoutExpired:
@@ -734,13 +808,13 @@ def _await_prefetch(key: tuple) -> None:
         proc.kill()
         proc.wait()
         raise
-    _PREFETCH_LOG.append((str(key[0]), "process", time.perf_counter() - t0, rc))
+    _PREFETCH_LOG.append((str(key[0]), "process", time.perf_counter() - entry.t0, rc if ok else -1))
 
 
 def _await_model_backward(key: tuple) -> None:
     """Wait for the process compiling the model backward entry point of ``key`` = (dtype, lane width), if one
     does (numba then loads it from its cache; if the process failed, timed out or was interrupted, the caller
-    compiles it). An interrupt stops the process, as in :func:`_await_prefetch`."""
+    compiles it). An interrupt stops the process, as in :func:`_await_closed_loop`."""
     entry = _MODEL_PROCS.pop(key, None)
     if entry is None:
         return
@@ -773,8 +847,8 @@ def _join_prefetch() -> None:
     while _PREFETCH_THREADS:
         _PREFETCH_THREADS.pop().join()
     _MODEL_PROCS.clear()  # the same processes as in _PREFETCH_PROCS
-    for key in list(_PREFETCH_PROCS):
-        _await_prefetch(key)
+    for key in list(_PREFETCH_PROCS):  # as a backward pass would: stopped once the foreground needs nothing more
+        _await_closed_loop(key, forward=False)
 
 
 # --------------------------------------------------------------------------

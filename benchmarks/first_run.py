@@ -14,10 +14,14 @@ runs ``anodec warmup`` into an empty cache first. Reported:
 * CPU seconds numba spent compiling in the ``design()`` process (with the
   default prefetch the closed-loop kernels compile in a separate process,
   which is not counted there; its wall time is reported instead);
-* with ``--prefetch process thread`` (the default), the same cold/cached pairs
-  with the closed loop's background compile in a separate process (the
-  default, ``ANODEC_KERNEL_PREFETCH=1``) and in a thread of the ``design()``
-  process (``ANODEC_KERNEL_PREFETCH=thread``), alternating in one run.
+* with ``--prefetch process process-only thread`` (the default), the same
+  cold/cached pairs with the closed loop's background compile in a separate
+  process that the foreground helps (the default, ``ANODEC_KERNEL_PREFETCH=1``:
+  it compiles the closed loop's forward itself when its first closed loop
+  comes before the process got there), in a separate process alone
+  (``ANODEC_KERNEL_PREFETCH=process``, the default before) and in a thread
+  of the ``design()`` process (``ANODEC_KERNEL_PREFETCH=thread``),
+  alternating in one run.
 
 Usage::
 
@@ -29,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -84,7 +89,9 @@ print(json.dumps(marks))
 """
 
 
-MODES = {"process": "1", "thread": "thread"}  # --prefetch name -> ANODEC_KERNEL_PREFETCH
+MODES = {"process": "1", "process-only": "process", "thread": "thread"}  # --prefetch name -> ANODEC_KERNEL_PREFETCH
+#: how the comparison table names each mode
+LABELS = {"process": "process, foreground helps (default)", "process-only": "process only", "thread": "thread"}
 
 
 def _env(cache: str, prefetch: str = "process") -> dict:
@@ -125,7 +132,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=2, help="cold/cached pairs; the minimum is reported")
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
-    ap.add_argument("--prefetch", nargs="+", choices=sorted(MODES), default=["process", "thread"],
+    ap.add_argument("--prefetch", nargs="+", choices=sorted(MODES), default=["process", "process-only", "thread"],
                     help="where the closed loop compiles in the background (the first one is the main table)")
     a = ap.parse_args(argv)
     load_before = os.getloadavg()[0]
@@ -159,8 +166,8 @@ def main(argv=None) -> dict:
              f"float32, 1 thread, fresh subprocesses; minimum over {a.repeats} cold/cached pairs; load average "
              f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 cores, shared). Command: "
              f"`python benchmarks/first_run.py --model-steps {a.model_steps} --controller-steps {a.controller_steps} "
-             f"--repeats {a.repeats} --prefetch {' '.join(a.prefetch)}`. Background compile of the closed loop: "
-             f"{a.prefetch[0]} (the library's default: process).", "",
+             f"--repeats {a.repeats} --prefetch {' '.join(a.prefetch)}`. Background compile of the closed loop in the first table: "
+             f"{LABELS[a.prefetch[0]]}.", "",
              "| phase | cold cache s | cached s | compile wait s (min-max over the pairs) | after `anodec warmup` s | its compile wait s |",
              "|---|---|---|---|---|---|"]
     names = {"model_s": "model phase (wall)", "controller_s": "controller phase (wall)", "design_s": "design() (wall)",
@@ -175,15 +182,18 @@ def main(argv=None) -> dict:
               "compilation done in the foreground (the closed-loop kernels compile in the background while "
               "the model trains; a wait for them would show in the controller phase's wall time)."]
     lines += ["", f"CPU seconds in numba's compile pipelines of the `design()` process: {cpu:.1f}; the background "
-              f"compile of the closed loop, from its start to the controller phase's first closed loop (wall): "
+              f"compile of the closed loop, from its start until the foreground has both closed-loop entry points (wall): "
               f"{bg:.1f} s; of the model's backward kernel (in the same process, first; until the model's first "
               f"backward pass, wall): {mb:.1f} s."]
     if len(a.prefetch) > 1:
         sums = {m: summary(runs[m]) for m in a.prefetch}
         lines += ["", "Compile wait (cold - cached, s; minimum-maximum over the pairs) with the closed loop's background "
                   "compile in each place, the runs alternating in this one run:", "",
-                  "| phase | " + " | ".join(a.prefetch) + " |", "|---|" + "---|" * len(a.prefetch)]
+                  "| phase | " + " | ".join(LABELS[m] for m in a.prefetch) + " |", "|---|" + "---|" * len(a.prefetch)]
         lines += [f"| {names[k]} | " + " | ".join(_span(sums[m][1][k]) for m in a.prefetch) + " |" for k in keys]
+        lines += ["| design() (wall), median of the pairs | "
+                  + " | ".join(f"{statistics.median(c['design_s'] - w['design_s'] for c, w in runs[m]):.2f}"
+                               for m in a.prefetch) + " |"]
         lines += ["| numba pipeline CPU s in the design() process | "
                   + " | ".join(f"{sums[m][2]:.1f}" for m in a.prefetch) + " |"]
     text = "\n".join(lines) + "\n"

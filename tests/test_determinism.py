@@ -61,13 +61,15 @@ def test_model_training_bit_identical_cold_and_cached(tmp_path):
 @pytest.mark.slow
 def test_design_training_bit_identical_cold_and_cached_and_threads(tmp_path):
     """Model and controller kernels (both lane layouts, closed loop compiled in the background
-    prefetch thread in the cold run); then 2 threads give the same bits too, and so does a cold run
-    whose closed loop compiles in the prefetch process."""
+    prefetch thread in the cold run); then 2 threads give the same bits too, and so do cold runs
+    whose closed loop compiles in the prefetch process (helped by the foreground, or alone)."""
     _cold_vs_cached(tmp_path, "--controller")
     one = _probe(tmp_path / "numba-cache", "--controller")
     two = _probe(tmp_path / "numba-cache", "--controller", "--threads", "2")
     assert (one["model"], one["controller"]) == (two["model"], two["controller"])
     # a cold cache with the default prefetch: the closed loop compiled in a separate process, loaded here
-    other = _probe(tmp_path / "other-cache", "--controller", prefetch="1")
-    assert other["saved"] > 0 and other["loaded"] > 0
-    assert (other["model"], other["controller"]) == (one["model"], one["controller"])
+    # (its forward compiled here instead when the short training reaches it first); and with the process alone
+    for mode in ("1", "process"):
+        other = _probe(tmp_path / f"cache-{mode}", "--controller", prefetch=mode)
+        assert other["saved"] > 0 and other["loaded"] > 0
+        assert (other["model"], other["controller"]) == (one["model"], one["controller"])

@@ -15,6 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from anodec import _rk4, kernels
@@ -69,10 +70,18 @@ def test_cold_cache_compiles_in_a_process_and_the_foreground_loads(tmp_path):
     cold, log = _run(cache)
     assert cold["cached_before"] is False
     assert cold["procs"] == 1, "an empty writable cache must start a compile process"
-    (kind, how, seconds, rc), = [tuple(e) for e in cold["log"]]
-    assert (kind, how, rc) == ("torch.float32", "process", 0) and seconds > 0
+    # the foreground's closed loop came at once, while the process was on the backward (it compiles it first):
+    # the foreground compiled the forward itself, loaded the backward the process saved, then stopped it
+    (kind, how, _, rc), (kind2, how2, seconds, rc2) = [tuple(e) for e in cold["log"]]
+    assert (kind, how, rc) == ("torch.float32", "foreground: closed-loop forward", 0)
+    assert (kind2, how2) == ("torch.float32", "process") and rc2 in (0, -9) and seconds > 0
     assert cold["cached_after"] is True
-    # the foreground compiled nothing: it loaded both closed-loop entry points the process saved
+    saved = [line for line in log.splitlines() if "data saved to" in line]
+    assert any("cl_fwd" in line for line in saved) and not any("cl_bwd" in line for line in saved)
+    assert any("data loaded from" in line and "cl_bwd" in line for line in log.splitlines())
+    # ANODEC_KERNEL_PREFETCH=process: the foreground compiles nothing, it loads both entry points
+    only, log = _run(tmp_path / "numba-cache-process", "process")
+    assert only["procs"] == 1 and [tuple(e)[1:4:2] for e in only["log"]] == [("process", 0)]
     assert log.count("data saved to") == 0 and log.count("data loaded from") >= 2
     # filled cache: no process, a thread loads them
     warm, log = _run(cache)
@@ -84,6 +93,14 @@ def test_cold_cache_compiles_in_a_process_and_the_foreground_loads(tmp_path):
     assert thread["procs"] == 0 and [e[1] for e in thread["log"]] == ["thread"]
     off, _ = _run(cache, "0")
     assert off["procs"] == 0 and off["log"] == []
+
+
+def test_a_bad_prefetch_mode_is_a_clear_error(monkeypatch):
+    monkeypatch.setenv("ANODEC_KERNEL_PREFETCH", "yes")
+    with pytest.raises(ValueError, match=r"ANODEC_KERNEL_PREFETCH='yes': expected one of 1, process, thread, 0"):
+        kernels._prefetch_mode()
+    monkeypatch.setenv("ANODEC_KERNEL_PREFETCH", "process")
+    assert kernels._prefetch_mode() == "process"
 
 
 def test_cold_model_backward_compiles_in_the_process(tmp_path):
@@ -149,6 +166,9 @@ class _Hung:
     def __init__(self):
         self.killed = False
 
+    def has(self, job):
+        return False
+
     def wait(self, timeout=None):
         if self.killed:
             return -9
@@ -163,12 +183,14 @@ class _Hung:
 
 def test_a_hung_compile_process_is_stopped(monkeypatch):
     monkeypatch.setattr(kernels, "_PREFETCH_TIMEOUT_S", 0.01)
-    hung = _Hung()
-    monkeypatch.setattr(kernels, "_PREFETCH_PROCS", {(torch.float32, 64): (hung, 0.0)})
-    monkeypatch.setattr(kernels, "_PREFETCH_LOG", [])
-    kernels._await_prefetch((torch.float32, 64))
-    assert hung.killed and kernels._PREFETCH_PROCS == {}
-    assert kernels._PREFETCH_LOG[-1][1:] == ("process", kernels._PREFETCH_LOG[-1][2], -9)
+    for wait in (lambda key: kernels._await_closed_loop(key, False), lambda key: kernels._join_prefetch()):
+        hung = _Hung()
+        entry = kernels._ClosedLoopCompile(hung, 0.0, "cf:float32:50", "cb:float32:50")
+        monkeypatch.setattr(kernels, "_PREFETCH_PROCS", {(torch.float32, 64): entry})
+        monkeypatch.setattr(kernels, "_PREFETCH_LOG", [])
+        wait((torch.float32, 64))
+        assert hung.killed and kernels._PREFETCH_PROCS == {}
+        assert kernels._PREFETCH_LOG[-1][1] == "process" and kernels._PREFETCH_LOG[-1][3] in (-9, -1)
 
 
 def test_a_model_backward_compile_that_never_reports_is_stopped(monkeypatch):
@@ -180,3 +202,56 @@ def test_a_model_backward_compile_that_never_reports_is_stopped(monkeypatch):
     kernels._await_model_backward((torch.float32, 8))
     assert hung.killed and kernels._MODEL_PROCS == {}
     assert kernels._PREFETCH_LOG[-1][1] == "process: model backward" and kernels._PREFETCH_LOG[-1][3] == -1
+
+
+class _FakeCompile:
+    """A stand-in for a compile process: ``done`` holds the jobs it has finished."""
+
+    def __init__(self, done=()):
+        self.done, self.asked, self.killed = set(done), [], False
+
+    def has(self, job):
+        return job in self.done
+
+    def wait_job(self, job, timeout):
+        self.asked.append(job)
+        self.done.add(job)  # as if it finished it meanwhile
+        return True
+
+    def wait(self, timeout=None):
+        return -9 if self.killed else 0
+
+    def kill(self):
+        self.killed = True
+
+
+def _track(monkeypatch, proc, help_forward=True):
+    key = (torch.float32, 64)
+    entry = kernels._ClosedLoopCompile(proc, 0.0, "cf:float32:50", "cb:float32:50", help_forward=help_forward)
+    monkeypatch.setattr(kernels, "_PREFETCH_PROCS", {key: entry})
+    monkeypatch.setattr(kernels, "_PREFETCH_LOG", [])
+    return key, entry
+
+
+def test_the_foreground_compiles_the_forward_while_the_process_is_on_the_backward(monkeypatch):
+    proc = _FakeCompile()
+    key, entry = _track(monkeypatch, proc)
+    kernels._await_closed_loop(key, forward=True)
+    assert entry.helped and proc.asked == [], "the foreground must not wait for the forward"
+    kernels._await_closed_loop(key, forward=True)  # a second forward (validation, then training): still no wait
+    assert proc.asked == []
+    kernels._await_closed_loop(key, forward=False)
+    assert proc.asked == ["cb:float32:50"] and proc.killed, "waited for the backward, then stopped the process"
+    assert kernels._PREFETCH_PROCS == {}
+    assert [e[1] for e in kernels._PREFETCH_LOG] == ["foreground: closed-loop forward", "process"]
+
+
+def test_the_foreground_waits_for_the_forward_once_the_process_is_on_it(monkeypatch):
+    for done, help_forward in ((["cb:float32:50"], True), ([], False)):  # on the forward; or mode "process"
+        proc = _FakeCompile(done)
+        key, entry = _track(monkeypatch, proc, help_forward)
+        kernels._await_closed_loop(key, forward=True)
+        assert not entry.helped and proc.asked == ["cf:float32:50"] and key in kernels._PREFETCH_PROCS
+        kernels._await_closed_loop(key, forward=False)
+        assert not proc.killed and kernels._PREFETCH_PROCS == {}
+        assert [e[1:4:2] for e in kernels._PREFETCH_LOG] == [("process", 0)]
