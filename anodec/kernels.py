@@ -791,6 +791,7 @@ def _await_closed_loop(key: tuple, forward: bool) -> None:
     try:
         ok = proc.wait_job(job, _PREFETCH_TIMEOUT_S)
     except BaseException:
+        _PREFETCH_PROCS.pop(key, None)
         proc.kill()
         proc.wait()
         raise

@@ -255,3 +255,15 @@ def test_the_foreground_waits_for_the_forward_once_the_process_is_on_it(monkeypa
         kernels._await_closed_loop(key, forward=False)
         assert not proc.killed and kernels._PREFETCH_PROCS == {}
         assert [e[1:4:2] for e in kernels._PREFETCH_LOG] == [("process", 0)]
+
+
+def test_an_interrupt_while_waiting_stops_the_process(monkeypatch):
+    class Interrupted(_FakeCompile):
+        def wait_job(self, job, timeout):
+            raise KeyboardInterrupt
+
+    proc = Interrupted(["cb:float32:50"])
+    key, _ = _track(monkeypatch, proc)
+    with pytest.raises(KeyboardInterrupt):
+        kernels._await_closed_loop(key, forward=True)
+    assert proc.killed and kernels._PREFETCH_PROCS == {}
