@@ -585,8 +585,10 @@ def _prefetch_closed_loop(td: torch.dtype, early: bool = False, model_batch: int
     """
     batch = _PREFETCH_BATCH
     key = (td, _layout(batch)[1])
+    if key in _PREFETCHED:  # every training step after the first: nothing more to read or check
+        return
     mode = _prefetch_mode()
-    if key in _PREFETCHED or mode == "0":
+    if mode == "0":
         return
     t0 = time.perf_counter()
     if key not in _NO_PROCESS:  # decided once per layout: a process, or a thread later
