@@ -157,5 +157,5 @@ def test_readme_block_matches_the_committed_scoreboard():
 
     root = Path(__file__).resolve().parents[1]
     assert (root / "benchmarks" / QUALITY_CSV).exists()
-    assert readme_block_is_current(root / "benchmarks", root / "README.md"), (
-        "run `python -m anodec.bench --report-only --out benchmarks --readme README.md`")
+    assert readme_block_is_current(root / "benchmarks", root / "docs" / "results.md"), (
+        "run `python -m anodec.bench --report-only --out benchmarks --readme docs/results.md`")

@@ -39,3 +39,33 @@ def test_readme_example_with_paper_defaults_beats_pi(tmp_path, monkeypatch, caps
     exec(compile(_example().replace("anodec.design(Tank(), seed=0)", "anodec.design(Tank(), seed=0, progress=False)"), "README.md", "exec"), {})
     out = dict(line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("ANODEC", "PI")))
     assert float(out["ANODEC"]) < float(out["PI"])
+
+
+def test_readme_is_short_and_its_links_resolve():
+    """The README is the five-minute read (at most 250 lines, no wrapped-away walls of text); results live in docs/."""
+    from anodec.paper.report import DOCUMENTS
+
+    text = README.read_text()
+    lines = text.splitlines()
+    assert len(lines) <= 250, f"README.md has {len(lines)} lines; move results to docs/results.md"
+    assert max(len(line) for line in lines) <= 300, "README.md has a line over 300 characters"
+    docs = [*DOCUMENTS, README.parent / "benchmarks" / "robust" / "README.md", README.parent / "docs" / "library.md"]
+    for doc in docs:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", doc.read_text()):
+            if target.startswith(("http://", "https://", "mailto:")):
+                continue
+            assert (doc.parent / target).exists(), f"{doc.name}: link to {target!r} does not resolve"
+
+
+def test_every_generated_block_is_in_one_of_the_documents(tmp_path):
+    from anodec.paper.report import BLOCKS, RESULTS, update_readme
+
+    doc = tmp_path / "results.md"
+    doc.write_text(RESULTS.read_text())
+    assert stale_blocks([doc]) == []
+    text = doc.read_text()
+    name = next(iter(BLOCKS))
+    start, end = text.index(f"<!-- BEGIN {name} -->"), text.index(f"<!-- END {name} -->") + len(f"<!-- END {name} -->")
+    doc.write_text(text[:start] + text[end:])
+    with pytest.raises(ValueError, match=name):
+        update_readme([doc])

@@ -1,7 +1,9 @@
-"""Generated blocks of the README: every number there comes from a file a command wrote.
+"""Generated blocks of the README and ``docs/results.md``: every number there comes from a file a command wrote.
 
-The README holds blocks between ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
-:func:`update_readme` rewrites them from the committed results
+The documents (:data:`DOCUMENTS`: ``README.md``, ``docs/results.md``) hold blocks between
+``<!-- BEGIN name -->`` and ``<!-- END name -->``; a block may appear in more than one of them
+(the README keeps the headline, ``docs/results.md`` the full tables) and every block appears in at
+least one. :func:`update_readme` rewrites them from the committed results
 (``python -m anodec.paper.report``; ``make reproduce`` calls it at the end), and
 :func:`stale_blocks` tells which differ (a test checks that none does).
 
@@ -28,20 +30,27 @@ import re
 from pathlib import Path
 from typing import Callable, Sequence
 
-from .._io import replace_block
+from .._io import atomic_write, replace_block
 from .artefacts import artefact
 from .paths import repo_root
 
-__all__ = ["README", "BLOCKS", "render_blocks", "replace_block", "update_readme", "stale_blocks", "main"]
+__all__ = ["README", "RESULTS", "DOCUMENTS", "BLOCKS", "render_blocks", "replace_block", "update_readme", "stale_blocks", "main"]
 
-# README (``<root>/README.md``) and FIGURES (``<root>/figures``) are resolved when read, not at import.
+# README (``<root>/README.md``), RESULTS (``<root>/docs/results.md``), DOCUMENTS (both) and FIGURES (``<root>/figures``)
+# are resolved when read, not at import.
 README: Path
+RESULTS: Path
+DOCUMENTS: tuple[Path, ...]
 FIGURES: Path
 
 
-def __getattr__(name: str) -> Path:
+def __getattr__(name: str):
     if name == "README":
         return repo_root() / "README.md"
+    if name == "RESULTS":
+        return repo_root() / "docs" / "results.md"
+    if name == "DOCUMENTS":
+        return (repo_root() / "README.md", repo_root() / "docs" / "results.md")
     if name == "FIGURES":
         return repo_root() / "figures"
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
@@ -177,30 +186,67 @@ def render_blocks() -> dict[str, str]:
     return {name: fn() for name, fn in BLOCKS.items()}
 
 
-def update_readme(path: Path | None = None) -> list[str]:
-    """Rewrite every generated block of the README; return the names that changed."""
-    path = path if path is not None else repo_root() / "README.md"
-    text = path.read_text()
-    changed = []
-    for name, body in render_blocks().items():
-        new = replace_block(text, name, body)
+def _documents(paths: Sequence[Path] | Path | None) -> list[Path]:
+    if paths is None:
+        return [repo_root() / "README.md", repo_root() / "docs" / "results.md"]
+    return [paths] if isinstance(paths, Path) else list(paths)
+
+
+def _has_block(text: str, name: str) -> bool:
+    return f"<!-- BEGIN {name} -->\n" in text and f"<!-- END {name} -->" in text
+
+
+def _rewritten(paths: Sequence[Path] | Path | None) -> list[tuple[Path, str, str, list[str]]]:
+    """For each document: its path, its text, its text with every block it holds rewritten, and the changed names.
+
+    Raises
+    ------
+    ValueError
+        If a block of :data:`BLOCKS` is in none of the documents (the message names the block and the files).
+    """
+    docs = _documents(paths)
+    bodies = render_blocks()
+    out, found = [], set()
+    for path in docs:
+        text = path.read_text()
+        new, changed = text, []
+        for name, body in bodies.items():
+            if not _has_block(new, name):
+                continue
+            found.add(name)
+            replaced = replace_block(new, name, body, where=str(path))
+            if replaced != new:
+                changed.append(name)
+            new = replaced
+        out.append((path, text, new, changed))
+    missing = [name for name in bodies if name not in found]
+    if missing:
+        raise ValueError(f"generated block(s) {', '.join(missing)} in none of {', '.join(str(p) for p in docs)}: "
+                         "each needs <!-- BEGIN name --> ... <!-- END name --> in one of them")
+    return out
+
+
+def update_readme(path: Sequence[Path] | Path | None = None) -> list[str]:
+    """Rewrite every generated block of the README and ``docs/results.md`` (or ``path``); return the names that changed."""
+    changed: list[str] = []
+    for doc, text, new, names in _rewritten(path):
         if new != text:
-            changed.append(name)
-        text = new
-    path.write_text(text)
+            atomic_write(doc, new.encode(), overwrite=True)
+        changed += [n for n in names if n not in changed]
     return changed
 
 
-def stale_blocks(path: Path | None = None) -> list[str]:
-    """Names of README blocks that differ from what :func:`render_blocks` gives."""
-    path = path if path is not None else repo_root() / "README.md"
-    text = path.read_text()
-    return [name for name, body in render_blocks().items() if replace_block(text, name, body) != text]
+def stale_blocks(path: Sequence[Path] | Path | None = None) -> list[str]:
+    """Names of generated blocks, in the README and ``docs/results.md`` (or ``path``), that differ from :func:`render_blocks`."""
+    stale: list[str] = []
+    for _doc, _text, _new, names in _rewritten(path):
+        stale += [n for n in names if n not in stale]
+    return stale
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m anodec.paper.report [--check]``."""
-    parser = argparse.ArgumentParser(prog="python -m anodec.paper.report", description="Rewrite the generated blocks of README.md.")
+    parser = argparse.ArgumentParser(prog="python -m anodec.paper.report", description="Rewrite the generated blocks of README.md and docs/results.md.")
     parser.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
     args = parser.parse_args(argv)
     if args.check:
