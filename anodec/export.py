@@ -23,6 +23,11 @@
     with ``%.17g``, so a double build reproduces the Python runtime to
     rounding.
 
+A :class:`~anodec.controllers.PID` (the tuned PI start a recipe may keep) is exported too: its gains
+in the JSON, and a C99 PID behind the same two functions (its state struct holds the integral, the
+filtered derivative and the last angle), with the semantics of
+:class:`~anodec.controllers.PIDRuntime` (``anodec._export_pid``).
+
 :func:`to_statespace` gives the controller's linear part as a discrete
 ``control.StateSpace`` (optional dependency ``python-control``, extra
 ``anodec[control]``) plus its static output map.
@@ -46,8 +51,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ._export_pid import pid_c_sources, pid_json_dict
 from ._io import atomic_write
-from .controllers import NeuralControllerRuntime, NeuralODEController
+from .controllers import PID, NeuralControllerRuntime, NeuralODEController
 
 __all__ = ["export", "folded_controller", "FoldedController", "OutputMap", "to_statespace", "c_sources", "main", "FORMATS", "ExportError"]
 
@@ -141,7 +147,7 @@ def folded_controller(controller: NeuralODEController, dt: float | None) -> Fold
     """
     dt = _check_dt(dt)
     if not isinstance(controller, NeuralODEController):
-        raise ExportError(f"can export a NeuralODEController, got {type(controller).__name__}")
+        raise ExportError(f"can export a NeuralODEController or a PID, got {type(controller).__name__}")
     rt = NeuralControllerRuntime(controller, dt)
     aw = float(rt.anti_windup)
     folded = FoldedController(rt.M.copy(), rt.N[:, :3].copy(), rt.a2.copy(), float(rt.b2), float(rt.u_min),
@@ -405,7 +411,7 @@ def _provenance(seed, data_hash, meta: Mapping | None) -> dict:
     return prov
 
 
-def _ranges(controller: NeuralODEController, ranges: Mapping | None) -> dict:
+def _ranges(controller: NeuralODEController | PID, ranges: Mapping | None) -> dict:
     out = {"u_min": float(controller.u_min), "u_max": float(controller.u_max), "phi_min": None, "phi_max": None}
     for key, value in (ranges or {}).items():
         if key not in out:
@@ -439,8 +445,10 @@ def export(
 
     Parameters
     ----------
-    controller : NeuralODEController or DesignResult
-        What to export. A :class:`~anodec.DesignResult` also supplies
+    controller : NeuralODEController, PID or DesignResult
+        What to export. A :class:`~anodec.controllers.PID` (the tuned PI a recipe may keep) is
+        written as its gains and a C99 PID with the same entry points and the semantics of
+        :class:`~anodec.controllers.PIDRuntime`. A :class:`~anodec.DesignResult` also supplies
         ``dt``, the ranges, the seed and the data hash (explicit arguments win).
     out_dir : str or pathlib.Path
         Folder for ``anodec_controller.json``, ``.h`` and ``.c``.
@@ -492,15 +500,23 @@ def export(
     unknown = [f for f in formats if f not in FORMATS]
     if unknown or not formats:
         raise ExportError(f"unknown export format(s) {unknown}; choose from {list(FORMATS)}")
-    folded = folded_controller(controller, dt)
-    rng = _ranges(controller, ranges)
-    prov = _provenance(seed, data_hash, meta)
     out_dir = Path(out_dir)
     files: dict[str, tuple[Path, bytes]] = {}
-    if "json" in formats:
-        files["json"] = (out_dir / _FILES["json"][0], (json.dumps(_json_dict(controller, folded, rng, prov), indent=2) + "\n").encode())
-    if "c" in formats:
+    if isinstance(controller, PID):  # e.g. the tuned PI start the robust recipe kept
+        dt = _check_dt(dt)
+        rng = _ranges(controller, ranges)
+        prov = _provenance(seed, data_hash, meta)
+        doc = pid_json_dict(controller, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION)
+        header, source = pid_c_sources(controller, dt, rng, prov, _g)
+    else:
+        folded = folded_controller(controller, dt)
+        rng = _ranges(controller, ranges)
+        prov = _provenance(seed, data_hash, meta)
+        doc = _json_dict(controller, folded, rng, prov)
         header, source = c_sources(folded, rng, prov)
+    if "json" in formats:
+        files["json"] = (out_dir / _FILES["json"][0], (json.dumps(doc, indent=2) + "\n").encode())
+    if "c" in formats:
         files["h"] = (out_dir / _FILES["c"][0], header.encode())
         files["c"] = (out_dir / _FILES["c"][1], source.encode())
     if not overwrite:
@@ -540,8 +556,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         meta = checkpoint.read_sidecar(args.checkpoint)
         module = checkpoint.load(args.checkpoint)
-        if not isinstance(module, NeuralODEController):
-            raise ExportError(f"{args.checkpoint}: holds a {type(module).__name__}; export needs a NeuralODEController checkpoint")
+        if not isinstance(module, (NeuralODEController, PID)):
+            raise ExportError(f"{args.checkpoint}: holds a {type(module).__name__}; export needs a NeuralODEController or PID checkpoint")
         ranges = None
         if args.phi_min is not None or args.phi_max is not None:
             ranges = {k: v for k, v in (meta.get("ranges") or {}).items() if k in ("phi_min", "phi_max")}

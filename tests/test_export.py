@@ -136,8 +136,8 @@ def test_bad_requests_are_refused(tmp_path, controller):
         export(controller, tmp_path, dt=DT, ranges={"phi_min": 1.0, "phi_max": -1.0})
     with pytest.raises(ExportError, match="u_min"):
         export(controller, tmp_path, dt=DT, ranges={"u_min": -3.0})
-    with pytest.raises(ExportError, match="NeuralODEController"):
-        export(anodec.PID(), tmp_path, dt=DT)
+    with pytest.raises(ExportError, match="NeuralODEController or a PID, got dict"):
+        export({"kp": 2.0}, tmp_path, dt=DT)
     with torch.no_grad():
         controller.A1[0, 0] = float("nan")
     with pytest.raises(ExportError, match="not finite"):
@@ -167,13 +167,16 @@ def test_files_are_0644_and_not_overwritten(tmp_path, controller):
     assert paths["c"].read_bytes() != before["c"]
 
 
-def test_design_result_supplies_dt_ranges_and_provenance(tmp_path, controller):
+@pytest.mark.parametrize("kept", ["neural", "pid"])
+def test_design_result_supplies_dt_ranges_and_provenance(tmp_path, controller, kept):
+    controller = controller if kept == "neural" else anodec.PID(kp=20.0, ki=150.0)  # a recipe may keep its tuned PI
     rng = np.random.default_rng(0)
     data = ProbingData(rng.uniform(-6, 6, (3, 50)), rng.uniform(-1, 1, (3, 50)), 0.02, -6.0, 6.0, -1.1, 1.1)
     result = DesignResult(controller=controller, model=None, dataset=data, model_fit=FitResult(), controller_fit=FitResult(), config={"seed": 11})
     doc = json.loads(anodec.export(result, tmp_path, dt=None, formats=["json"])["json"].read_text())
     assert doc["dt"] == 0.02 and doc["ranges"]["phi_min"] == -1.1
     assert doc["provenance"]["seed"] == 11 and doc["provenance"]["data_hash"] == data.fingerprint()
+    assert doc["class"] == type(controller).__name__
 
 
 def test_statespace_is_the_linear_part(controller):
@@ -276,3 +279,52 @@ def test_statespace_with_anti_windup_has_the_feedback_input(feedthrough, zone):
         us.append(float(out_map(z)))
         x = A @ x + B @ np.array([p, r, 1.0, w])
     np.testing.assert_allclose(us, python_run(c, phi, ref), atol=1e-10, rtol=0)
+
+
+PID_DRIVER = DRIVER  # the same driver: a PID export has the same two entry points
+
+
+def pid_python_run(pid, phi, ref) -> np.ndarray:
+    rt = pid.runtime(DT)
+    rt.reset()
+    return np.array([rt.step(float(p), float(r)) for p, r in zip(phi, ref)])
+
+
+@pytest.mark.skipif(CC is None, reason="no system C compiler (cc)")
+@pytest.mark.parametrize("pid", [
+    anodec.PID(kp=22.9, ki=157.0),  # a tuned PI start, saturating on every reference step
+    anodec.PID(kp=8.0, ki=60.0, kd=0.3, feedforward=3.0, derivative_filter=0.015),
+    anodec.PID(kp=2.0, ki=30.0, anti_windup=False, u_min=-2.0, u_max=5.0),
+], ids=["pi", "pid_ff", "no_anti_windup"])
+def test_pid_c_export_matches_the_python_runtime(tmp_path, pid):
+    paths = export(pid, tmp_path / "out", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0}, seed=1)
+    header = paths["h"].read_text()
+    assert "void anodec_controller_reset(anodec_controller_state *s);" in header
+    assert "double anodec_controller_step(anodec_controller_state *s, double phi, double reference);" in header
+    (tmp_path / "out" / "driver.c").write_text(PID_DRIVER)
+    exe = tmp_path / "driver"
+    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe), "driver.c", "anodec_controller.c", "-lm"],
+                   cwd=tmp_path / "out", check=True, capture_output=True, text=True)
+    phi, ref = signals(4_000)
+    half = len(phi) // 2
+    lines = "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[:half], ref[:half])) + "nan 0\n" + \
+        "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[half:], ref[half:]))
+    out = subprocess.run([str(exe)], input=lines, capture_output=True, text=True, check=True).stdout.split()
+    u_c = np.array([float(v) for v in out])
+    u_py = np.concatenate([pid_python_run(pid, phi[:half], ref[:half]), pid_python_run(pid, phi[half:], ref[half:])])
+    assert u_c.shape == u_py.shape == (4_000,)
+    assert np.abs(u_c - u_py).max() <= 1e-12
+    # both bounds and the interior are exercised
+    assert (u_py == pid.u_min).any() and (u_py == pid.u_max).any() and ((u_py > pid.u_min) & (u_py < pid.u_max)).any()
+
+
+def test_pid_json_export_holds_the_gains(tmp_path):
+    pid = anodec.PID(kp=3.5, ki=12.0, kd=0.1)
+    data = json.loads(export(pid, tmp_path, dt=DT, formats=["json"], seed=4)["json"].read_text())
+    assert data["class"] == "PID" and data["dt"] == DT
+    assert data["gains"] == {"kp": 3.5, "ki": 12.0, "kd": 0.1, "feedforward": 0.0, "derivative_filter": 0.02, "anti_windup": True}
+    assert data["ranges"]["u_min"] == -6.0 and data["provenance"]["seed"] == 4
+    with pytest.raises(ExportError, match="dt"):
+        export(pid, tmp_path / "x", dt=None)
+    with pytest.raises(ExportError, match="u_min/u_max"):
+        export(pid, tmp_path / "y", dt=DT, ranges={"u_min": -5.0, "u_max": 6.0})
