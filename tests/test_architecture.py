@@ -125,3 +125,11 @@ def test_every_module_has_one_all():
         assigns = [n for n in tree.body if isinstance(n, (ast.Assign, ast.AnnAssign, ast.AugAssign))
                    and any(isinstance(t, ast.Name) and t.id == "__all__" for t in (getattr(n, "targets", None) or [n.target]))]
         assert len(assigns) == 1 and not isinstance(assigns[0], ast.AugAssign), f"{path.name}: one plain __all__ expected"
+
+
+def test_docs_architecture_names_every_module():
+    """``docs/architecture.md`` has one line per module: a new module is documented where a newcomer looks."""
+    doc = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    missing = [str(path.relative_to(PACKAGE.parent)) for path in sorted(PACKAGE.rglob("*.py"))
+               if path.name != "__init__.py" and f"`{path.name}`" not in doc and f"`{path.stem}`" not in doc]
+    assert not missing, f"docs/architecture.md does not name: {', '.join(missing)}"
