@@ -45,8 +45,10 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow" tests
 
 ## Everything: both setups at paper scale through papermill, then Table I. FORCE=1 retrains.
+## Ends with `anodec reproduce --check`: the regenerated tables against the committed ones, within the stated tolerances.
 reproduce: $(STAMP)
 	$(BIN)/python -m anodec reproduce --setup $(SETUP) --seed $(SEED) --jobs $(JOBS) $(if $(FORCE),--force,)
+	$(if $(filter all,$(SETUP)),$(BIN)/python -m anodec reproduce --check,)
 
 ## Regenerate the raw data in data/ from the twin (bit for bit).
 data: $(STAMP)

@@ -99,11 +99,26 @@ def _run_setup(setup: int, params: dict, output: Path) -> dict:
     return timings
 
 
+def _check(root: Path, args: argparse.Namespace) -> int:
+    """``anodec reproduce --check``: the regenerated result tables against the committed ones (anodec.paper.check)."""
+    from .paper import paths
+    from .paper.check import CheckError, check_results, committed_reader
+
+    try:
+        report = check_results(paths.figures_dir(), committed_reader(root, args.rev, against=args.against))
+    except CheckError as exc:
+        raise ArgumentError(str(exc)) from None
+    print(report.summary())
+    return 0 if report.ok else 1
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from .paper import paths
     from .paper.artefacts import artefact
 
     root = paths.find_root()
+    if args.check:
+        return _check(root, args)
     start = time.perf_counter()
     setups = (1, 2) if args.setup == "all" else (int(args.setup),)
     # --force empties the setups' training caches once, so each notebook trains at most what is missing.
@@ -680,6 +695,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--force", action="store_true", help="empty the training cache of the chosen setups first, so everything is retrained")
     rep.add_argument("--quick", action="store_true", help="few steps, figures under <root>/build/quick (what CI checks; the notebooks' quick parameter)")
     rep.add_argument("--output", default=None, help="folder for the executed notebooks (default: <root>/build/notebooks)")
+    rep.add_argument("--check", action="store_true",
+                     help="run nothing: compare the result tables in figures/ with the committed ones within the stated tolerances "
+                          "(anodec.paper.check.TOLERANCES) and the same conclusions; exit 1 if not (make reproduce ends with it)")
+    rep.add_argument("--rev", default="HEAD", help="with --check: the git revision holding the committed results")
+    rep.add_argument("--against", default=None, metavar="DIR", help="with --check: a folder of committed result files instead of git")
     rep.add_argument("--only-setup-notebooks", action="store_true", help=argparse.SUPPRESS)
     rep.set_defaults(func=_reproduce)
 
