@@ -18,8 +18,9 @@ from .controllers import PID, NeuralODEController
 from .export import export
 from .metrics import mean_std, rmse_deg
 from .models import NeuralODEModel
-from .pipeline import DesignInterrupted, DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
-from .protocols import Controller, ControllerRuntime, Rig, check_rig
+from .pipeline import DesignInterrupted, DesignResult, ProbingData, RigError, Trial, evaluate, probe, run_trial
+from .protocols import Controller, ControllerRuntime, Rig, RigLimits, check_rig
+from .recipes import PaperRecipe, RobustRecipe, design
 from .training import FitResult, fit_controller, fit_model
 from .tuning import tune_pid
 
@@ -31,6 +32,7 @@ __all__ = [
     "checkpoint",
     "Rig",
     "check_rig",
+    "RigLimits",
     "Controller",
     "ControllerRuntime",
     "NeuralODEModel",
@@ -44,6 +46,8 @@ __all__ = [
     "DesignInterrupted",
     "FitResult",
     "design",
+    "PaperRecipe",
+    "RobustRecipe",
     "export",
     "evaluate",
     "probe",

@@ -396,7 +396,7 @@ def _design(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     options = _recipe_options(args.recipe_option or [])
-    if options and args.recipe != "robust":
+    if options and args.recipe == "paper":
         raise ArgumentError("--recipe-option sets options of the robust recipe; add --recipe robust")
     if args.data and args.recipe != "paper":
         raise ArgumentError(f"--recipe {args.recipe} runs trials on the plant; it cannot design from --data {args.data} "
@@ -413,9 +413,12 @@ def _design(args: argparse.Namespace) -> int:
              else "the robust recipe with " + ", ".join(f"{k}={v!r}" for k, v in options.items()))
     _log(f"design: {where}; {steps}, seed {args.seed}")
     try:
-        result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps,
-                        trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress,
-                        recipe=RobustRecipe(**options) if options else args.recipe)
+        if args.recipe == "paper":
+            result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps,
+                            trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress)
+        else:  # the PI-loop recipe takes its step counts from its own options (--recipe-option)
+            result = design(rig, seed=args.seed, trial_duration=args.trial_duration, progress=not args.no_progress,
+                            recipe=RobustRecipe(**options) if options else args.recipe)
         data = result.dataset
         with torch.no_grad():
             prediction = simulate_model(result.model, torch.as_tensor(data.u).to(result.model.A1.dtype), dt=data.dt).double().numpy()
@@ -425,7 +428,7 @@ def _design(args: argparse.Namespace) -> int:
         _log(f"model fit: RMSE {train_rmse:.3f} {shown} on the {data.u.shape[0] - n_val} training trials, "
              f"{val_rmse:.3f} {shown} on the validation trial (best step {result.model_fit.best_step:,})")
         _log(f"controller: best closed-loop loss {result.controller_fit.best_val_loss:.4g} on the model (step {result.controller_fit.best_step:,})")
-        if args.recipe == "robust":
+        if args.recipe != "paper":
             chosen = next((h["chosen"] for h in result.config["history"] if "chosen" in h), "round 0")
             _log(f"robust recipe: kept {chosen!r} ({type(result.controller).__name__}); rig time {result.config['rig_time_s']:.0f} s")
         rows: list[dict] = []
@@ -698,8 +701,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--check", action="store_true",
                      help="run nothing: compare the result tables in figures/ with the committed ones within the stated tolerances "
                           "(anodec.paper.check.TOLERANCES) and the same conclusions; exit 1 if not (make reproduce ends with it)")
-    rep.add_argument("--rev", default="HEAD", help="with --check: the git revision holding the committed results")
-    rep.add_argument("--against", default=None, metavar="DIR", help="with --check: a folder of committed result files instead of git")
+    rep.add_argument("--rev", default="HEAD", help="with --check: the git revision holding the committed results (default: HEAD)")
+    rep.add_argument("--against", default=None, metavar="DIR", help="with --check: a folder of committed result files instead of git (default: none, read them with git)")
     rep.add_argument("--only-setup-notebooks", action="store_true", help=argparse.SUPPRESS)
     rep.set_defaults(func=_reproduce)
 
@@ -708,9 +711,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      "a short evaluation against a PI; save both checkpoints (with dt and ranges).")
     _plant_options(des, data=True)
     des.add_argument("--seed", type=int, default=0, help="seed of the probing inputs, initialisations, reference draws (and the twin's noise)")
-    des.add_argument("--recipe", choices=("paper", "robust"), default="paper",
-                     help="paper: the paper's Algorithm (default); robust: anodec.robust (PI start with integral action, feedthrough and anti-windup, "
-                          "ensemble, data in the loop; needs a plant to run, not --data; ignores the step counts)")
+    des.add_argument("--recipe", choices=("paper", "pi-loop", "robust"), default="paper",
+                     help="paper: the paper's Algorithm (default); pi-loop (alias robust): anodec.recipes.robust (PI start with integral action, "
+                          "feedthrough and anti-windup, ensemble, data in the loop; needs a plant to run, not --data; its step counts are "
+                          "--recipe-option values, --model-steps etc. apply to paper only)")
     des.add_argument("--recipe-option", action="append", metavar="KEY=VALUE", default=None,
                      help="with --recipe robust: one option of anodec.robust.RobustRecipe (repeatable), e.g. ensemble=5, "
                           "keep_rule=mean, tuner_data=false, rig_snapshots=0.1,0.33 (default: none, the recipe's defaults)")

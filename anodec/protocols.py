@@ -3,9 +3,10 @@ and :class:`Controller` / :class:`ControllerRuntime` (what a controller offers a
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Rig", "check_rig", "Controller", "ControllerRuntime"]
+__all__ = ["Rig", "RigLimits", "check_rig", "is_hardware_rig", "Controller", "ControllerRuntime"]
 
 
 @runtime_checkable
@@ -103,3 +104,50 @@ def check_rig(rig: Any) -> None:
         raise ValueError(f"rig {name}: u_min must be < u_max, got u_min={rig.u_min!r}, u_max={rig.u_max!r}")
     if not float(rig.phi_min) < float(rig.phi_max):
         raise ValueError(f"rig {name}: phi_min must be < phi_max, got phi_min={rig.phi_min!r}, phi_max={rig.phi_max!r}")
+
+
+@dataclass(frozen=True)
+class RigLimits:
+    """A rig's sample period and ranges, read once (as floats) and passed down.
+
+    Attributes
+    ----------
+    dt : float
+        Sample period (s).
+    u_min, u_max : float
+        Input range.
+    phi_min, phi_max : float
+        Output range.
+
+    Examples
+    --------
+    >>> class Tank:
+    ...     dt, u_min, u_max, phi_min, phi_max = 0.01, -6, 6, -1, 1
+    ...     def reset(self): return 0.9
+    ...     def step(self, u): return 0.9
+    >>> RigLimits.of(Tank()).span
+    2.0
+    """
+
+    dt: float
+    u_min: float
+    u_max: float
+    phi_min: float
+    phi_max: float
+
+    @classmethod
+    def of(cls, rig: Any) -> "RigLimits":
+        """The limits of ``rig``, checked with :func:`check_rig`."""
+        check_rig(rig)
+        return cls(float(rig.dt), float(rig.u_min), float(rig.u_max), float(rig.phi_min), float(rig.phi_max))
+
+    @property
+    def span(self) -> float:
+        """``phi_max - phi_min``."""
+        return self.phi_max - self.phi_min
+
+
+def is_hardware_rig(rig: Any) -> bool:
+    """Whether ``rig`` drives a physical plant: its ``hardware`` attribute if it has one, else whether it is the UDP driver."""
+    hardware = getattr(rig, "hardware", None)
+    return bool(hardware) if hardware is not None else type(rig).__name__ == "UdpRig"

@@ -131,5 +131,15 @@ def test_docs_architecture_names_every_module():
     """``docs/architecture.md`` has one line per module: a new module is documented where a newcomer looks."""
     doc = (PACKAGE.parent / "docs" / "architecture.md").read_text()
     missing = [str(path.relative_to(PACKAGE.parent)) for path in sorted(PACKAGE.rglob("*.py"))
-               if path.name != "__init__.py" and f"`{path.name}`" not in doc and f"`{path.stem}`" not in doc]
+               if path.name != "__init__.py" and not any(f"`{name}`" in doc for name in
+                                                         (path.name, path.stem, path.relative_to(PACKAGE).as_posix()))]
     assert not missing, f"docs/architecture.md does not name: {', '.join(missing)}"
+
+
+def test_the_recipes_sit_on_the_core():
+    """``anodec.recipes`` uses the pipeline and the training loops; nothing of the core below it imports it back."""
+    above = {"anodec", "anodec.robust", *APPLICATION}
+    bad = {module: sorted(t for t in targets if t.startswith("anodec.recipes"))
+           for module, targets in import_graph().items()
+           if not module.startswith(("anodec.recipes", "anodec.paper", "anodec.bench")) and module not in above}
+    assert not {m: t for m, t in bad.items() if t}, f"imports anodec.recipes from below it: {bad}"

@@ -126,8 +126,9 @@ def _no_training(monkeypatch, model_result=None, model_exc=None, controller_resu
         calls["controller"] += 1
         return object(), controller_result or FitResult()
 
-    monkeypatch.setattr(D, "fit_model", fit_model)
-    monkeypatch.setattr(D, "fit_controller", fit_controller)
+    paper = importlib.import_module("anodec.recipes.paper")  # the module of the paper recipe's steps
+    monkeypatch.setattr(paper, "fit_model", fit_model)
+    monkeypatch.setattr(paper, "fit_controller", fit_controller)
     return calls
 
 

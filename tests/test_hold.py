@@ -179,7 +179,7 @@ def _toy_design(hold, **kw):
 
 
 def test_design_threads_hold_through(monkeypatch):
-    import anodec.pipeline as P
+    import anodec.recipes.paper as P
 
     seen = []
     for name in ("fit_model", "fit_controller"):

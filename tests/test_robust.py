@@ -46,15 +46,20 @@ def test_recipe_rejects_bad_options(field, value, match):
 def test_design_rejects_an_unknown_recipe():
     from anodec.plants.suite import make_plant
 
-    with pytest.raises(ValueError, match="recipe must be 'paper', 'robust' or a RobustRecipe, got 'fast'"):
+    with pytest.raises(ValueError, match=r"recipe must be one of \['paper', 'pi-loop', 'robust'\] or a recipe object, got 'fast'"):
         design(make_plant("dead_time"), recipe="fast")
 
 
-def test_hold_is_for_the_paper_recipe_only():
+def test_paper_options_are_refused_by_the_other_recipes():
+    """``design()``'s paper-recipe keywords are an error with another recipe, never silently ignored."""
     from anodec.plants.suite import make_plant
 
-    with pytest.raises(ValueError, match="hold='zoh' applies to recipe='paper' only"):
+    with pytest.raises(ValueError, match="hold sets an option of the paper recipe; recipe 'pi-loop' does not take it"):
         design(make_plant("dead_time"), recipe="robust", hold="zoh")
+    with pytest.raises(ValueError, match="model_steps, n_trials set options of the paper recipe"):
+        design(make_plant("dead_time"), recipe=TINY, model_steps=-5, n_trials=3)
+    with pytest.raises(ValueError, match="dataset= .* applies to recipe 'paper' only"):
+        design(make_plant("dead_time"), recipe="pi-loop", dataset=object())  # type: ignore[arg-type]
 
 
 def test_reachable_band_is_inside_the_data_and_the_range():
@@ -117,7 +122,7 @@ def test_tiny_robust_design_counts_rig_time_and_keeps_the_best_candidate():
 
 
 def test_keep_rule_every_needs_a_win_on_each_loop_reference():
-    from anodec.pipeline import _keep_best
+    from anodec.recipes.robust import _keep_best
 
     start = (10.0, [12.0, 8.0], "start", "pi", None)
     lucky = (8.0, [6.0, 10.0], "round 0", "a", None)  # 20 % better on the mean, worse on the second reference
@@ -241,7 +246,7 @@ def test_zoh_recipe_trains_on_the_sampled_loop():
     result = design(make_plant("dead_time", 0), seed=0, recipe=replace(TINY, hold="zoh"), trial_duration=1.0,
                     progress=False)
     assert result.config["hold"] == "zoh"
-    with pytest.raises(ValueError, match="the robust recipe's hold is RobustRecipe.hold"):
+    with pytest.raises(ValueError, match="RobustRecipe"):
         design(make_plant("dead_time"), recipe="robust", hold="zoh")
 
 
@@ -319,7 +324,7 @@ def test_check_tuner_pick_runs_distinct_unaborted_runners_up_and_keeps_the_best(
     from types import SimpleNamespace
 
     from anodec.controllers import PID
-    from anodec.pipeline import _check_tuner_pick
+    from anodec.recipes.robust import _check_tuner_pick
 
     pid = PID(kp=2.0, ki=8.0, kd=0.0, u_min=-1.0, u_max=1.0)
     pid.tuning = SimpleNamespace(history=[
