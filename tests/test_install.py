@@ -28,8 +28,8 @@ def _files(folder: Path) -> set[str]:
 
 
 class Env:
-    def __init__(self, base: Path) -> None:
-        self.base = base
+    def __init__(self, base: Path, wheel: Path, build_log: str) -> None:
+        self.base, self.wheel, self.build_log = base, wheel, build_log
         self.venv = base / "venv"
         self.cwd = base / "cwd"
         self.cwd.mkdir()
@@ -53,15 +53,32 @@ def installed(tmp_path_factory) -> Env:
     shutil.copytree(ROOT / "anodec", src / "anodec", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy(ROOT / name, src / name)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "--no-index", "-w", str(base / "wheel"), str(src)],
-                   check=True, capture_output=True, timeout=300)
+    # -v: setuptools' own warnings (deprecated pyproject fields ...) reach the log only in verbose mode
+    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "-v", "--no-deps", "--no-build-isolation", "--no-index", "-w", str(base / "wheel"), str(src)],
+                           check=True, capture_output=True, text=True, timeout=300)
     (wheel,) = (base / "wheel").glob("anodec-*.whl")
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(base / "venv")], check=True, timeout=120)
-    env = Env(base)
+    env = Env(base, wheel, build.stdout + build.stderr)
+    # without PYTHONPATH: an anodec.egg-info in a checkout on it would count as "already installed"
     subprocess.run([sys.executable, "-m", "pip", "--python", str(env.python), "install", "-q", "--no-deps", "--no-index", str(wheel)],
-                   check=True, capture_output=True, timeout=300)
+                   check=True, capture_output=True, timeout=300, env={k: v for k, v in os.environ.items() if k != "PYTHONPATH"})
     (env.site / "_anodec_test_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     return env
+
+
+def test_the_wheel_builds_without_setuptools_warnings_and_ships_types_models_and_licence(installed):
+    import zipfile
+
+    warnings = [line.strip() for line in installed.build_log.splitlines() if "SetuptoolsDeprecationWarning" in line or "SetuptoolsWarning" in line]
+    assert not warnings, warnings
+    with zipfile.ZipFile(installed.wheel) as z:
+        names = set(z.namelist())
+        (meta,) = [n for n in names if n.endswith(".dist-info/METADATA")]
+        metadata = z.read(meta).decode()
+    assert {"anodec/py.typed", "anodec/plants/models/tendon_elbow.xml"} <= names
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    assert "License-Expression: Apache-2.0" in metadata.splitlines()
+    assert (installed.site / "anodec" / "py.typed").is_file()
 
 
 def test_the_installed_package_is_the_one_imported(installed):
