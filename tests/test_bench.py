@@ -159,3 +159,79 @@ def test_readme_block_matches_the_committed_scoreboard():
     assert (root / "benchmarks" / QUALITY_CSV).exists()
     assert readme_block_is_current(root / "benchmarks", root / "README.md"), (
         "run `python -m anodec.bench --report-only --out benchmarks --readme README.md`")
+
+
+def test_a_method_that_cannot_run_at_the_budget_is_na_before_designing():
+    from anodec.bench.methods import PAPER_BUDGET, Task, cannot_run
+    from anodec.bench.runner import run_task
+
+    assert all(cannot_run(m, PAPER_BUDGET) is None for m in METHODS)  # the committed scoreboard's budget runs everything
+    quick = {m: cannot_run(m, QUICK_BUDGET) for m in METHODS}
+    assert quick["robust_cl_probe_2"] is None and quick["anodec_robust"] is None and quick["pi_paper"] is None
+    reason = quick["robust_cl_probe_3"]
+    assert reason == "closed_loop_probing=3 needs at least 4 probing trials, the budget has n_trials=3"
+    assert all("\n" not in r for r in quick.values() if r)
+    assert cannot_run("robust_cl_probe_3", dataclasses.replace(QUICK_BUDGET, n_trials=4)) is None
+    assert "at least 2 probing trials" in cannot_run("anodec_robust", dataclasses.replace(QUICK_BUDGET, n_trials=1))
+    # run_task asks first: the recipe's own ValueError would read "failed: design raised ValueError ..."
+    row = run_task(Task("dead_time", 0, "robust_cl_probe_3", QUICK_BUDGET))["design"]
+    assert row["status"] == f"n/a: {reason}" and math.isnan(row["design_time_s"])
+
+
+@pytest.fixture
+def weak_method(monkeypatch):
+    """A cheap method outside the headline ones (registered for one test only)."""
+    import anodec.bench.methods as methods_module
+    import anodec.bench.runner as runner
+    from anodec import PID
+
+    fresh = dict(METHODS)
+    monkeypatch.setattr(methods_module, "METHODS", fresh)
+    monkeypatch.setattr(runner, "METHODS", fresh)
+    register_method("pi_weak")(lambda task: Design(PID(kp=0.5, ki=1.0)))
+    return "pi_weak"
+
+
+def test_cli_quick_skips_with_a_line_each_and_prints_the_compact_table(tmp_path, capsys, monkeypatch, weak_method):
+    import anodec.plants.suite as suite
+
+    plants = {"dead_time": PLANTS["dead_time"], "needs_extra": PlantSpec("needs_extra", DeadTimeRig, (-0.5, 0.5), 5.0, "x", requires="anodec_no_such_pkg")}
+    monkeypatch.setattr(suite, "PLANTS", plants)
+    out = tmp_path / "res"
+    assert main(["--quick", "--no-ray", "--methods", "pi_paper", weak_method, "robust_cl_probe_3", "--seeds", "0", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    assert "skipped plant needs_extra: needs the optional 'anodec_no_such_pkg' package (pip install 'anodec[anodec_no_such_pkg]')" in lines
+    assert "skipped method robust_cl_probe_3: closed_loop_probing=3 needs at least 4 probing trials, the budget has n_trials=3" in lines
+    assert "2 task(s) run, 0 already done, 0 failed" in text
+    assert "the numbers say nothing about the methods" in text
+    table = [line.split() for line in lines if line.startswith(("method ", "pi_"))]
+    assert table[0] == ["method", "dead_time"] and [r[0] for r in table[1:]] == ["pi_paper"]  # pi_weak is no headline method
+    assert float(table[1][1]) > 0 and max(len(line) for line in lines if line.startswith("pi_")) < 40
+    summary = (out / "control_quality.md").read_text()
+    assert "`robust_cl_probe_3` |" not in summary and "| needs_extra |" not in summary and "failed" not in summary
+    assert ("Left out: plant needs_extra (needs the optional 'anodec_no_such_pkg' package (pip install 'anodec[anodec_no_such_pkg]')); "
+            "method robust_cl_probe_3 (closed_loop_probing=3 needs at least 4 probing trials, the budget has n_trials=3).") in summary
+    assert "the numbers say nothing about the methods" in summary
+    assert main(["--report-only", "--full-table", "--out", str(out)]) == 0
+    rows = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.startswith("pi_")]
+    assert rows == ["pi_paper", "pi_weak"]
+    # a plant asked for by name whose extra is missing: an error, nothing run
+    assert main(["--quick", "--no-ray", "--plants", "needs_extra", "--out", str(tmp_path / "none")]) == 2
+    assert "needs the optional 'anodec_no_such_pkg' package" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()
+
+
+def test_the_summary_of_a_method_that_failed_everywhere_warns_nothing(tmp_path, monkeypatch, weak_method):
+    import anodec.bench.methods as methods_module
+
+    def broken(task):
+        raise RuntimeError("no design")
+
+    monkeypatch.setitem(methods_module.METHODS, weak_method, broken)
+    rep = _sweep(tmp_path, methods=["pi_paper", weak_method])
+    assert rep.failed == 1
+    text = write_summary(tmp_path).read_text()  # numpy's "Mean of empty slice" would be an error here (filterwarnings)
+    (cost,) = [line for line in text.splitlines() if line.startswith(f"| `{weak_method}` |")]
+    assert cost.endswith("| - |")  # no rig time recorded for a design that raised
+    assert "the numbers say nothing" in text

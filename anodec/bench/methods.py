@@ -4,7 +4,9 @@ A method is a function ``method(task) -> Design``: it gets a fresh rig (and
 may use it for as much rig time as it needs, which it reports) and returns a
 controller, or ``None`` when it does not apply to the plant. Register new
 recipes with :func:`register_method`; ``python -m anodec.bench --methods NAME``
-then scores them beside the others.
+then scores them beside the others. A method that cannot run at some budgets
+registers a ``check(budget) -> reason or None`` with it; :func:`cannot_run`
+asks it before any task of the sweep starts.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ __all__ = [
     "Task",
     "Design",
     "METHODS",
+    "CHECKS",
     "register_method",
+    "cannot_run",
     "anodec_rig_time",
     "Budget",
     "PAPER_BUDGET",
@@ -108,18 +112,44 @@ class Design:
 
 
 METHODS: dict[str, Callable[[Task], Design]] = {}
+#: ``check(budget) -> reason or None`` of the methods that cannot run at every budget
+CHECKS: dict[str, Callable[[Budget], str | None]] = {}
 
 
-def register_method(name: str):
-    """Decorator: register ``fn(task) -> Design`` as scoreboard method ``name``."""
+def register_method(name: str, *, check: Callable[[Budget], str | None] | None = None):
+    """Decorator: register ``fn(task) -> Design`` as scoreboard method ``name``.
+
+    ``check(budget)``, if given, returns why the method cannot run at ``budget``
+    (one line), or None when it can (see :func:`cannot_run`).
+    """
 
     def deco(fn: Callable[[Task], Design]) -> Callable[[Task], Design]:
         if name in METHODS:
             raise ValueError(f"method {name!r} is already registered")
         METHODS[name] = fn
+        if check is not None:
+            CHECKS[name] = check
         return fn
 
     return deco
+
+
+def cannot_run(method: str, budget: Budget) -> str | None:
+    """Why ``method`` cannot run at ``budget`` (one line), or None when it can.
+
+    Asked before running, so a sweep skips such a method with its reason instead of
+    failing each of its tasks.
+
+    Examples
+    --------
+    >>> from anodec.bench.methods import PAPER_BUDGET, QUICK_BUDGET, cannot_run
+    >>> cannot_run("robust_cl_probe_3", PAPER_BUDGET) is None
+    True
+    >>> cannot_run("robust_cl_probe_3", QUICK_BUDGET)
+    'closed_loop_probing=3 needs at least 4 probing trials, the budget has n_trials=3'
+    """
+    check = CHECKS.get(method)
+    return check(budget) if check is not None else None
 
 
 def anodec_rig_time(plant: str, budget: Budget) -> float:
@@ -307,6 +337,26 @@ def robust_recipe(task: Task, **changes):
                    pool_size=r.pool_size if scale_c == 1.0 else 32)
 
 
+def _robust_check(changes: dict[str, Any]) -> Callable[[Budget], str | None]:
+    """The probing-trial counts :class:`~anodec.robust.RobustRecipe` needs, against the budget's (capped as in :func:`robust_recipe`)."""
+
+    def check(budget: Budget) -> str | None:
+        from dataclasses import replace
+
+        from ..robust import ROBUST
+
+        r = replace(ROBUST, **changes)
+        n_trials = min(r.n_trials, budget.n_trials)
+        if n_trials < 2:
+            return f"the robust recipe needs at least 2 probing trials (one validates), the budget has n_trials={budget.n_trials}"
+        if r.closed_loop_probing > n_trials - 1:
+            return (f"closed_loop_probing={r.closed_loop_probing} needs at least {r.closed_loop_probing + 1} probing trials, "
+                    f"the budget has n_trials={budget.n_trials}")
+        return None
+
+    return check
+
+
 def robust_rig_time(plant: str, budget: Budget, variant: str = "anodec_robust") -> float:
     """Nominal rig time (s) of ``variant`` (one of :data:`ROBUST_VARIANTS`) on ``plant``: tuner, probing and loop trials."""
     from ..plants.suite import PLANTS
@@ -346,10 +396,10 @@ def _robust_method(name: str, changes: dict[str, Any]) -> Callable[[Task], Desig
 
 
 for _name, _changes in ROBUST_VARIANTS.items():
-    register_method(_name)(_robust_method(_name, _changes))
+    register_method(_name, check=_robust_check(_changes))(_robust_method(_name, _changes))
 
 
-@register_method("pi_tuned_robust")
+@register_method("pi_tuned_robust", check=_robust_check(ROBUST_VARIANTS["anodec_robust"]))
 def _pi_tuned_robust(task: Task) -> Design:
     """:func:`anodec.tune_pid` given the rig time of ``anodec_robust`` (the fair baseline for that recipe)."""
     return _tuned_design(task, robust_rig_time(task.plant, task.budget))
@@ -365,4 +415,4 @@ def _matched_pi(variant: str) -> Callable[[Task], Design]:
 
 #: tuned PIs given the rig time of robust variants that use more of it than the default
 for _variant in ("robust_tune_6", "robust_check_tuner", "robust_tune_6_check"):
-    register_method(f"pi_tuned_{_variant}")(_matched_pi(_variant))
+    register_method(f"pi_tuned_{_variant}", check=_robust_check(ROBUST_VARIANTS[_variant]))(_matched_pi(_variant))

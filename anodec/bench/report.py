@@ -16,14 +16,18 @@ from .runner import load_results, run_log
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["per_task", "summary_markdown", "tuner_vs_oracle_markdown", "plot", "write_summary", "render_readme_block",
-           "readme_block_is_current", "write_readme_block", "SUMMARY_MD", "FIGURE"]
+__all__ = ["per_task", "summary_markdown", "scoreboard_text", "tuner_vs_oracle_markdown", "plot", "write_summary",
+           "render_readme_block", "readme_block_is_current", "write_readme_block", "is_quick", "SUMMARY_MD", "FIGURE",
+           "HEADLINE_METHODS"]
 
 SUMMARY_MD = "control_quality.md"
 FIGURE = "control_quality.png"
 BASELINE = "pi_tuned"
 README_BEGIN = "<!-- BEGIN control-quality -->"
 README_END = "<!-- END control-quality -->"
+#: the methods of the terminal table :func:`scoreboard_text` shows by default
+HEADLINE_METHODS = ("pi_paper", "pi_tuned", "pi_oracle", "anodec_paper", "anodec_robust", "pi_tuned_robust")
+QUICK_NOTE = "Quick budget (`--quick`): tiny step counts and grids, a smoke test; the numbers say nothing about the methods."
 
 
 def _order(values, preferred):
@@ -34,6 +38,19 @@ def _order(values, preferred):
 def per_task(quality):
     """Mean RMSE over the references of each (plant, seed, method)."""
     return quality.groupby(["plant", "seed", "method"], sort=False)["rmse"].mean().rename("mean_rmse").reset_index()
+
+
+def _mean(values) -> str:
+    """``f"{mean:.1f}"`` of the finite values, ``-`` when there are none (every task failed or did not apply)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return f"{v.mean():.1f}" if v.size else "-"
+
+
+def _empty_cell(statuses) -> str:
+    """The cell of a (plant, method) without results: ``failed``, ``n/a`` or blank (not run)."""
+    bad = [s for s in statuses if s != "ok"]
+    return "failed" if any(s.startswith("failed") for s in bad) else ("n/a" if bad else "")
 
 
 def _methods_plants(quality, designs):
@@ -73,10 +90,9 @@ def summary_markdown(out: str | Path) -> str:
             base = float(b.mean()) if len(b) else None
         for m in methods:
             keys = [k for k in status if k[0] == plant and k[2] == m]
-            bad = [status[k] for k in keys if status[k] != "ok"]
             vals = pt[(pt.plant == plant) & (pt.method == m)].mean_rmse.to_numpy() if pt is not None else np.array([])
             if len(vals) == 0:
-                cell = "failed" if any(s.startswith("failed") for s in bad) else ("n/a" if bad else "")
+                cell = _empty_cell(status[k] for k in keys)
             else:
                 cell = f"{vals.mean():.2f} ± {vals.std():.2f}"
                 if m != BASELINE and base:
@@ -103,8 +119,53 @@ def summary_markdown(out: str | Path) -> str:
               "| method | design time s | rig time s |", "|---|---|---|"]
     for m in methods:
         d = designs[designs.method == m]
-        lines.append(f"| `{m}` | {np.nanmean(d.design_time_s):.1f} | {np.nanmean(d.rig_time_s):.1f} |")
+        lines.append(f"| `{m}` | {_mean(d.design_time_s)} | {_mean(d.rig_time_s)} |")
     return "\n".join(lines) + "\n"
+
+
+def scoreboard_text(out: str | Path, methods=HEADLINE_METHODS) -> str:
+    """The scoreboard of a sweep folder as a plain-text table for a terminal: one row per method, one column per plant.
+
+    Each cell: mean RMSE over the references (deg), averaged over seeds (``n/a``: the method does not
+    apply or cannot run at the budget; ``failed``: see ``OUT/control_quality.md``; a ``*`` marks a cell
+    where some seeds failed). ``methods``: the rows, those with results in ``out`` (None: all of them).
+    """
+    quality, designs = load_results(out)
+    if designs.empty:
+        return "no results yet\n"
+    all_methods, plants = _methods_plants(quality, designs)
+    rows = [m for m in all_methods if methods is None or m in methods]
+    pt = per_task(quality)
+    status: dict[tuple[str, str], list[str]] = {}
+    for p, m, st in zip(designs["plant"], designs["method"], designs["status"]):
+        status.setdefault((p, m), []).append(str(st))
+    table = [["method", *plants]]
+    for m in rows:
+        cells = [m]
+        for plant in plants:
+            vals = pt[(pt.plant == plant) & (pt.method == m)].mean_rmse.to_numpy()
+            sts = status.get((plant, m), [])
+            cells.append(f"{vals.mean():.2f}" + ("*" if len(vals) < len(sts) else "") if len(vals) else _empty_cell(sts) or "-")
+        table.append(cells)
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip() for r in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    head = "Mean tracking RMSE (deg) over each plant's evaluation references, averaged over seeds; n/a: does not apply."
+    if len(rows) < len(all_methods):
+        head += f"\n{len(rows)} of {len(all_methods)} methods shown (--full-table: all)."
+    if is_quick(out):
+        head += "\n" + QUICK_NOTE.replace("`", "")
+    return head + "\n\n" + "\n".join(lines) + "\n"
+
+
+def is_quick(out: str | Path) -> bool:
+    """Whether the results in ``out`` were produced at the ``--quick`` budget (:data:`~anodec.bench.methods.QUICK_BUDGET`)."""
+    from dataclasses import asdict
+
+    from .methods import QUICK_BUDGET
+
+    runs = run_log(out)
+    return bool(runs) and all(r.get("budget") == asdict(QUICK_BUDGET) for r in runs if "budget" in r)
 
 
 def tuner_vs_oracle_markdown(out: str | Path) -> str:
@@ -196,6 +257,11 @@ def _provenance(out: Path) -> str:
         lines.append(f"Budget: ANODEC {b['model_steps']:,} model + {b['controller_steps']:,} controller steps, {b['n_trials']} probing trials; "
                      f"oracle grid {b['oracle_grid']} x {b['oracle_grid']} + {b['oracle_refine']} refinement rounds; "
                      f"references per plant: {b['n_references'] or 16}.")
+    left_out = {what: why for r in runs for what, why in r.get("left_out", {}).items()}
+    if left_out:
+        lines.append("Left out: " + "; ".join(f"{what} ({why})" for what, why in left_out.items()) + ".")
+    if is_quick(out):
+        lines.append(QUICK_NOTE)
     return " ".join(lines)
 
 

@@ -22,7 +22,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .methods import METHODS, Budget, Task
+from .methods import METHODS, Budget, Task, cannot_run
 
 __all__ = ["QUALITY_CSV", "DESIGNS_CSV", "RUNS_LOG", "run_task", "run_sweep", "load_results", "run_log", "SweepReport"]
 
@@ -54,7 +54,8 @@ def run_task(task: Task) -> dict:
     -------
     dict
         ``{"design": {...designs row...}, "rows": [...quality rows...]}``. A method
-        that does not apply gives status ``n/a: ...``; a design or an evaluation
+        that does not apply, or cannot run at the task's budget (:func:`~anodec.bench.methods.cannot_run`,
+        asked before designing), gives status ``n/a: ...``; a design or an evaluation
         that raises, returns a non-finite angle or leaves the range gives
         ``failed: ...`` and no quality rows.
     """
@@ -72,6 +73,10 @@ def run_task(task: Task) -> dict:
         return {"design": design_row, "rows": []}
     if not spec.available():
         design_row["status"] = f"failed: plant needs the optional {spec.requires!r} package (pip install 'anodec[{spec.requires}]')"
+        return {"design": design_row, "rows": []}
+    reason = cannot_run(task.method, task.budget)
+    if reason is not None:
+        design_row["status"] = f"n/a: {reason}"
         return {"design": design_row, "rows": []}
     start = time.perf_counter()
     try:
