@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import _repr
 from ._folding import fold_linear_rk4
 from .models import init_uniform
 
@@ -179,6 +180,13 @@ class NeuralODEController(nn.Module):
         if self.feedthrough:
             hp["feedthrough"] = True
         return hp
+
+    def extra_repr(self) -> str:
+        """``latent_size=5, u=[-6, 6], parameters=46`` (+ the options beyond the paper's class) inside ``NeuralODEController(...)``."""
+        hp = self.hyperparameters()
+        extra = "".join(f", {k}={hp[k]}" for k in ("anti_windup", "anti_windup_zone", "feedthrough") if k in hp)
+        return (f"latent_size={self.latent_size}, u=[{_repr.num(self.u_min)}, {_repr.num(self.u_max)}]{extra}, "
+                f"parameters={sum(p.numel() for p in self.parameters())}")
 
 
 def pi_controller(
@@ -379,6 +387,11 @@ class TuneResult:
     best_cost: float = math.inf
     history: list = field(default_factory=list)
 
+    def __repr__(self) -> str:
+        return (f"TuneResult(rule={self.rule!r}, {self.trials} trials ({self.aborted} aborted), rig time {_repr.num(self.rig_time_s)} s, "
+                f"ku={_repr.num(self.ku)}, tu={_repr.num(self.tu)} s, start kp={_repr.num(self.initial[0])}, ki={_repr.num(self.initial[1])}, "
+                f"training RMSE {_repr.num(self.best_cost)} deg, {len(self.history)} candidates)")
+
 
 @dataclass
 class PID:
@@ -431,6 +444,13 @@ class PID:
                 raise ValueError(f"PID.{name} must be finite, got {value!r}")
         if self.derivative_filter < 0:
             raise ValueError(f"PID.derivative_filter must be >= 0 s, got {self.derivative_filter!r}")
+
+    def __repr__(self) -> str:
+        # plain floats (a tuner's gains are numpy floats); the defaults of the options left out; eval() gives the PID back
+        defaults = {"feedforward": 0.0, "derivative_filter": 0.02, "anti_windup": True}
+        fields = {"kp": self.kp, "ki": self.ki, "kd": self.kd, "u_min": self.u_min, "u_max": self.u_max,
+                  **{k: getattr(self, k) for k, v in defaults.items() if getattr(self, k) != v}}
+        return "PID(" + ", ".join(f"{k}={v!r}" if isinstance(v, bool) else f"{k}={float(v)!r}" for k, v in fields.items()) + ")"
 
     def runtime(self, dt: float) -> "PIDRuntime":
         """The stateful sampled PID for period ``dt``."""

@@ -120,3 +120,7 @@ class NeuralODEModel(nn.Module):
     def hyperparameters(self) -> dict:
         """Constructor arguments, for the checkpoint sidecar."""
         return {"latent_size": self.latent_size, "dtype": str(self.A1.dtype).removeprefix("torch.")}
+
+    def extra_repr(self) -> str:
+        """``latent_size=9, parameters=109`` inside ``NeuralODEModel(...)`` (torch's ``repr`` hook)."""
+        return f"latent_size={self.latent_size}, parameters={sum(p.numel() for p in self.parameters())}"

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
+from . import _repr
 from ._hold import HOLDS, check_hold
 from .data import Recording, rounded
 from .metrics import rmse_deg
@@ -122,6 +123,31 @@ class Trial:
         cols = recording.columns
         return cls(t=cols["t"], u=cols["u"], phi=cols["phi"], reference=cols.get("reference"))
 
+    def _summary(self) -> list[tuple[str, str]]:
+        n = len(self.t)
+        dt = float(self.t[1] - self.t[0]) if n > 1 else math.nan
+        rows = [("kind", "closed loop" if self.reference is not None else "open loop (probing)"),
+                ("samples", f"{n} ({_repr.num(n * dt)} s at dt = {_repr.num(dt)} s)")]
+        if self.reference is not None:
+            rows.append(("RMSE", f"{_repr.num(self.rmse_deg, 3)} deg"))
+        return rows + [("u", f"{_repr.span(self.u)} bar"), ("phi", f"{_repr.span(self.phi)} rad")]
+
+    def __repr__(self) -> str:
+        return "Trial(" + ", ".join(v if k == "kind" else f"{k} {v}" for k, v in self._summary()) + ")"
+
+    def _repr_html_(self) -> str:
+        def draw(fig) -> None:
+            top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": (2, 1)})
+            if self.reference is not None:
+                top.plot(self.t, np.degrees(self.reference), "k--", lw=0.8, label="reference")
+            top.plot(self.t, np.degrees(self.phi), lw=1.0, label="phi")
+            top.set_ylabel("deg")
+            bottom.plot(self.t, self.u, lw=0.8, color="tab:orange")
+            bottom.set_ylabel("u (bar)")
+            bottom.set_xlabel("t (s)")
+
+        return _repr.html_summary("Trial", self._summary(), _repr.thumbnail(draw, alt="angle and command over time"))
+
 
 @dataclass
 class ProbingData:
@@ -192,6 +218,12 @@ class ProbingData:
         trials = [Trial(t=r.columns["t"], u=rounded(r.u, "u"), phi=rounded(r.phi, "phi")) for r in recordings]
         return cls.from_trials(trials, rig, n_val=n_val)
 
+    def __repr__(self) -> str:
+        n, N = self.u.shape
+        return (f"ProbingData({n} trials x {N} samples ({n - self.n_val} train, {self.n_val} validation), dt={_repr.num(self.dt)} s, "
+                f"{_repr.num(self.duration)} s each, u {_repr.span(self.u)} of [{_repr.num(self.u_min)}, {_repr.num(self.u_max)}] bar, "
+                f"phi {_repr.span(self.phi)} rad)")
+
     def fingerprint(self) -> str:
         """SHA-256 of the data and sampling, for cache keys and sidecars."""
         import hashlib
@@ -228,6 +260,53 @@ class DesignResult:
     controller_fit: FitResult
     config: dict = field(default_factory=dict)
     ensemble: list = field(default_factory=list)
+
+    def _summary(self) -> list[tuple[str, str]]:
+        d, c = self.dataset, self.config
+
+        def fit(f: FitResult, requested: str, loss: str) -> str:
+            of = f" of {c[requested]}" if requested in c else ""
+            return f"{f.stopped}, {f.steps_done}{of} steps, best at {f.best_step}, {loss}"
+
+        model_rmse = math.degrees(math.sqrt(self.model_fit.best_val_loss)) if self.model_fit.best_val_loss >= 0 else math.nan
+        kept = " (the tuned PI start, kept: no trained controller beat it)" if type(self.controller).__name__ == "PID" else ""
+        rows = [("recipe", f"{c.get('recipe', 'paper')}, seed {c.get('seed', '?')}"),
+                ("data", f"{d.u.shape[0]} trials x {d.u.shape[1]} samples, dt = {_repr.num(d.dt)} s ({d.n_val} validation)"),
+                ("model", repr(self.model)),
+                ("model fit", fit(self.model_fit, "model_steps", f"validation RMSE {_repr.num(model_rmse, 3)} deg")),
+                ("controller", repr(self.controller) + kept),
+                ("controller fit", fit(self.controller_fit, "controller_steps", f"validation loss {_repr.num(self.controller_fit.best_val_loss, 3)}"))]
+        if self.ensemble:
+            rows.append(("ensemble", f"{len(self.ensemble)} models"))
+        if "rig_time_s" in c:
+            rows.append(("rig time", f"{_repr.num(c['rig_time_s'])} s"))
+        if "train_time_s" in c:
+            rows.append(("train time", f"{_repr.num(c['train_time_s'], 3)} s"))
+        return rows
+
+    def __repr__(self) -> str:
+        return "DesignResult(\n" + "".join(f"  {k}: {v}\n" for k, v in self._summary()) + ")"
+
+    def _repr_html_(self) -> str:
+        d = self.dataset
+
+        def draw(fig) -> None:
+            data, losses = fig.subplots(1, 2)
+            t = np.arange(d.u.shape[1]) * d.dt
+            for i, phi in enumerate(d.phi):
+                data.plot(t, np.degrees(phi), lw=0.7, ls="--" if i >= d.u.shape[0] - d.n_val else "-")
+            data.set_title("probing data (dashed: validation)")
+            data.set_xlabel("t (s)")
+            data.set_ylabel("phi (deg)")
+            for f, label in ((self.model_fit, "model"), (self.controller_fit, "controller")):
+                h = f.history
+                if h.get("val_step"):
+                    losses.semilogy(h["val_step"], h["val_loss"], lw=1.0, label=label)
+            losses.set_title("validation loss")
+            losses.set_xlabel("step")
+            losses.legend(fontsize=6)
+
+        return _repr.html_summary("DesignResult", self._summary(), _repr.thumbnail(draw, size=(5.6, 2.0), alt="probing data and losses"))
 
 
 def _abort(rig, message: str, nonfinite: bool = False) -> RigError:

@@ -61,6 +61,10 @@ class FitResult:
     steps_done: int = 0
     snapshots: dict = field(default_factory=dict, repr=False)
 
+    def __repr__(self) -> str:
+        return (f"FitResult({self.stopped}, {self.steps_done} steps, best at step {self.best_step} with validation loss "
+                f"{self.best_val_loss:.4g}, {self.elapsed_s:.3g} s)")
+
 
 def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str,
                hold: str = "linear", weights: torch.Tensor | None = None) -> torch.Tensor:
