@@ -262,8 +262,8 @@ def run_sweep(
         rep.task_time_s += float(np.nansum([d["design_time_s"], d["eval_time_s"]]))
         if str(d["status"]).startswith("failed"):
             rep.failed += 1
-        mean = np.mean([r["rmse"] for r in res["rows"]]) if res["rows"] else math.nan
-        line = f"[{rep.ran + rep.skipped}/{rep.tasks}] {d['plant']} seed {d['seed']} {d['method']}: {d['status']}, mean RMSE {mean:.2f} deg"
+        mean = f", mean RMSE {np.mean([r['rmse'] for r in res['rows']]):.2f} deg" if res["rows"] else ""
+        line = f"[{rep.ran + rep.skipped}/{rep.tasks}] {d['plant']} seed {d['seed']} {d['method']}: {d['status']}{mean}"
         rep.lines.append(line)
         if log:
             log(line)
