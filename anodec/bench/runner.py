@@ -22,7 +22,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .methods import METHODS, Budget, Task
+from .methods import METHODS, Budget, Task, cannot_run
 
 __all__ = ["QUALITY_CSV", "DESIGNS_CSV", "RUNS_LOG", "run_task", "run_sweep", "load_results", "run_log", "SweepReport"]
 
@@ -54,7 +54,8 @@ def run_task(task: Task) -> dict:
     -------
     dict
         ``{"design": {...designs row...}, "rows": [...quality rows...]}``. A method
-        that does not apply gives status ``n/a: ...``; a design or an evaluation
+        that does not apply, or cannot run at the task's budget (:func:`~anodec.bench.methods.cannot_run`,
+        asked before designing), gives status ``n/a: ...``; a design or an evaluation
         that raises, returns a non-finite angle or leaves the range gives
         ``failed: ...`` and no quality rows.
     """
@@ -72,6 +73,10 @@ def run_task(task: Task) -> dict:
         return {"design": design_row, "rows": []}
     if not spec.available():
         design_row["status"] = f"failed: plant needs the optional {spec.requires!r} package (pip install 'anodec[{spec.requires}]')"
+        return {"design": design_row, "rows": []}
+    reason = cannot_run(task.method, task.budget)
+    if reason is not None:
+        design_row["status"] = f"n/a: {reason}"
         return {"design": design_row, "rows": []}
     start = time.perf_counter()
     try:
@@ -257,8 +262,8 @@ def run_sweep(
         rep.task_time_s += float(np.nansum([d["design_time_s"], d["eval_time_s"]]))
         if str(d["status"]).startswith("failed"):
             rep.failed += 1
-        mean = np.mean([r["rmse"] for r in res["rows"]]) if res["rows"] else math.nan
-        line = f"[{rep.ran + rep.skipped}/{rep.tasks}] {d['plant']} seed {d['seed']} {d['method']}: {d['status']}, mean RMSE {mean:.2f} deg"
+        mean = f", mean RMSE {np.mean([r['rmse'] for r in res['rows']]):.2f} deg" if res["rows"] else ""
+        line = f"[{rep.ran + rep.skipped}/{rep.tasks}] {d['plant']} seed {d['seed']} {d['method']}: {d['status']}{mean}"
         rep.lines.append(line)
         if log:
             log(line)
