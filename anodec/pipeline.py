@@ -231,13 +231,21 @@ class DesignResult:
 
 
 def _abort(rig, message: str, nonfinite: bool = False) -> RigError:
-    """Stop a rig that can be stopped (``rig.safe_stop``, e.g. :class:`~anodec.rig.UdpRig`); return the error."""
+    """Stop a rig that can be stopped (``rig.safe_stop``, e.g. :class:`~anodec.rig.UdpRig`); return the error.
+
+    A stop the rig reports as not acknowledged (``acknowledged is False``, the arm may still be moving) is in the
+    error's message (the driver also warns, :class:`~anodec.rig.udp.StopNotAcknowledged`).
+    """
     stop = getattr(rig, "safe_stop", None)
     if callable(stop):
         try:  # the reason by name: the core does not import the rig layer
-            stop("NONFINITE" if nonfinite else "EXCEPTION", message)
+            result = stop("NONFINITE" if nonfinite else "EXCEPTION", message)
         except Exception as exc:  # noqa: BLE001 - the RigError below is what the caller must see
             message += f" (and rig.safe_stop() failed: {exc!r})"
+        else:
+            if getattr(result, "acknowledged", None) is False:
+                note = str(getattr(result, "detail", result))
+                message = note if note.startswith(message) else f"{message}; rig.safe_stop(): {note}"
     return RigError(message)
 
 
@@ -310,7 +318,7 @@ def run_trial(
     RigError
         The controller returned NaN, inf or something that is not a number (it is
         never sent: a rig with ``safe_stop()``, e.g. :class:`~anodec.rig.UdpRig`, is
-        stopped first), or the rig returned a non-number (``"0.5"``, ``True``), a
+        stopped first; a stop it did not acknowledge is named in the message), or the rig returned a non-number (``"0.5"``, ``True``), a
         non-finite angle, or one more than ``phi_max - phi_min`` outside its range.
     ValueError
         A reference outside the rig's range, or a malformed ``u``/``reference``.
@@ -639,7 +647,10 @@ def evaluate(rig: Rig, controller: Controller | ControllerRuntime, reference: Ar
     ------
     RigError
         As :func:`run_trial`: a non-finite or non-numeric controller output (never sent
-        to the plant) or an implausible rig value.
+        to the plant) or an implausible rig value. If the rig's stop was not acknowledged
+        (:class:`~anodec.rig.UdpRig`: the embedded side did not answer), the message says
+        so ("NOT acknowledged ... check the rig") and the driver warns
+        (:class:`~anodec.rig.udp.StopNotAcknowledged`).
     """
     return run_trial(rig, controller=controller, reference=reference)
 

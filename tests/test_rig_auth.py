@@ -7,13 +7,17 @@ on-path attacks (forgery, replay) use :class:`anodec.rig.campaign.MitmProxy` thr
 
 from __future__ import annotations
 
+import contextlib
+import math
+import select
+import signal
 import subprocess
 import sys
 import time
 
 import pytest
 
-from anodec.rig import SafeStop, StopReason, UdpRig, query_status
+from anodec.rig import SafeStop, StopNotAcknowledged, StopReason, UdpRig, query_status
 from anodec.rig import campaign as C
 from anodec.rig import protocol as P
 
@@ -164,7 +168,7 @@ def test_insecure_mode_on_loopback(tmp_path):
             for _ in range(10):
                 rig.step(0.5)
         with pytest.raises(ConnectionError):  # the lab key cannot talk to an insecure emulator
-            UdpRig("127.0.0.1", port, key=bytes(32), connect_timeout=0.3)
+            UdpRig("127.0.0.1", port, key=bytes(range(32)), connect_timeout=0.3)
     finally:
         e.kill()
         e.wait()
@@ -186,14 +190,63 @@ def test_arm_fails_when_nobody_answers(lab):
 
 def test_unacknowledged_safe_stop_is_reported(lab):
     e = lab("--die-after", "0.3")
-    with UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.1, connect_timeout=5.0) as rig:
-        rig.arm()
-        rig.reset()
-        with pytest.raises(SafeStop) as info:
-            for _ in range(100):
-                rig.step(0.0)
+    with pytest.warns(StopNotAcknowledged, match="NOT acknowledged.*check the rig") as warned:
+        with UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.1, connect_timeout=5.0) as rig:
+            rig.arm()
+            rig.reset()
+            with pytest.raises(SafeStop) as info:
+                for _ in range(100):
+                    rig.step(0.0)
     assert info.value.reason == StopReason.STALE and info.value.acknowledged is False
     assert "NOT acknowledged" in str(info.value) and rig.last_stop_acknowledged is False
+    assert len([w for w in warned if w.category is StopNotAcknowledged]) == 1  # close() does not warn twice
+
+
+def test_unacknowledged_stop_at_close_warns(lab):
+    e = lab()
+    rig = UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.1, connect_timeout=5.0)
+    rig.arm()
+    e.proc.send_signal(signal.SIGSTOP)  # the embedded side hangs: nobody ACKs the stop of close()
+    try:
+        with pytest.warns(StopNotAcknowledged, match=r"SAFE_STOP sent at close\(\) \(USER\) was NOT acknowledged"):
+            rig.close()
+    finally:
+        e.proc.send_signal(signal.SIGCONT)
+
+
+class _FreezeThenNaN:
+    """A controller runtime: SIGSTOPs the emulator (the embedded side freezes), then returns NaN at sample 29."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc, self.k = proc, 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def step(self, phi: float, reference: float) -> float:
+        self.k += 1
+        if self.k == 30:
+            self.proc.send_signal(signal.SIGSTOP)
+            return math.nan
+        return 0.5
+
+
+def test_evaluate_names_an_unacknowledged_stop_and_warns(lab):
+    from anodec import RigError, evaluate
+
+    e = lab()
+    rig = UdpRig("127.0.0.1", e.port, key=lab.key, saturation_time=0.1, connect_timeout=5.0)
+    try:
+        rig.arm()
+        with pytest.warns(StopNotAcknowledged, match="controller output nan at sample 29.*NOT acknowledged"):
+            with pytest.raises(RigError, match=r"controller output nan at sample 29 .*not sent.*NOT acknowledged by the "
+                                               r"embedded side after 3 tries.*check the rig") as info:
+                evaluate(rig, _FreezeThenNaN(e.proc), [0.2] * 100)
+        assert rig.last_stop is not None and rig.last_stop.acknowledged is False
+        assert str(rig.last_stop.detail) in str(info.value)
+    finally:
+        e.proc.send_signal(signal.SIGCONT)
+        rig.close()  # the stop is resent; not warned twice (the evaluate() stop has warned)
 
 
 def test_constant_delay_is_noticed_from_the_command_echo(lab):
@@ -308,3 +361,78 @@ def test_arm_reflects_what_the_stream_shows(stream_session, match):
             rig.close()
     finally:
         dev.close()
+
+
+def test_replayed_hello_and_heartbeat_do_not_redirect_the_stream(lab):
+    e = lab()
+    host, attacker = C.RawHost(e.port, lab.key), C.RawHost(e.port, lab.key)  # the attacker only replays bytes
+    try:
+        ack = host.subscribe()
+        assert isinstance(ack, P.Ack) and host.measurements(0.1) > 0
+        hello, heartbeat = host.sent[-2:]
+        for _ in range(3):
+            attacker.sock.send(hello)  # answered with an ACK (a fresh challenge the replayer cannot sign) ...
+            attacker.sock.send(heartbeat)  # ... and a heartbeat whose challenge was spent (or is another address's)
+        assert attacker.measurements(0.3) == 0 and host.measurements(0.1) > 0
+        replayed = [ev for ev in e.events("rejected") if ev["type"] == "HEARTBEAT"]
+        assert len(replayed) == 3 and {ev["code"] for ev in replayed} == {"BAD_SESSION"}
+        assert len(e.events("subscribe")) == 1
+        host.sock.send(heartbeat)  # even from the genuine host's address, the spent challenge does nothing
+        assert len(e.events("subscribe")) == 1
+        # a session, then the embedded side restarts with the same key: nothing recorded before works again
+        assert host.arm().result == P.ErrorCode.OK
+        host.send(P.Command(0, 0, u=2.0))
+        recorded = list(host.sent)
+        port = e.port
+        e.close()
+        e2 = lab(port=port)
+        for d in recorded:
+            attacker.sock.send(d)
+            host.sock.send(d)
+        time.sleep(0.1)
+        assert attacker.measurements(0.2) == 0 and host.measurements(0.1) == 0  # the restarted side streams to no one
+        st = status(lab, e2)
+        assert st.state == P.State.DISARMED and st.last_u == 0.0
+        assert not e2.events("subscribe") and not e2.events("session")
+    finally:
+        host.close()
+        attacker.close()
+
+
+def test_error_replies_are_bounded(lab):
+    from anodec.rig.emulator import ERROR_BURST, ERROR_RATE
+
+    e = lab()
+    host, stranger = C.RawHost(e.port, lab.key), C.RawHost(e.port, lab.key)
+    junk = [b"x", b"ANDC" + bytes(72), P.encode(P.Hello(1, 1, 5), b"a wrong key, but 32 bytes long!!")]
+    try:
+        for i in range(1500):  # unauthenticated datagrams from an address that is not the host's: no reply at all
+            stranger.sock.send(junk[i % 3])
+            if i % 50 == 49:
+                time.sleep(0.002)  # paced a little, so that the kernel keeps most of them
+        assert stranger.measurements(0.3) == 0
+        got = 0
+        with contextlib.suppress(BlockingIOError):
+            stranger.sock.setblocking(False)
+            while True:
+                got += 1 if stranger.sock.recv(P.MAX_DATAGRAM) else 0
+        assert got == 0
+        assert isinstance(host.subscribe(), P.Ack)
+        t0 = time.monotonic()
+        for i in range(1500):  # the same from the host's own address: ERRORs, through the token bucket
+            host.sock.send(junk[i % 3])
+            if i % 50 == 49:
+                time.sleep(0.002)
+        errors, deadline = 0, time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([host.sock], [], [], 0.05)
+            if ready:
+                with contextlib.suppress(P.ProtocolError):
+                    errors += isinstance(P.decode(host.sock.recv(P.MAX_DATAGRAM), lab.key), P.ErrorReport)
+        elapsed = time.monotonic() - t0
+        assert 0 < errors <= ERROR_BURST + ERROR_RATE * elapsed + 1, (errors, elapsed)
+        st = status(lab, e)
+        assert st.rx_bad > 1500 and st.state == P.State.DISARMED  # (the kernel may drop some of a burst)
+    finally:
+        host.close()
+        stranger.close()

@@ -24,7 +24,7 @@ EXAMPLES = [
     P.Command(2, 11, mode=P.CommandMode.PRESSURES, u=1.0, p_d1=3.5, p_d2=2.5),
     P.Measurement(3, 12, phi=0.5, p1=4.0, p2=2.0, status=int(P.StatusFlag.ARMED | P.StatusFlag.SIMULATED),
                   state=P.State.ARMED, error=0, cmd_seq=2, u_applied=1.0),
-    P.Heartbeat(4, 13, state=P.State.DISARMED, error=P.ErrorCode.OK),
+    P.Heartbeat(4, 13, 42, state=P.State.DISARMED, error=P.ErrorCode.OK, challenge=2**64 - 2),
     P.ArmCommand(5, 14, 99, u_min=-6.0, u_max=6.0, p_mean=3.0, watchdog_ms=100, device_nonce=12345),
     P.DisarmCommand(6, 15),
     P.SafeStopCommand(7, 16, reason=P.StopReason.STALE),
@@ -58,7 +58,7 @@ def test_every_type_has_an_example_and_sizes_match_docs():
 def test_little_endian_layout_by_hand():
     data = P.encode(P.Command(0x01020304, 5, 0x1122334455667788, mode=0, u=1.5), KEY)
     magic, ver, mtype, flags, session, seq, t_ns = struct.unpack_from("<4sBBHQIQ", data)
-    assert (magic, ver, mtype, flags, session, seq, t_ns) == (b"ANDC", 2, 1, 0, 0x1122334455667788, 0x01020304, 5)
+    assert (magic, ver, mtype, flags, session, seq, t_ns) == (b"ANDC", 3, 1, 0, 0x1122334455667788, 0x01020304, 5)
     assert data[16:20] == bytes([4, 3, 2, 1])
     mode, u, p1, p2 = struct.unpack_from("<B3xfff", data, 28)
     assert (mode, u) == (0, 1.5)
@@ -82,14 +82,15 @@ def _corrupt(data: bytes, offset: int, value: int) -> bytes:
         (lambda d: d + b"\x00", P.ErrorCode.BAD_LENGTH),
         (lambda d: d[:-33] + d[-32:], P.ErrorCode.BAD_LENGTH),
         (lambda d: b"XNDC" + d[4:], P.ErrorCode.BAD_MAGIC),
-        (lambda d: _corrupt(d, 4, 3), P.ErrorCode.BAD_VERSION),
+        (lambda d: _corrupt(d, 4, 4), P.ErrorCode.BAD_VERSION),
+        (lambda d: _corrupt(d, 4, 2), P.ErrorCode.BAD_VERSION),
         (lambda d: _corrupt(d, 4, 1), P.ErrorCode.BAD_VERSION),
         (lambda d: _corrupt(d, 5, 0x7F), P.ErrorCode.UNKNOWN_TYPE),
         (lambda d: d[:-1] + bytes([d[-1] ^ 0x80]), P.ErrorCode.BAD_MAC),
         (lambda d: d[:33] + bytes([d[33] ^ 1]) + d[34:], P.ErrorCode.BAD_MAC),
         (lambda d: b"", P.ErrorCode.BAD_LENGTH),
     ],
-    ids=["truncated", "extended", "short-payload", "magic", "version-3", "version-1", "type", "mac", "bitflip",
+    ids=["truncated", "extended", "short-payload", "magic", "version-4", "version-2", "version-1", "type", "mac", "bitflip",
          "empty"],
 )
 def test_malformed_raise_protocol_error(make, code):
@@ -101,7 +102,7 @@ def test_malformed_raise_protocol_error(make, code):
 
 
 def test_version_error_names_both_versions():
-    with pytest.raises(P.ProtocolError, match=r"version 1.*version 2"):
+    with pytest.raises(P.ProtocolError, match=r"version 1.*version 3"):
         P.decode(_corrupt(P.encode(EXAMPLES[0], KEY), 4, 1), KEY)
 
 
@@ -203,8 +204,8 @@ def test_key_required_except_insecure_on_loopback(tmp_path, monkeypatch):
     monkeypatch.setenv(P.KEY_FILE_ENV, str(path))
     assert P.load_key(host="192.0.2.10") == key
     monkeypatch.delenv(P.KEY_FILE_ENV)
-    monkeypatch.setenv(P.KEY_ENV, "ab" * 16)
-    assert P.load_key(host="192.0.2.10") == b"\xab" * 16
+    monkeypatch.setenv(P.KEY_ENV, bytes(range(7, 23)).hex())
+    assert P.load_key(host="192.0.2.10") == bytes(range(7, 23))
     monkeypatch.setenv(P.KEY_ENV, "ab" * 4)
     with pytest.raises(P.RigKeyError, match="at least 16 bytes"):
         P.load_key(host="192.0.2.10")
@@ -228,3 +229,68 @@ def test_key_required_except_insecure_on_loopback(tmp_path, monkeypatch):
 def test_arm_limits_bounded(args, why):
     assert why in P.check_arm_limits(*args, hardware_u=(-6.0, 6.0))
     assert P.check_arm_limits(-6.0, 6.0, 3.0, 100, hardware_u=(-6.0, 6.0)) is None
+
+
+def test_insecure_key_only_on_loopback_however_given(tmp_path, monkeypatch):
+    monkeypatch.delenv(P.KEY_ENV, raising=False)
+    monkeypatch.delenv(P.KEY_FILE_ENV, raising=False)
+    path = tmp_path / "insecure.key"
+    path.write_text(P.INSECURE_KEY.hex() + "\n")
+    path.chmod(0o600)
+    given = [dict(insecure=True), dict(key=P.INSECURE_KEY), dict(key=P.INSECURE_KEY.hex()), dict(key_file=path)]
+    for host in ("192.0.2.10", "0.0.0.0", "::", "", "lab-pc.invalid"):
+        for kw in given:
+            with pytest.raises(P.RigKeyError, match="loopback only"):
+                P.load_key(host=host, **kw)
+        monkeypatch.setenv(P.KEY_ENV, P.INSECURE_KEY.hex())
+        with pytest.raises(P.RigKeyError, match=r"\$ANODEC_RIG_KEY: .*loopback only"):
+            P.load_key(host=host)
+        monkeypatch.delenv(P.KEY_ENV)
+        monkeypatch.setenv(P.KEY_FILE_ENV, str(path))
+        with pytest.raises(P.RigKeyError, match="insecure.key.*loopback only"):
+            P.load_key(host=host)
+        monkeypatch.delenv(P.KEY_FILE_ENV)
+    for host in ("127.0.0.1", "127.0.0.2", "::1", "localhost"):
+        assert all(P.load_key(host=host, **kw) == P.INSECURE_KEY for kw in given)
+
+
+@pytest.mark.parametrize("key, why", [
+    (bytes(32), "all zero"),
+    (b"\xab" * 32, "1-byte pattern"),
+    (b"abcd" * 8, "4-byte pattern"),
+    (bytes(range(16)) * 2, "16-byte pattern"),
+    (bytes([1, 2, 3, 4, 5, 6, 7] * 4 + [1, 2, 3, 4]), "7 distinct"),
+    (bytes(range(15)), "at least 16 bytes"),
+])
+def test_weak_keys_are_refused(key, why, tmp_path, monkeypatch):
+    with pytest.raises(P.RigKeyError, match=why):
+        P.load_key(key=key)
+    monkeypatch.setenv(P.KEY_ENV, key.hex())
+    with pytest.raises(P.RigKeyError, match=rf"\$ANODEC_RIG_KEY: .*{why}"):
+        P.load_key()
+    path = tmp_path / "weak.key"
+    path.write_text(key.hex() + "\n")
+    path.chmod(0o600)
+    with pytest.raises(P.RigKeyError, match=rf"weak.key.*{why}"):
+        P.load_key(key_file=path)
+
+
+def test_key_files_must_be_private_and_one_line(tmp_path):
+    key = bytes(range(40, 72))
+    path = tmp_path / "lab.key"
+    for text in (key.hex(), key.hex() + "\n", key.hex() + "\r\n", "  " + key.hex() + "\n"):
+        path.write_text(text)
+        path.chmod(0o600)
+        assert P.load_key(key_file=path, host="192.0.2.10") == key
+    for mode in (0o644, 0o640, 0o604, 0o660):
+        path.chmod(mode)
+        with pytest.raises(P.RigKeyError, match=rf"lab.key: mode 0o{mode:03o} .*expected mode 0600.*chmod 600"):
+            P.load_key(key_file=path, host="192.0.2.10")
+    for text, why in ((key.hex()[:32] + "\n" + key.hex()[32:] + "\n", "2 lines"),
+                      (key.hex() + "\n" + key.hex() + "\n", "2 lines"),
+                      (key.hex()[:32] + " " + key.hex()[32:], "hex digits"),
+                      ("", "hex digits")):
+        path.write_text(text)
+        path.chmod(0o600)
+        with pytest.raises(P.RigKeyError, match=rf"lab.key: {why}|lab.key: .*{why}"):
+            P.load_key(key_file=path)

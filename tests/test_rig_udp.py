@@ -43,6 +43,7 @@ class Emu:
         if key is not None:
             key_file = tmp_path / f"key_{time.monotonic_ns()}.hex"
             key_file.write_text(key.hex() + "\n")
+            key_file.chmod(0o600)  # a key file others may read is refused
             auth = ["--key-file", str(key_file)]
         cmd = [sys.executable, "-c", boot, "--port", str(port), "--plant", plant, "--max-runtime", "60",
                "--idle-exit", "30", "--log", str(self.log_path), *auth, *args]
@@ -420,6 +421,8 @@ def test_process_paths_send_safe_stop(emu, tmp_path, mode, reason):
         p.stdout.close()
         p.stderr.close()
     assert (p.returncode == 0) == (mode == "exit"), err
+    if mode in ("sigint", "sigterm", "sigkill"):  # ended as by that signal (a shell shows 128 + N), after the stop
+        assert p.returncode == -{"sigint": signal.SIGINT, "sigterm": signal.SIGTERM, "sigkill": signal.SIGKILL}[mode], err
     if mode == "sigkill":  # nothing ran on the host: the embedded watchdog stops the arm, the partial file survives
         time.sleep(0.2)
         st = e.status()
@@ -468,14 +471,23 @@ def test_emulator_survives_malformed_datagrams(emu):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(0.5)
         s.connect(("127.0.0.1", e.port))
+        # subscribe (HELLO -> challenge -> HEARTBEAT): malformed datagrams are answered only from the host's address
+        s.send(P.encode(P.Hello(1, 1, 77), KEY))
+        ack = P.decode(s.recv(P.MAX_DATAGRAM), KEY)
+        s.send(P.encode(P.Heartbeat(2, 2, 77, challenge=ack.nonce), KEY))
+        while not isinstance(P.decode(s.recv(P.MAX_DATAGRAM), KEY), P.Measurement):
+            pass
         for j in junk:
             s.send(j)
         replies = []
-        for _ in junk:
+        deadline = time.monotonic() + 0.5
+        while len(replies) < len(junk) and time.monotonic() < deadline:
             try:
-                replies.append(P.decode(s.recv(P.MAX_DATAGRAM), KEY))
+                r = P.decode(s.recv(P.MAX_DATAGRAM), KEY)
             except TimeoutError:
                 break
+            if not isinstance(r, P.Measurement):  # the stream goes on meanwhile
+                replies.append(r)
     assert len(replies) == len(junk) and all(isinstance(r, P.ErrorReport) for r in replies)
     assert {P.ErrorCode(r.code) for r in replies} >= {P.ErrorCode.BAD_LENGTH, P.ErrorCode.BAD_VERSION, P.ErrorCode.BAD_MAC}
     st = e.status()

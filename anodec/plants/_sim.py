@@ -6,9 +6,18 @@ import math
 
 import numpy as np
 
-__all__ = ["SimulatedRig"]
+__all__ = ["SimulatedRig", "finite_command"]
 
 _BLOCK = 1024
+
+
+def finite_command(u, plant: str) -> float:
+    """``float(u)``, or a ValueError naming ``plant`` if it is NaN or inf (as the rig driver's safe stop refuses it)."""
+    u = float(u)
+    if not math.isfinite(u):
+        raise ValueError(f"{plant}.step(u): u={u!r} is not finite (NaN or inf); expected a finite command (bar), "
+                         "it is not applied")
+    return u
 
 
 class SimulatedRig:
@@ -72,13 +81,13 @@ class SimulatedRig:
         return self._phi_true + self.noise_std * self._noise()
 
     def step(self, u: float) -> float:
-        """Hold ``u`` (clipped to ``[u_min, u_max]``) for one period; return the measured angle (rad)."""
+        """Hold ``u`` (clipped to ``[u_min, u_max]``) for one period; return the measured angle (rad).
+
+        NaN or inf is a ValueError (nothing is applied), not a command at a limit.
+        """
         if not self._ready:
             raise RuntimeError(f"{type(self).__name__}.step() called before reset()")
-        u = float(u)
-        if u != u:
-            raise ValueError(f"{type(self).__name__}.step(u): u is NaN")
-        u = min(max(u, self.u_min), self.u_max)
+        u = min(max(finite_command(u, type(self).__name__), self.u_min), self.u_max)
         self._phi_true = float(self._advance(u))
         return self._phi_true + self.noise_std * self._noise()
 

@@ -9,6 +9,7 @@ import torch
 from ..integration import rk4_step
 from ..models import NeuralODEModel
 from ..pipeline import ProbingData
+from ._sim import finite_command
 
 __all__ = ["ModelRig"]
 
@@ -46,7 +47,7 @@ class ModelRig:
         return float(self.model.output(self._xi)[0])
 
     def step(self, u: float) -> float:
-        """Hold ``u`` (clipped) for one period; return the predicted angle."""
-        held = torch.tensor([min(max(float(u), self.u_min), self.u_max)], dtype=torch.float64)
+        """Hold ``u`` (clipped) for one period; return the predicted angle (NaN or inf: ValueError)."""
+        held = torch.tensor([min(max(finite_command(u, "ModelRig"), self.u_min), self.u_max)], dtype=torch.float64)
         self._xi = rk4_step(lambda t, xi: self.model.rhs(xi, held), 0.0, self._xi, self.dt)
         return float(self.model.output(self._xi)[0])

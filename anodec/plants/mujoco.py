@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ._sim import finite_command
+
 __all__ = ["MujocoRig", "TENDON_ELBOW_XML", "tendon_elbow"]
 
 #: path of the suite's muscle-driven elbow model (package data)
@@ -200,9 +202,7 @@ class MujocoRig:
         """Hold ``u`` (clipped) for one period (``substeps`` physics steps); return the angle (rad)."""
         if not self._ready:
             raise RuntimeError("MujocoRig.step() called before reset()")
-        u = float(u)
-        if u != u:
-            raise ValueError("MujocoRig.step(u): u is NaN")
+        u = finite_command(u, "MujocoRig")
         self._hold(min(max(u, self.u_min), self.u_max), self.substeps)
         return self._measure()
 

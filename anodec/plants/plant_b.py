@@ -72,6 +72,8 @@ from typing import Sequence
 import numpy as np
 from numba import njit
 
+from ._sim import finite_command
+
 __all__ = [
     "PlantBParams",
     "BendingActuatorTwin",
@@ -375,7 +377,7 @@ class BendingActuatorTwin:
         Parameters
         ----------
         u : float
-            Command; NaN is rejected.
+            Command; NaN or inf is rejected (ValueError, nothing applied).
 
         Returns
         -------
@@ -383,9 +385,7 @@ class BendingActuatorTwin:
         """
         if not self._ready:
             raise RuntimeError("BendingActuatorTwin.step() called before reset()")
-        u = float(u)
-        if u != u:
-            raise ValueError("BendingActuatorTwin.step(u): u is NaN")
+        u = finite_command(u, "BendingActuatorTwin")
         self._u1[0] = min(max(u, self.u_min), self.u_max)
         meas, true, p = self._b1
         _run_b(self._s, self._ubuf, self._thbuf, self._pv, self._u1, self._nsub, meas, true, p)

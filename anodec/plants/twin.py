@@ -46,6 +46,8 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 from numba import njit
 
+from ._sim import finite_command
+
 __all__ = [
     "TwinParams",
     "Disturbance",
@@ -635,7 +637,7 @@ class PneumaticArmTwin:
         Parameters
         ----------
         u : float
-            Difference pressure command (bar). NaN is rejected.
+            Difference pressure command (bar). NaN or inf is rejected (ValueError, nothing applied).
 
         Returns
         -------
@@ -644,9 +646,7 @@ class PneumaticArmTwin:
         """
         if not self._ready:
             raise RuntimeError("PneumaticArmTwin.step() called before reset()")
-        u = float(u)
-        if u != u:
-            raise ValueError("PneumaticArmTwin.step(u): u is NaN")
+        u = finite_command(u, "PneumaticArmTwin")
         self._u1[0] = min(max(u, self.u_min), self.u_max)
         _run(self._x, self._slip, self._xi, self._ubuf, self._pv, self._dist, self._u1, self._nsub,
              self._meas_sub, self._phi1, self._p1)

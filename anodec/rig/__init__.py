@@ -11,13 +11,14 @@
 from ..protocols import Rig, check_rig
 from .protocol import ProtocolError, StopReason
 from .realtime import JitterStats, TrialRecorder, jitter_stats
-from .udp import DEFAULT_LIMITS, RigNotArmed, SafeStop, UdpRig, query_status
+from .udp import DEFAULT_LIMITS, RigNotArmed, SafeStop, StopNotAcknowledged, UdpRig, query_status
 
 __all__ = [
     "Rig",
     "check_rig",
     "UdpRig",
     "SafeStop",
+    "StopNotAcknowledged",
     "RigNotArmed",
     "StopReason",
     "ProtocolError",

@@ -201,6 +201,28 @@ class RawHost:
                 return msg
         return None
 
+    def subscribe(self) -> P.Ack | P.ErrorReport | None:
+        """HELLO, then a HEARTBEAT with the challenge of its ACK (the stream comes here); returns the ACK."""
+        self.session = P.new_nonce()
+        hello = self.send(P.Hello(0, 0))
+        ack = self.reply(hello)
+        if isinstance(ack, P.Ack):
+            self.send(P.Heartbeat(0, 0, challenge=ack.nonce))
+        return ack
+
+    def measurements(self, timeout: float = 0.3) -> int:
+        """How many authentic MEASUREMENTs arrive here within ``timeout`` s."""
+        n, deadline = 0, time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                break
+            try:
+                n += isinstance(P.decode(self.sock.recv(P.MAX_DATAGRAM), self.key), P.Measurement)
+            except (P.ProtocolError, ConnectionRefusedError):
+                continue
+        return n
+
     def arm(self, **limits: float) -> P.Ack | P.ErrorReport | None:
         """HELLO then ARM in a new session of this host; returns the reply to the ARM."""
         self.session = P.new_nonce()

@@ -8,7 +8,8 @@ Run it in its own process::
 Like the embedded side it authenticates every datagram with the lab key
 (``--key-file``, ``$ANODEC_RIG_KEY_FILE`` or ``$ANODEC_RIG_KEY``; ``--insecure`` runs
 without one on a loopback address only) and implements the sessions, the
-armed-host lock and the ARM bounds of ``docs/protocol.md``.
+armed-host lock and the ARM bounds of ``docs/protocol.md``. ``Emulator(...)`` needs an explicit
+``key`` (or ``insecure=True`` on a loopback socket); weak keys are refused.
 
 Timing model
 ------------
@@ -16,10 +17,17 @@ Like the real embedded computer, the emulator runs the plant **on its own
 clock at 100 Hz** (absolute deadlines ``t0 + k*dt``), independent of the host:
 at each tick it applies the latest accepted command (zero-order hold over the
 tick), advances the plant by one period and streams one ``MEASUREMENT`` to the
-host. The host is the source address of the latest accepted HELLO, HEARTBEAT,
-ARM or COMMAND datagram (while a session holds the arm ARMED, only that
-session's address; ``STATUS_REQUEST`` only gets a reply, so a monitor can query
-without stealing the stream). Before the first such datagram nothing is streamed.
+host. The host is the source address of the latest datagram that was authenticated
+*fresh*: a HEARTBEAT or a new session's ARM carrying a challenge this process issued
+in its ACK to that address's HELLO (single use, :data:`CHALLENGE_TTL` s), or an ARM /
+COMMAND of the current session with a newer seq (while a session holds the arm ARMED,
+only that session's address). A replayed HELLO or HEARTBEAT, also one recorded before a
+restart, changes nothing. ``STATUS_REQUEST`` only gets a reply, so a monitor can query
+without stealing the stream. Before the first such datagram nothing is streamed.
+
+ERROR replies are rate-limited (a token bucket, :data:`ERROR_BURST` at once,
+:data:`ERROR_RATE` per second), and a datagram that fails validation is answered only
+when it comes from the current host's address: a spoofed source gets nothing back.
 
 While DISARMED, SAFE_STOP, VENTED or FAULT the plant keeps running with u = 0
 (vent is emulated as u = 0, since the plant model exposes only u). While ARMED,
@@ -42,7 +50,7 @@ random bytes, a flipped CRC bit, a wrong version or a truncated message),
 sending nothing more).
 
 Every received message and state change can be logged as JSON lines
-(``--log PATH``); on SIGTERM / SIGINT the emulator stops, and it always exits
+(``--log PATH``); on SIGTERM / SIGINT the emulator stops (exit status 143 / 130), and it always exits
 by itself after ``--max-runtime`` s or ``--idle-exit`` s without any datagram.
 """
 
@@ -64,7 +72,17 @@ import numpy as np
 
 from . import protocol as P
 
-__all__ = ["ToyPlant", "Emulator", "make_plant", "main"]
+__all__ = ["ToyPlant", "Emulator", "make_plant", "main", "CHALLENGE_TTL", "MAX_CHALLENGES", "ERROR_RATE",
+           "ERROR_BURST"]
+
+CHALLENGE_TTL = 5.0
+"""Seconds a challenge (the nonce of an ACK to HELLO) stays usable; it is spent by its first use."""
+MAX_CHALLENGES = 16
+"""Pending challenges kept at most (the oldest is dropped first)."""
+ERROR_RATE = 20.0
+"""ERROR replies per second (token bucket refill)."""
+ERROR_BURST = 20
+"""ERROR replies at once (token bucket size)."""
 
 
 class ToyPlant:
@@ -113,8 +131,11 @@ class ToyPlant:
         return self._measure()
 
     def step(self, u: float) -> float:
-        """Apply ``u`` (clipped) for one period; return the measured angle."""
-        u = min(max(float(u), self.u_min), self.u_max)
+        """Apply ``u`` (clipped) for one period; return the measured angle (a non-finite ``u`` is a ValueError)."""
+        u = float(u)
+        if not math.isfinite(u):
+            raise ValueError(f"ToyPlant.step(u): u={u!r} is not finite (NaN or inf); expected a finite command (bar)")
+        u = min(max(u, self.u_min), self.u_max)
         target = self.gain * self._u_prev + self.offset
         self._u_prev = u  # one-period (10 ms) dead time
         self._phi = min(max(target + (self._phi - target) * self._a, -1.0), 1.0)
@@ -175,18 +196,39 @@ class Emulator:
         JSON-lines event log.
     seed : int
         Seed of the fault-injection random stream.
+    key : bytes
+        The lab key (required unless ``insecure``); weak keys are refused
+        (:func:`~anodec.rig.protocol.check_key`).
+    insecure : bool
+        Use the public :data:`~anodec.rig.protocol.INSECURE_KEY` (no ``key``); only on a
+        socket bound to a loopback address, as is the insecure key given as ``key``.
+    hardware_u : (float, float), optional
+        Physical limits of u (default the plant's ``u_min, u_max``).
+
+    Raises
+    ------
+    RigKeyError
+        No key, a weak one, or the insecure key on a socket not bound to loopback.
     """
 
     def __init__(self, sock: socket.socket, plant, *, rate: float = 100.0, loss: float = 0.0,
                  duplicate: float = 0.0, reorder: float = 0.0, delay: float = 0.0, jitter: float = 0.0,
                  freeze_after: float | None = None, stale_after: float | None = None,
                  nan_after: float | None = None, die_after: float | None = None, garbage: float = 0.0,
-                 log=None, seed: int = 0, key: bytes = P.INSECURE_KEY,
+                 log=None, seed: int = 0, key: bytes | None = None, insecure: bool = False,
                  hardware_u: tuple[float, float] | None = None) -> None:
         self.sock, self.plant = sock, plant
-        self.key = bytes(key)
+        bound = str(sock.getsockname()[0])
+        if key is None:
+            if not insecure:
+                raise P.RigKeyError("Emulator: no key; give key= (the lab key, e.g. protocol.load_key(...)) or, "
+                                    "on a loopback socket only, insecure=True")
+            key = P.INSECURE_KEY
+        self.key = P.check_key(key, "Emulator key", bound)
         self.hardware_u = (float(plant.u_min), float(plant.u_max)) if hardware_u is None else hardware_u
-        self.offer = P.new_nonce()  # device nonce a new session's ARM must carry (fresh after each new session)
+        # challenges issued in ACKs to HELLO, by (session proposed, address): (nonce, issued at ns); single use
+        self.challenges: dict[tuple[int, tuple], tuple[int, int]] = {}
+        self._error_tokens, self._error_refill_ns = float(ERROR_BURST), time.monotonic_ns()
         self.session = 0  # session nonce of the current (or last) session; 0 before the first ARM
         self.session_host: tuple | None = None
         self.session_device_nonce = 0
@@ -209,7 +251,8 @@ class Emulator:
         self.last_cmd_seq = 0
         self.last_cmd_ns = 0
         self.first_arm_ns: int | None = None
-        self.counters = dict(rx_total=0, rx_bad=0, commands=0, safe_stops=0, vents=0)
+        self.counters = dict(rx_total=0, rx_bad=0, commands=0, safe_stops=0, vents=0, errors_sent=0,
+                             errors_suppressed=0)
         self.queue: list = []
         self._held: bytes | None = None
         self._qn = 0
@@ -290,8 +333,42 @@ class Emulator:
         self.error = code
         self._log("rejected", code=code.name, type=msg.TYPE.name, seq=msg.seq, session=msg.session, detail=detail,
                   addr=list(addr))
-        self._send(P.ErrorReport(self._next_seq(), time.monotonic_ns(), msg.session, code=code,
-                                 offending_type=msg.TYPE, offending_seq=msg.seq), addr)
+        self._send_error(code, addr, msg.session, msg.TYPE, msg.seq)
+
+    def _send_error(self, code: P.ErrorCode, addr: tuple, session: int = 0, offending_type: int = 0,
+                    offending_seq: int = 0) -> None:
+        """An ERROR to ``addr``, if the token bucket allows (at most ERROR_BURST at once, ERROR_RATE per s)."""
+        now = time.monotonic_ns()
+        self._error_tokens = min(float(ERROR_BURST), self._error_tokens + (now - self._error_refill_ns) * ERROR_RATE / 1e9)
+        self._error_refill_ns = now
+        if self._error_tokens < 1.0:
+            self.counters["errors_suppressed"] += 1
+            return
+        self._error_tokens -= 1.0
+        self.counters["errors_sent"] += 1
+        self._send(P.ErrorReport(self._next_seq(), now, session, code=code, offending_type=offending_type,
+                                 offending_seq=offending_seq), addr)
+
+    def _challenge(self, session: int, addr: tuple, now: int) -> int:
+        """The challenge for a HELLO proposing ``session`` from ``addr`` (the same one while it is pending)."""
+        for k in [k for k, (_, t) in self.challenges.items() if now - t > CHALLENGE_TTL * 1e9]:
+            del self.challenges[k]
+        pending = self.challenges.get((session, addr))
+        if pending is not None:
+            return pending[0]
+        while len(self.challenges) >= MAX_CHALLENGES:
+            del self.challenges[next(iter(self.challenges))]
+        nonce = P.new_nonce()
+        self.challenges[(session, addr)] = (nonce, now)
+        return nonce
+
+    def _spend(self, session: int, addr: tuple, nonce: int, now: int) -> bool:
+        """Whether ``nonce`` is the pending, unexpired challenge of (``session``, ``addr``); spends it if so."""
+        pending = self.challenges.get((session, addr))
+        if session == 0 or pending is None or pending[0] != nonce or now - pending[1] > CHALLENGE_TTL * 1e9:
+            return False
+        del self.challenges[(session, addr)]
+        return True
 
     def handle(self, data: bytes, addr: tuple) -> None:
         """Process one received datagram."""
@@ -301,9 +378,10 @@ class Emulator:
         except P.ProtocolError as exc:
             self.counters["rx_bad"] += 1
             self.error = exc.code
-            self._log("bad", code=exc.code.name, detail=str(exc))
-            mtype = data[5] if len(data) > 5 else 0
-            self._send(P.ErrorReport(self._next_seq(), time.monotonic_ns(), code=exc.code, offending_type=mtype), addr)
+            known = addr == self.host or addr == self.session_host
+            self._log("bad", code=exc.code.name, detail=str(exc), answered=known)
+            if known:  # never answer an unauthenticated datagram from an address that is not the host's
+                self._send_error(exc.code, addr, offending_type=data[5] if len(data) > 5 else 0)
             return
         now = time.monotonic_ns()
         if isinstance(msg, P.StatusRequest):
@@ -318,16 +396,22 @@ class Emulator:
                 self._reject(P.ErrorCode.REPLAY, msg, addr, f"seq {msg.seq} not newer than {self.session_rx_seq}")
                 return
             self.session_rx_seq = msg.seq
-        if isinstance(msg, P.Hello):
-            self._log("hello", seq=msg.seq, session=msg.session)
+        if isinstance(msg, P.Hello):  # a fresh challenge for this (session, address); changes nothing else
+            self._log("hello", seq=msg.seq, session=msg.session, addr=list(addr))
+            if msg.session == 0:
+                self._reject(P.ErrorCode.BAD_SESSION, msg, addr, "HELLO must propose a nonzero session")
+                return
+            self._send(P.Ack(self._next_seq(), now, msg.session, acked_type=msg.TYPE, result=P.ErrorCode.OK,
+                             acked_seq=msg.seq, nonce=self._challenge(msg.session, addr, now)), addr, faults=False)
+            return
+        if isinstance(msg, P.Heartbeat):  # subscribes only with a fresh challenge (or in session): replays are inert
+            if not (in_session or self._spend(msg.session, addr, msg.challenge, now)):
+                self._reject(P.ErrorCode.BAD_SESSION, msg, addr, "HEARTBEAT without a pending challenge of this "
+                                                                 "address (replayed or stale)")
+                return
             if not self._locked_by_other(addr, msg.session):
                 self.host = addr
-            self._send(P.Ack(self._next_seq(), now, msg.session, acked_type=msg.TYPE, result=P.ErrorCode.OK,
-                             acked_seq=msg.seq, nonce=self.offer), addr, faults=False)
-            return
-        if isinstance(msg, P.Heartbeat):
-            if in_session or not self._locked_by_other(addr, msg.session):
-                self.host = addr
+                self._log("subscribe", session=msg.session, addr=list(addr))
             return
         if isinstance(msg, P.Command):
             self.counters["commands"] += 1
@@ -346,8 +430,7 @@ class Emulator:
                 u = msg.p_d1 - msg.p_d2
             else:
                 self.error = P.ErrorCode.BAD_MODE
-                self._send(P.ErrorReport(self._next_seq(), now, self.session, code=P.ErrorCode.BAD_MODE,
-                                         offending_type=P.MsgType.COMMAND, offending_seq=msg.seq), addr)
+                self._send_error(P.ErrorCode.BAD_MODE, addr, self.session, P.MsgType.COMMAND, msg.seq)
                 return
             clipped = min(max(u, self.u_min), self.u_max)
             self.flags = (self.flags | P.StatusFlag.CLIPPED) if clipped != u else (self.flags & ~P.StatusFlag.CLIPPED)
@@ -357,13 +440,16 @@ class Emulator:
         if isinstance(msg, P.ArmCommand):
             self._log("arm", seq=msg.seq, u_min=msg.u_min, u_max=msg.u_max, p_mean=msg.p_mean,
                       watchdog_ms=msg.watchdog_ms, session=msg.session)
-            new = msg.session != 0 and msg.device_nonce == self.offer
             refresh = in_session and msg.device_nonce == self.session_device_nonce
+            pending = self.challenges.get((msg.session, addr))
+            new = not refresh and msg.session != 0 and pending is not None and pending[0] == msg.device_nonce \
+                and now - pending[1] <= CHALLENGE_TTL * 1e9
             why = P.check_arm_limits(msg.u_min, msg.u_max, msg.p_mean, msg.watchdog_ms, self.hardware_u)
             if not (new or refresh):
                 result = P.ErrorCode.BAD_SESSION
                 self._log("rejected", code="BAD_SESSION", type="ARM", seq=msg.seq, session=msg.session,
-                          detail="device nonce is not the current one (replayed or stale ARM)", addr=list(addr))
+                          detail="device nonce is not a pending challenge of this address (replayed or stale ARM)",
+                          addr=list(addr))
             elif self._locked_by_other(addr, msg.session) and not (new and addr == self.session_host):
                 result = P.ErrorCode.NOT_HOST
                 self._log("rejected", code="NOT_HOST", type="ARM", seq=msg.seq, session=msg.session,
@@ -376,9 +462,9 @@ class Emulator:
                 result = P.ErrorCode.SENSOR_FAULT
             else:
                 if new:
+                    self._spend(msg.session, addr, msg.device_nonce, now)
                     self.session, self.session_host = msg.session, addr
-                    self.session_device_nonce, self.session_rx_seq = self.offer, msg.seq
-                    self.offer = P.new_nonce()
+                    self.session_device_nonce, self.session_rx_seq = msg.device_nonce, msg.seq
                     self.last_cmd_seq = 0
                     self._log("session", session=msg.session, addr=list(addr))
                 self.host = addr
@@ -536,7 +622,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def _on_signal(signum, frame):  # noqa: ARG001
         stop["flag"] = True
-        raise SystemExit(0)
+        raise SystemExit(128 + signum)  # the shell's convention for "ended by signal N" (143 for SIGTERM)
 
     signal.signal(signal.SIGTERM, _on_signal)
     log = open(args.log, "a", encoding="utf-8") if args.log else None
@@ -547,14 +633,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         emu = Emulator(sock, plant, rate=args.rate, loss=args.loss, duplicate=args.duplicate, reorder=args.reorder,
                        delay=args.delay / 1000, jitter=args.jitter / 1000, freeze_after=args.freeze_after,
                        stale_after=args.stale_after, nan_after=args.nan_after, die_after=args.die_after,
-                       garbage=args.garbage, log=log,
-                       seed=args.seed, key=key)
+                       garbage=args.garbage, log=log, seed=args.seed, key=key)
         print(f"READY port={sock.getsockname()[1]} plant={args.plant} setup={args.setup} "
               f"auth={'insecure' if key == P.INSECURE_KEY else 'key'}", flush=True)
         try:
             return emu.serve(args.max_runtime, args.idle_exit)
         except KeyboardInterrupt:
-            return 0
+            return 128 + signal.SIGINT
     finally:
         sock.close()
         if log is not None:

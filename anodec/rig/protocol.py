@@ -73,13 +73,15 @@ __all__ = [
     "load_key",
     "write_key_file",
     "is_loopback",
+    "check_key",
     "check_arm_limits",
 ]
 
 MAGIC = b"ANDC"
 """Four magic bytes opening every datagram (0x41 0x4E 0x44 0x43)."""
-VERSION = 2
-"""Protocol version carried in byte 4; a receiver rejects any other value (1: unauthenticated, retired)."""
+VERSION = 3
+"""Protocol version carried in byte 4; a receiver rejects any other value (1: unauthenticated, 2: HEARTBEAT
+without a challenge, both retired)."""
 HEADER = struct.Struct("<4sBBHQIQ")
 """magic[4], version u8, type u8, flags u16 (reserved, 0), session u64, seq u32, t_ns u64."""
 MAC_SIZE = 32
@@ -296,15 +298,19 @@ class Measurement(Message):
 
 @dataclass(frozen=True)
 class Heartbeat(Message):
-    """Either direction, at >= 10 Hz while idle (type 0x03, 4 B payload).
+    """Host -> embedded: subscribe to the measurement stream (type 0x03, 16 B payload).
 
-    Layout ``<BB2x``: state u8 (:class:`State`, host sends its own view), error u8.
+    Layout ``<BB6xQ``: state u8 (:class:`State`, the host's own view), error u8, 6 pad
+    bytes, challenge u64: the device nonce of the ACK to this host's :class:`Hello` of the
+    same session (header ``session``). The embedded side redirects its stream to the sender
+    only for a challenge it issued and has not spent yet, so a replayed heartbeat is inert.
     """
 
     TYPE = MsgType.HEARTBEAT
-    PAYLOAD = struct.Struct("<BB2x")
+    PAYLOAD = struct.Struct("<BB6xQ")
     state: int = State.DISARMED
     error: int = ErrorCode.OK
+    challenge: int = 0
 
 
 @dataclass(frozen=True)
@@ -584,35 +590,109 @@ def new_nonce() -> int:
 
 
 def is_loopback(host: str) -> bool:
-    """Whether ``host`` (a name or an address) resolves to a loopback address only."""
+    """Whether ``host`` (a name or an IPv4/IPv6 address) is, or resolves only to, loopback addresses."""
     try:
-        infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
-    except (OSError, UnicodeError):
+        return ipaddress.ip_address(str(host)).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None, socket.AF_UNSPEC, socket.SOCK_DGRAM)
+    except (OSError, UnicodeError, TypeError):
         return False
-    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
+    return bool(infos) and all(ipaddress.ip_address(str(i[4][0]).split("%")[0]).is_loopback for i in infos)
+
+
+_NEW_KEY_HINT = "create one with `python -m anodec.rig.protocol --new-key FILE`"
+
+
+def _weakness(key: bytes) -> str | None:
+    """Why ``key`` is too weak to be a lab key (None if it looks random enough)."""
+    if len(key) < MIN_KEY_BYTES:
+        return f"{len(key)} bytes; expected at least {MIN_KEY_BYTES} bytes ({2 * MIN_KEY_BYTES} hex digits)"
+    if not any(key):
+        return "all zero bytes"
+    for period in range(1, len(key) // 2 + 1):
+        if len(key) % period == 0 and key == key[:period] * (len(key) // period):
+            return f"a {period}-byte pattern repeated {len(key) // period} times"
+    if len(set(key)) < 8:
+        return f"only {len(set(key))} distinct byte values in {len(key)} bytes"
+    return None
+
+
+def check_key(key: bytes, where: str = "key", host: str = "127.0.0.1") -> bytes:
+    """Refuse a lab key that is weak, or the public :data:`INSECURE_KEY` off loopback.
+
+    Parameters
+    ----------
+    key : bytes
+    where : str
+        Where the key came from (named in the error: a file, a variable, an argument).
+    host : str
+        The address this side talks to (host driver) or binds (embedded side).
+
+    Returns
+    -------
+    bytes
+        ``key``.
+
+    Raises
+    ------
+    RigKeyError
+        :data:`INSECURE_KEY` for a ``host`` that is not loopback (however it was given), or a
+        weak key: shorter than :data:`MIN_KEY_BYTES`, all zero, a short pattern repeated, or
+        fewer than 8 distinct byte values.
+    """
+    if not isinstance(key, (bytes, bytearray)):
+        raise RigKeyError(f"{where}: the key must be bytes (or hex in a file or variable), got {type(key).__name__}")
+    key = bytes(key)
+    if key == INSECURE_KEY:
+        if not is_loopback(host):
+            raise RigKeyError(f"{where}: the public insecure key (protocol.INSECURE_KEY) is allowed on loopback only, "
+                              f"not for {host!r}; give the lab key (key_file=, --key-file, ${KEY_FILE_ENV} or "
+                              f"${KEY_ENV}); {_NEW_KEY_HINT}")
+        return key
+    why = _weakness(key)
+    if why is not None:
+        raise RigKeyError(f"{where}: weak key ({why}); expected at least {MIN_KEY_BYTES} random bytes, {_NEW_KEY_HINT}")
+    return key
 
 
 def _key_from_hex(text: str, where: str) -> bytes:
-    text = text.strip()
+    body = text[:-1] if text.endswith("\n") else text
+    body = (body[:-1] if body.endswith("\r") else body).strip(" \t")
+    if "\n" in body or "\r" in body:
+        lines = len([x for x in body.splitlines() if x.strip()])
+        raise RigKeyError(f"{where}: {lines} lines; expected the key as one line of hex digits ({_NEW_KEY_HINT})")
+    if not body or any(c not in "0123456789abcdefABCDEF" for c in body) or len(body) % 2:
+        raise RigKeyError(f"{where}: the key must be an even number of hex digits on one line ({_NEW_KEY_HINT}), "
+                          f"got {len(body)} characters that are not")
+    return bytes.fromhex(body)
+
+
+def _read_key_file(path: str | os.PathLike, where: str) -> bytes:
     try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise RigKeyError(f"{where}: the key must be hex digits (e.g. from `python -m anodec.rig.protocol "
-                          f"--new-key FILE`), got {len(text)} characters that are not hex") from None
-    if len(key) < MIN_KEY_BYTES:
-        raise RigKeyError(f"{where}: key of {len(key)} bytes; expected at least {MIN_KEY_BYTES} bytes "
-                          f"({2 * MIN_KEY_BYTES} hex digits)")
-    return key
+        with open(path, encoding="ascii") as fh:
+            mode = os.fstat(fh.fileno()).st_mode
+            text = fh.read(4097)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RigKeyError(f"{where}: cannot read it ({exc})") from None
+    if os.name == "posix" and mode & 0o077:
+        raise RigKeyError(f"{where}: mode 0o{mode & 0o777:03o} lets other users read or change the key; expected "
+                          f"mode 0600 (owner only): chmod 600 {os.fspath(path)}")
+    if len(text) > 4096:
+        raise RigKeyError(f"{where}: more than 4096 characters; expected one line of hex digits")
+    return _key_from_hex(text, where)
 
 
 def load_key(key: bytes | str | None = None, key_file: str | os.PathLike | None = None, *,
              host: str = "127.0.0.1", insecure: bool = False) -> bytes:
     """Find the pre-shared lab key, or refuse.
 
-    In this order: ``key`` (bytes, or a hex string), ``key_file`` (one line of hex),
-    the file named by ``$ANODEC_RIG_KEY_FILE``, the hex in ``$ANODEC_RIG_KEY``. Without
-    any, :data:`INSECURE_KEY` is used only if ``insecure`` is true and ``host`` is a
-    loopback address.
+    In this order: ``key`` (bytes, or a hex string), ``key_file`` (one line of hex, mode
+    0600), the file named by ``$ANODEC_RIG_KEY_FILE``, the hex in ``$ANODEC_RIG_KEY``.
+    Without any, :data:`INSECURE_KEY` is used only if ``insecure`` is true. The insecure
+    key, however it is given (``insecure=True``, ``key=INSECURE_KEY``, its hex in a file or
+    a variable), is accepted only when ``host`` is a loopback address.
 
     Parameters
     ----------
@@ -630,32 +710,33 @@ def load_key(key: bytes | str | None = None, key_file: str | os.PathLike | None 
     Raises
     ------
     RigKeyError
-        No key, a short or unreadable one, or ``insecure`` off loopback.
+        No key; a short, weak (:func:`check_key`), unreadable, multi-line or non-hex one; a
+        key file readable or writable by others; or the insecure key off loopback. The
+        message names the argument, file or variable.
+
+    Examples
+    --------
+    >>> load_key(insecure=True, host="127.0.0.1") == INSECURE_KEY
+    True
     """
-    if key is not None:
-        if isinstance(key, str):
-            return _key_from_hex(key, "key argument")
-        return _key_bytes(key)
     env_file = os.environ.get(KEY_FILE_ENV)
     path = key_file if key_file is not None else (env_file or None)
-    if path is not None:
+    if key is not None:
+        where = "key argument"
+        value = _key_from_hex(key, where) if isinstance(key, str) else key
+    elif path is not None:
         where = f"key file {os.fspath(path)}" + ("" if key_file is not None else f" (from ${KEY_FILE_ENV})")
-        try:
-            with open(path, encoding="ascii") as fh:
-                text = fh.read()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise RigKeyError(f"{where}: cannot read it ({exc})") from None
-        return _key_from_hex(text, where)
-    if os.environ.get(KEY_ENV):
-        return _key_from_hex(os.environ[KEY_ENV], f"${KEY_ENV}")
-    if insecure:
-        if not is_loopback(host):
-            raise RigKeyError(f"insecure mode (no key) is allowed on loopback only, not for host {host!r}; "
-                              f"give a key file (key_file=, --key-file, ${KEY_FILE_ENV}) or ${KEY_ENV}")
-        return INSECURE_KEY
-    raise RigKeyError(f"no lab key: give key_file= (--key-file), ${KEY_FILE_ENV} or ${KEY_ENV} (hex); "
-                      f"create one with `python -m anodec.rig.protocol --new-key FILE` and copy it to the "
-                      f"embedded side. Only on loopback, insecure=True (--insecure) runs without one.")
+        value = _read_key_file(path, where)
+    elif os.environ.get(KEY_ENV):
+        where = f"${KEY_ENV}"
+        value = _key_from_hex(os.environ[KEY_ENV], where)
+    elif insecure:
+        where, value = "insecure mode (no key)", INSECURE_KEY
+    else:
+        raise RigKeyError(f"no lab key: give key_file= (--key-file), ${KEY_FILE_ENV} or ${KEY_ENV} (hex); "
+                          f"create one with `python -m anodec.rig.protocol --new-key FILE` and copy it to the "
+                          f"embedded side. Only on loopback, insecure=True (--insecure) runs without one.")
+    return check_key(value, where, host)
 
 
 def write_key_file(path: str | os.PathLike, nbytes: int = 32) -> bytes:
@@ -708,7 +789,7 @@ def check_arm_limits(u_min: float, u_max: float, p_mean: float, watchdog_ms: int
 
 # sanity: payload layout sizes documented in docs/protocol.md
 assert {c.__name__: HEADER.size + c.PAYLOAD.size + MAC_SIZE for c in MESSAGE_TYPES.values()} == {
-    "Command": 76, "Measurement": 84, "Heartbeat": 64, "ArmCommand": 84, "DisarmCommand": 60,
+    "Command": 76, "Measurement": 84, "Heartbeat": 76, "ArmCommand": 84, "DisarmCommand": 60,
     "SafeStopCommand": 64, "VentCommand": 64, "Ack": 76, "StatusRequest": 60, "Status": 96,
     "ErrorReport": 68, "Hello": 60,
 }

@@ -9,6 +9,7 @@ on absolute monotonic deadlines, with the safety layer of ``docs/rig.md``.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import math
 import os
 import select
@@ -17,6 +18,7 @@ import socket
 import sys
 import threading
 import time
+import warnings
 import weakref
 from pathlib import Path
 from typing import Mapping, TypeVar
@@ -26,7 +28,7 @@ from .realtime import JitterStats, TrialRecorder, jitter_stats, wait_until
 
 _M = TypeVar("_M", bound=P.Message)
 
-__all__ = ["DEFAULT_LIMITS", "SafeStop", "RigNotArmed", "UdpRig", "query_status"]
+__all__ = ["DEFAULT_LIMITS", "SafeStop", "StopNotAcknowledged", "RigNotArmed", "UdpRig", "query_status"]
 
 DEFAULT_LIMITS: dict[str, float] = dict(dt=0.01, u_min=-6.0, u_max=6.0, phi_min=-1.0, phi_max=1.0)
 """Rig attributes used where none are given: 100 Hz, u in [-6, 6] bar, phi in [-1, 1] rad (the paper's arm;
@@ -72,11 +74,30 @@ class SafeStop(RuntimeError):
             self.args = (f"safe stop ({self.reason.name.lower()}): {self.detail}",)
 
 
+class StopNotAcknowledged(RuntimeWarning):
+    """A SAFE_STOP / VENT the embedded side did not acknowledge: the arm may still hold its last command.
+
+    Warned by :class:`UdpRig` for every such stop (a safe stop in ``reset()``/``step()``,
+    :meth:`UdpRig.safe_stop`, and the stop sent by ``close()`` or at exit), in addition
+    to the error or :class:`SafeStop` raised; go and look at the rig.
+    """
+
+
 class RigNotArmed(RuntimeError):
     """``reset()`` or ``step()`` was called while the driver is not armed."""
 
 
 _OPEN_RIGS: "weakref.WeakSet[UdpRig]" = weakref.WeakSet()
+
+
+def _by_sigterm(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is (or was raised from) the KeyboardInterrupt that a SIGTERM became."""
+    while isinstance(exc, BaseException):
+        if isinstance(exc, KeyboardInterrupt) and (exc.args[:1] == ("SIGTERM",) or
+                                                    getattr(exc, "signal_name", None) == "SIGTERM"):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _close_all_at_exit() -> None:
@@ -93,6 +114,15 @@ def _close_all_at_exit() -> None:
                           interrupted=exc is not None)
         except Exception:  # noqa: BLE001 - best effort at exit
             pass
+    if _by_sigterm(exc) and threading.current_thread() is threading.main_thread():
+        # Ended by an uncaught SIGTERM: exit as SIGTERM at its default action would (status -15 / 143), not with
+        # the SIGINT status Python gives an uncaught KeyboardInterrupt. Exit handlers registered before this
+        # module was imported do not run, as none would after SIGTERM at its default action.
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 atexit.register(_close_all_at_exit)
@@ -176,6 +206,8 @@ class UdpRig:
         While a driver is open (constructed in the main thread, SIGTERM at its default
         action), SIGTERM raises ``KeyboardInterrupt("SIGTERM")``, so ``kill`` or a batch
         system ending the job stops the plant and saves the trial as on Ctrl-C (True).
+        If that interrupt ends the process uncaught, it exits as killed by SIGTERM
+        (status 143 in a shell), not with Ctrl-C's status.
 
     Attributes
     ----------
@@ -326,6 +358,7 @@ class UdpRig:
         self._armed = False
         self._ever_armed = False
         self._stop_acked = False
+        self._unacked_warned = False
         self.last_stop_acknowledged: bool | None = None
         self._closed = False
         self._stopping = False
@@ -350,15 +383,11 @@ class UdpRig:
         try:
             self.sock.setblocking(False)
             self.sock.connect((host, self.port))
-            self._send(P.Heartbeat(0, 0, state=P.State.DISARMED))
-            deadline = time.monotonic_ns() + int(connect_timeout * 1e9)
-            while self._meas is None and time.monotonic_ns() < deadline:
-                self._poll(min(0.05, max(0.0, (deadline - time.monotonic_ns()) / 1e9)))
-                if self._meas is None:
-                    self._send(P.Heartbeat(0, 0, state=P.State.DISARMED))
+            self._subscribe(time.monotonic_ns() + int(connect_timeout * 1e9))
             if self._meas is None:
                 raise ConnectionError(f"no measurement from {host}:{self.port} within connect_timeout="
-                                      f"{connect_timeout} s; is the embedded side (or emulator) running?")
+                                      f"{connect_timeout} s; is the embedded side (or emulator) running, with "
+                                      "the same lab key?")
         except BaseException:
             self.sock.close()
             self._closed = True
@@ -414,17 +443,34 @@ class UdpRig:
     def _shutdown(self, reason: P.StopReason, detail: str, *, interrupted: bool) -> None:
         if self._closed:
             return
+        acked, u_last = True, self._u_last
         try:
-            if self._trial:
-                self._finish_trial(interrupted, f"{P.StopReason(reason).name.lower()}: {detail}" if interrupted else None)
-            if self._ever_armed and not self._stop_acked:
-                self._send_stop(reason)
+            try:  # the stop first (the embedded watchdog is counting), then the recording is saved
+                if self._ever_armed and not self._stop_acked:
+                    acked = self._send_stop(reason)
+            finally:
+                if self._trial:
+                    self._u_last = u_last  # a complete trial's last row holds its last command, not the stop's 0
+                    self._finish_trial(interrupted, f"{P.StopReason(reason).name.lower()}: {detail}" if interrupted
+                                       else None)
             self._armed = False
         finally:
             self._closed = True
             self.sock.close()
             _OPEN_RIGS.discard(self)
             self._release_sigterm()
+        if not acked and not self._unacked_warned:  # once per session: a stop not ACKed earlier has warned already
+            self._warn_unacked(f"the {self._stop_name} sent at {detail} ({P.StopReason(reason).name}) was NOT "
+                               f"acknowledged by the embedded side after {self._STOP_TRIES} tries: the arm may still "
+                               "hold its last command until the embedded watchdog trips; check the rig")
+
+    @property
+    def _stop_name(self) -> str:
+        return "VENT" if self.stop_action == "vent" else "SAFE_STOP"
+
+    def _warn_unacked(self, message: str) -> None:
+        self._unacked_warned = True
+        warnings.warn(StopNotAcknowledged(f"{self.host}:{self.port}: {message}"), stacklevel=4)
 
     def _release_sigterm(self) -> None:
         if not getattr(self, "_sigterm", False):
@@ -496,6 +542,23 @@ class UdpRig:
         elif isinstance(msg, P.Status):
             self.last_status = msg
 
+    def _subscribe(self, deadline: int) -> None:
+        """HELLO (fresh nonce) -> challenge -> HEARTBEAT with it, until a measurement arrives or ``deadline`` (ns)."""
+        session = P.new_nonce()
+        while self._meas is None and time.monotonic_ns() < deadline:
+            hello = self._send(P.Hello(0, 0), session)
+            wait = min(deadline, time.monotonic_ns() + int(self.ack_timeout * 1e9))
+            ack = None
+            while ack is None and time.monotonic_ns() < wait:
+                self._poll(max(0.0, min(0.01, (wait - time.monotonic_ns()) / 1e9)))
+                ack = self._acks.pop((session, hello.seq), None)
+            if ack is None:
+                continue
+            self._send(P.Heartbeat(0, 0, state=P.State.DISARMED, challenge=ack.nonce), session)
+            wait = min(deadline, time.monotonic_ns() + int(max(0.1, 2 * self.ack_timeout) * 1e9))
+            while self._meas is None and time.monotonic_ns() < wait:
+                self._poll(max(0.0, min(0.01, (wait - time.monotonic_ns()) / 1e9)))
+
     def _request(self, msg: P.Message, tries: int = 5, session: int | None = None) -> P.Ack | None:
         """Send ``msg`` until ACKed (``tries`` times, ``ack_timeout`` each); the ACK must carry its session."""
         keys: list[tuple[int, int]] = []
@@ -536,8 +599,7 @@ class UdpRig:
         try:
             self._armed = False
             try:
-                err._set_acknowledged(self._send_stop(reason), self._STOP_TRIES,
-                                      "VENT" if self.stop_action == "vent" else "SAFE_STOP")
+                err._set_acknowledged(self._send_stop(reason), self._STOP_TRIES, self._stop_name)
             finally:
                 if self._trial:
                     err.recording = self._finish_trial(True, f"{err.reason.name.lower()}: {err.detail}")
@@ -546,6 +608,8 @@ class UdpRig:
         finally:
             self._stopping = False
         self.last_stop = err
+        if err.acknowledged is False:
+            self._warn_unacked(str(err))
         return err
 
     # -- public control ---------------------------------------------------------------------------
@@ -591,6 +655,7 @@ class UdpRig:
         self._cmd_sent, self._first_cmd_ns = {}, None
         self._ever_armed = True
         self._stop_acked = False
+        self._unacked_warned = False
         self._u_last = 0.0
         # arm() reflects reality: wait until the stream of this session shows the embedded side armed
         deadline = time.monotonic_ns() + int(max(0.2, 5 * self.ack_timeout) * 1e9)
@@ -762,7 +827,7 @@ class UdpRig:
             self._begin_trial()
             self._take_sample(m, now, deadline)
             return float(m.phi)
-        except SafeStop:
+        except (SafeStop, StopNotAcknowledged):  # (the warning, where warnings are errors)
             raise
         except KeyboardInterrupt as exc:
             self._stop(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} during reset()")
@@ -827,7 +892,7 @@ class UdpRig:
                                      f"last one {(now - deadline) / 1e6:.1f} ms late at sample {k + 1}")
             m = self._check_sample(now, in_trial=True)
             return float(m.phi)
-        except SafeStop:
+        except (SafeStop, StopNotAcknowledged):  # (the warning, where warnings are errors)
             raise
         except KeyboardInterrupt as exc:
             self._stop(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} during step()")
