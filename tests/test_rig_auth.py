@@ -265,7 +265,12 @@ def test_constant_delay_is_noticed_from_the_command_echo(lab):
 
 ON_PATH = ["attack: forged MEASUREMENT seq+1", "attack: replayed MEASUREMENTs (this session)",
            "attack: replayed MEASUREMENTs (earlier session)", "attack: replayed ARM + COMMANDs (earlier session)",
-           "embedded side restarts"]
+           "embedded side restarts",
+           # issue 30: replayed session messages, a flood, the host killed or terminated, an unacknowledged stop
+           "attack: replayed HELLO/HEARTBEAT from another address (disarmed)",
+           "attack: HELLO/HEARTBEAT/ARM/COMMAND replayed after an emulator restart",
+           "flood: 4000 datagrams from another address during a trial", "host killed mid-trial (SIGKILL)",
+           "host terminated mid-trial (SIGTERM)", "embedded side frozen, then NaN controller output (run_trial)"]
 
 
 @pytest.mark.parametrize("name", ON_PATH)

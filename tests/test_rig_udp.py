@@ -6,6 +6,7 @@ kills it in teardown; every loop is bounded.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -21,7 +22,7 @@ import numpy as np
 import pytest
 
 from anodec.data import RecordingWriter, load_recording
-from anodec.rig import RigNotArmed, SafeStop, StopReason, UdpRig, check_rig, query_status
+from anodec.rig import RigNotArmed, SafeStop, StopNotAcknowledged, StopReason, UdpRig, check_rig, query_status
 from anodec.rig import protocol as P
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -219,9 +220,11 @@ def test_clip_and_rate_limit(emu, tmp_path):
 @pytest.mark.parametrize("fault", ["--stale-after", "--die-after"])
 def test_stale_or_dead_embedded_side_stops_fast(emu, tmp_path, fault):
     e = emu(fault, "0.6")
-    with UdpRig("127.0.0.1", e.port, recorder=tmp_path / "rec", **FAST) as rig:
-        rig.arm()
-        err, elapsed = expect_stop(rig, StopReason.STALE)
+    dead = fault == "--die-after"  # nobody ACKs the stop: the driver warns
+    with pytest.warns(StopNotAcknowledged, match="NOT acknowledged") if dead else contextlib.nullcontext():
+        with UdpRig("127.0.0.1", e.port, recorder=tmp_path / "rec", **FAST) as rig:
+            rig.arm()
+            err, elapsed = expect_stop(rig, StopReason.STALE)
     # reaction: detected at the first deadline after the newest sample got older than stale_timeout,
     # i.e. at most stale_timeout + one period (+ scheduling slack) after the last fresh sample
     age_ms = float(err.detail.split("no new measurement for ")[1].split(" ms")[0])

@@ -29,11 +29,13 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence, TypeVar
 
 from . import protocol as P
+from .udp import StopNotAcknowledged
 
 if TYPE_CHECKING:
     from .udp import SafeStop, UdpRig
@@ -46,6 +48,37 @@ _ROOT = Path(__file__).resolve().parents[2]
 _LEAN = (f"import sys, types; m = types.ModuleType('anodec'); m.__path__ = [{str(Path(__file__).resolve().parents[1])!r}]; sys.modules['anodec'] = m; "
          "from anodec.rig.emulator import main; sys.exit(main(sys.argv[1:]))")
 _M = TypeVar("_M", bound=P.Message)
+# a host process (lean, as the emulator's) for the crash cases: arms, runs a long trial, is killed from outside
+_HOST = (f"import sys, types, signal; m = types.ModuleType('anodec'); m.__path__ = [{str(Path(__file__).resolve().parents[1])!r}]; "
+         "sys.modules['anodec'] = m; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+         "from anodec.rig import UdpRig\n"
+         "rig = UdpRig('127.0.0.1', int(sys.argv[1]), recorder=sys.argv[2], key_file=sys.argv[3], saturation_time=0.2, "
+         "connect_timeout=5.0, stale_timeout=0.06, max_missed_deadlines=50)\n"
+         "rig.arm(); rig.reset(); print('RUNNING', flush=True)\n"
+         "for k in range(1000):\n    rig.step(1.0)\n")
+# a flooder process: sends the datagrams of a file (hex, one a line) n times in all, paced, from its own address,
+# counts what comes back; bounded in count and time, loopback only
+_FLOOD = ("import socket, sys, time\n"
+          "port, n, path = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]\n"
+          "dgrams = [bytes.fromhex(x) for x in open(path).read().split()]\n"
+          "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.connect(('127.0.0.1', port)); s.setblocking(False)\n"
+          "sent = sent_b = got = got_b = 0\n"
+          "def drain():\n"
+          "    global got, got_b\n"
+          "    while True:\n"
+          "        try:\n            d = s.recv(2048)\n"
+          "        except (BlockingIOError, ConnectionRefusedError):\n            return\n"
+          "        got += 1; got_b += len(d)\n"
+          "t0 = time.monotonic()\n"
+          "for i in range(n):\n"
+          "    d = dgrams[i % len(dgrams)]\n"
+          "    try:\n        s.send(d); sent += 1; sent_b += len(d)\n"
+          "    except OSError:\n        pass\n"
+          "    if i % 10 == 9:\n        drain(); time.sleep(0.002)\n"
+          "    if time.monotonic() - t0 > 5:\n        break\n"
+          "t1 = time.monotonic() + 0.3\n"
+          "while time.monotonic() < t1:\n    drain(); time.sleep(0.01)\n"
+          "print(sent, sent_b, got, got_b, round(time.monotonic() - t0 - 0.3, 3))\n")
 
 
 class EmulatorProcess:
@@ -309,6 +342,7 @@ class _Ctx:
         self.stop: SafeStop | None = None
         self.stop_t: float | None = None
         self.phis: list[float] = []
+        self.remote: dict[str, Any] | None = None  # a stop seen from outside the host (crash cases): reason, t, rows
 
     @property
     def emu(self) -> EmulatorProcess:
@@ -641,6 +675,186 @@ def _attack_replayed_arm(ctx: _Ctx, _: bool) -> tuple[str, bool]:
         raw.close()
 
 
+def _session_messages(data: list[bytes]) -> list[bytes]:
+    return [d for d in data if len(d) > 5 and d[5] in (P.MsgType.HELLO, P.MsgType.HEARTBEAT)]
+
+
+def _replay_hello_heartbeat(ctx: _Ctx):
+    rig = _with_proxy(ctx)  # the driver's own HELLO + HEARTBEAT (subscription) pass the proxy: recorded
+    attacker = RawHost(ctx.emu.port, ctx.key)  # resends recorded bytes from its own address (no key needed)
+    try:
+        replayed = _session_messages(ctx.proxy.to_device)
+        for d in replayed:  # while nobody is armed
+            attacker.sock.send(d)
+        stolen = attacker.measurements(0.2)
+        rig.arm()
+        ctx.trial(n=30)
+        rig.disarm()  # not armed again: the arm is free
+        again = _session_messages(ctx.proxy.to_device)  # now with the HELLOs of arm() and reset()
+        for d in again:
+            attacker.sock.send(d)
+        stolen += attacker.measurements(0.2)
+        rig.arm()
+        ctx.trial()
+        refused = [e for e in ctx.emu.events("rejected") if e["type"] == "HEARTBEAT"]
+        subs = ctx.emu.events("subscribe")
+        ok = stolen == 0 and len(ctx.phis) == N_STEPS and len(subs) == 1 and len(refused) >= 2
+        return (f"{len(replayed) + len(again)} recorded HELLO/HEARTBEAT resent from another address while disarmed: "
+                f"{stolen} measurements redirected, {len(refused)} HEARTBEATs refused (BAD_SESSION), "
+                f"{len(subs)} subscription (the driver's)"), ok
+    finally:
+        attacker.close()
+
+
+def _replay_after_restart(ctx: _Ctx):
+    emu = ctx.start_emulator()
+    port = emu.port
+    rig = ctx.make_rig(port=ctx.start_proxy().port)
+    rig.arm()
+    ctx.trial(n=30)
+    rig.close()
+    recorded = list(ctx.proxy.to_device)  # HELLO, HEARTBEAT, HELLO + ARM (arm, reset), COMMANDs, SAFE_STOP
+    emu.close()
+    emu2 = ctx.start_emulator(port)  # the same key, the same port
+    attacker = RawHost(port, ctx.key)
+    try:
+        ctx.onset_t = time.monotonic()
+        for d in recorded:  # from a new address and from the old host's (the proxy)
+            if d[5] != P.MsgType.SAFE_STOP:  # (an authenticated stop is obeyed from anyone, by design)
+                attacker.sock.send(d)
+                ctx.proxy.inject_device(d)
+        time.sleep(0.1)
+        stolen = attacker.measurements(0.2)
+        st = _status(ctx)
+        kinds = sorted({P.MsgType(d[5]).name for d in recorded})
+        codes = sorted({e["code"] for e in emu2.events("rejected")})
+        ok = stolen == 0 and st.state == P.State.DISARMED and st.last_u == 0.0 and not emu2.events("session") \
+            and not emu2.events("subscribe")
+        return (f"{len(recorded)} recorded host datagrams ({', '.join(kinds)}) replayed twice after an emulator "
+                f"restart with the same key: {stolen} measurements redirected, state {P.State(st.state).name}, "
+                f"last_u {st.last_u}, no session, refused {codes}"), ok
+    finally:
+        attacker.close()
+
+
+def _flood(ctx: _Ctx):
+    from .emulator import ERROR_BURST, ERROR_RATE
+
+    ctx.start_emulator()
+    raw = RawHost(ctx.emu.port, ctx.key)  # genuine session messages to replay in the flood
+    raw.subscribe()
+    recorded = list(raw.sent)
+    raw.close()
+    import random
+
+    rng = random.Random(7)
+    junk = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 80))) for _ in range(30)]
+    wrong = [P.encode(P.Command(i, i, 1, u=6.0), b"attacker guesses the key........") for i in range(10)]
+    path = ctx.work / "flood.hex"
+    path.write_text("\n".join(d.hex() for d in junk + wrong + recorded) + "\n")
+    n = 4000
+    rig = ctx.make_rig()
+    rig.arm()
+    procs: list[subprocess.Popen] = []
+
+    def start(k):
+        if k == 10:
+            ctx.onset_t = time.monotonic()
+            procs.append(subprocess.Popen([sys.executable, "-c", _FLOOD, str(ctx.emu.port), str(n), str(path)],
+                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+
+    ctx.trial(before_step=start)
+    out, err = procs[0].communicate(timeout=30)
+    sent, sent_b, got, got_b, dur = (float(x) for x in out.split()) if out.strip() else (0, 1, -1, -1, 0)
+    st = _status(ctx)  # still up, still answering
+    bound = len(recorded) * n / (len(junk) + len(wrong) + len(recorded)) + ERROR_BURST + ERROR_RATE * (dur + 0.3)
+    ok = sent >= n * 0.9 and 0 <= got <= bound and got_b <= sent_b and st is not None
+    return (f"{int(sent)} datagrams ({int(sent_b)} B: garbage, wrong key, replayed HELLO/HEARTBEAT) from another "
+            f"address in {dur:.2f} s; {int(got)} replies ({int(got_b)} B, {got_b / max(sent_b, 1):.3f} B per B "
+            f"sent: ACKs to the replayed HELLOs, rate-limited ERRORs, none to the garbage); emulator up"), ok
+
+
+def _host_process(ctx: _Ctx, sig: signal.Signals):
+    ctx.start_emulator()
+    rec = ctx.work / "rec"
+    p = subprocess.Popen([sys.executable, "-c", _HOST, str(ctx.emu.port), str(rec), str(ctx.key_file)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ready, _, _ = select.select([p.stdout], [], [], 30)
+        if not (ready and p.stdout is not None and p.stdout.readline().startswith("RUNNING")):
+            raise RuntimeError(f"host process did not start: {p.communicate(timeout=10)[1][-2000:]}")
+        time.sleep(ONSET)
+        t_kill = time.monotonic_ns()
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    time.sleep(0.2)
+    st = _status(ctx)
+    stops = [e for e in ctx.emu.events() if e["event"] == "stop" and e["t_ns"] >= t_kill]
+    reason = P.StopReason(st.last_stop_reason).name
+    rows = interrupted = None
+    partial = sorted(rec.rglob("*.partial.csv"))
+    if partial:  # nothing ran on the host: the leftover is completed by recover()
+        from ..data import RecordingWriter, load_recording
+
+        r = load_recording(RecordingWriter.recover(str(partial[0]).removesuffix(".partial.csv")))
+        rows, interrupted = r.n_samples, bool(r.meta["interrupted"])
+        kept = "partial file recovered with RecordingWriter.recover()"
+    else:
+        from ..data import load_recording
+
+        recs = sorted(rec.rglob("trial_*.csv"))
+        r = load_recording(recs[-1]) if recs else None
+        rows, interrupted = (r.n_samples, bool(r.meta["interrupted"])) if r is not None else (None, None)
+        kept = f"trial saved by the host ({(r.meta.get('interrupt_reason') or '')[:60] if r else 'none'})"
+    ctx.remote = dict(reason=reason, t=(stops[0]["t_ns"] - t_kill) / 1e9 if stops else None, rows=rows,
+                      interrupted=interrupted)
+    rc = p.returncode
+    want = -int(sig)
+    ok = rc == want and st.state == P.State.SAFE_STOP and st.safe_stops == 1 and interrupted is True
+    if sig == signal.SIGTERM:
+        ok = ok and r is not None and "SIGTERM" in (r.meta.get("interrupt_reason") or "")
+    return (f"host {signal.Signals(sig).name} {ONSET} s into the trial: exit status {rc} (expected {want}, "
+            f"a shell shows {128 + int(sig)}), embedded {P.State(st.state).name}; {kept}"), ok
+
+
+def _frozen_then_nan(ctx: _Ctx):
+    from ..pipeline import RigError, run_trial
+
+    emu = ctx.start_emulator()
+    rig = ctx.make_rig()
+    rig.arm()
+
+    class Runtime:  # freezes the embedded side (SIGSTOP), then asks for NaN at sample 29
+        def reset(self) -> None:
+            self.k = 0
+
+        def step(self, phi: float, reference: float) -> float:
+            self.k += 1
+            if self.k == 30:
+                ctx.onset_t = time.monotonic()
+                emu.proc.send_signal(signal.SIGSTOP)
+                return math.nan
+            return 0.5
+
+    ctx.t_trial0 = time.monotonic()
+    msg = ""
+    try:
+        run_trial(rig, controller=Runtime(), reference=[0.3] * N_STEPS)
+    except RigError as exc:
+        msg = str(exc)
+    finally:
+        emu.proc.send_signal(signal.SIGCONT)
+    ctx.stop = rig.last_stop
+    ctx.stop_t = ctx.stop.t_detected if ctx.stop is not None else None
+    ok = "NOT acknowledged" in msg and "check the rig" in msg
+    said = msg[msg.find("the SAFE_STOP was"):][:62] + "..." if ok else msg[:120]
+    return f"embedded side frozen (SIGSTOP) at sample 29, controller NaN: the RigError says {said!r}", ok
+
+
 _PROXIED = dict(stale_timeout=0.06, max_missed_deadlines=50)
 """Driver settings behind the proxy: its thread shares the GIL with the host loop and adds delay."""
 
@@ -676,6 +890,16 @@ SCENARIOS: list[Scenario] = [
              run=_raw_attack(_attack_bounds)),
     Scenario("attack: ARM with a stale device nonce", expect="refused:BAD_SESSION",
              run=_raw_attack(_attack_replayed_arm)),
+    Scenario("attack: replayed HELLO/HEARTBEAT from another address (disarmed)", run=_replay_hello_heartbeat,
+             rig=_PROXIED),
+    Scenario("attack: HELLO/HEARTBEAT/ARM/COMMAND replayed after an emulator restart", expect="refused:BAD_SESSION",
+             run=_replay_after_restart, rig=_PROXIED),
+    Scenario("flood: 4000 datagrams from another address during a trial", expect="-|STALE|LATENCY|DEADLINES",
+             run=_flood, rig=_PROXIED),
+    Scenario("host killed mid-trial (SIGKILL)", expect="WATCHDOG", run=lambda ctx: _host_process(ctx, signal.SIGKILL)),
+    Scenario("host terminated mid-trial (SIGTERM)", expect="KEYBOARD_INTERRUPT",
+             run=lambda ctx: _host_process(ctx, signal.SIGTERM)),
+    Scenario("embedded side frozen, then NaN controller output (run_trial)", expect="NONFINITE", run=_frozen_then_nan),
 ]
 """Every scenario of the full campaign."""
 
@@ -684,37 +908,55 @@ SHORT = ("nominal", "constant delay 90 ms", "embedded side dies", "attack: forge
 """Names of the scenarios of ``--short`` (the test)."""
 
 
+def _run_body(ctx: _Ctx, scenario: Scenario) -> tuple[str, bool]:
+    """Run the scenario's body (or one plain trial); returns ``(detail, ok)``; never raises for the fault."""
+    try:
+        if scenario.run is not None:
+            return scenario.run(ctx)
+        ctx.start_emulator()
+        rig = ctx.make_rig()
+        ctx.t_arm = time.monotonic()
+        rig.arm()
+        if scenario.name == "missed deadlines":
+            ctx.trial(before_step=lambda k: time.sleep(0.02) if k >= 20 else None)
+        elif scenario.name == "angle limit":
+            ctx.trial(controller=lambda phi, ref: 6.0)
+        else:
+            ctx.trial()
+        c = rig.counters
+        return f"{c['measurements']} measurements, {c['bad']} bad, {c['duplicates']} dup, {c['reordered']} reordered", True
+    except Exception as exc:  # noqa: BLE001 - a failing scenario is a row, not a crash of the campaign
+        return f"scenario raised {exc!r}", False
+    finally:
+        ctx.close()
+
+
+def _remote_outcome(scenario: Scenario, remote: dict[str, Any], detail: str, ok_body: bool) -> Outcome:
+    """The row of a case seen from outside the host (the host process was killed): the embedded side's stop."""
+    reason = str(remote["reason"])
+    ok = ok_body and reason in scenario.expect.split("|")
+    return Outcome(scenario.name, reason, remote["t"], remote["rows"], remote["interrupted"], detail, scenario.expect, ok)
+
+
 def run_scenario(scenario: Scenario, work: Path, key_file: Path, key: bytes) -> Outcome:
     """Run one scenario in ``work`` (a fresh folder); never raises for the fault itself."""
     from ..data import load_recording
 
     ctx = _Ctx(work, key_file, key, scenario)
-    detail, ok_body = "", True
-    try:
-        if scenario.run is not None:
-            detail, ok_body = scenario.run(ctx)
-        else:
-            ctx.start_emulator()
-            rig = ctx.make_rig()
-            ctx.t_arm = time.monotonic()
-            rig.arm()
-            if scenario.name == "missed deadlines":
-                ctx.trial(before_step=lambda k: time.sleep(0.02) if k >= 20 else None)
-            elif scenario.name == "angle limit":
-                ctx.trial(controller=lambda phi, ref: 6.0)
-            else:
-                ctx.trial()
-            c = rig.counters
-            detail = (f"{c['measurements']} measurements, {c['bad']} bad, {c['duplicates']} dup, "
-                      f"{c['reordered']} reordered")
-    except Exception as exc:  # noqa: BLE001 - a failing scenario is a row, not a crash of the campaign
-        detail, ok_body = f"scenario raised {exc!r}", False
-    finally:
-        ctx.close()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", StopNotAcknowledged)
+        detail, ok_body = _run_body(ctx, scenario)
+    warned = [w for w in caught if issubclass(w.category, StopNotAcknowledged)]
+    for w in caught:  # anything else goes on as it came
+        if not issubclass(w.category, StopNotAcknowledged):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     stop = ctx.stop
+    if ctx.remote is not None:
+        return _remote_outcome(scenario, ctx.remote, detail, ok_body)
     reason = stop.reason.name if stop is not None else "-"
     if stop is not None and stop.acknowledged is False:
-        reason += " (stop not ACKed)"
+        reason += " (stop not ACKed, warned)" if warned else " (stop not ACKed, NOT warned)"
+        ok_body = ok_body and bool(warned)
     t = None
     if stop is not None and ctx.stop_t is not None:
         if ctx.onset_t is not None:
@@ -820,8 +1062,14 @@ when the stop came during the saturation phase (rows kept 0: the trial had not s
 kept* and *interrupted* are those of the trial's recording (the one of the stop, else the last one).
 Attacks marked *refused* are answered by the embedded side with that code; the others go
 through an on-path proxy without the key (`MitmProxy`, in a thread of the campaign process; the
-driver then runs with `stale_timeout=0.06`, `max_missed_deadlines=50`). Timings are from a shared 2-core
-development machine and vary from run to run.
+driver then runs with `stale_timeout=0.06`, `max_missed_deadlines=50`). A stop the embedded side did
+not acknowledge says so in the stop reason, and whether the driver warned (`StopNotAcknowledged`).
+The replay cases resend recorded genuine datagrams byte for byte from another address (and, after
+the restart, from the old host's address too); the flood is 4,000 datagrams (garbage, a wrong key,
+replayed HELLO/HEARTBEAT) from another address in about a second, from a separate process, bounded in
+count and time, loopback only; in the crash cases the host is a separate process killed from outside
+(time to stop: from the signal to the embedded side's stop, from its event log). Timings are from a
+shared 2-core development machine and vary from run to run.
 
 """
 
