@@ -75,6 +75,33 @@ def test_invalid_controller_output_never_reaches_the_plant(bad):
     assert plain.sent == []
 
 
+class UnackedStop:
+    acknowledged = False
+
+    def __init__(self, detail):
+        self.detail = detail + "; the SAFE_STOP was NOT acknowledged by the embedded side after 3 tries: check the rig"
+
+
+class UnansweredRig(FakeRig):
+    """safe_stop() reports that the embedded side did not acknowledge (as UdpRig's SafeStop does)."""
+
+    def safe_stop(self, reason, detail):
+        self.stops.append((reason, detail))
+        return UnackedStop(detail)
+
+
+def test_an_unacknowledged_stop_is_in_the_error():
+    rig = UnansweredRig()
+    with pytest.raises(D.RigError, match=r"controller output nan at sample 2 is not a finite number .*not sent to the "
+                                         r"plant; the SAFE_STOP was NOT acknowledged .*check the rig$"):
+        D.evaluate(rig, Const([1.0, 2.0, math.nan]), np.full(10, 0.3))
+    with pytest.raises(D.RigError, match="returned phi=50.0 .*NOT acknowledged"):
+        D.run_trial(UnansweredRig(step_value=50.0), np.zeros(5))
+    with pytest.raises(D.RigError) as info:  # an acknowledged stop adds nothing
+        D.evaluate(StoppableRig(), Const([math.nan]), np.full(10, 0.3))
+    assert "acknowledged" not in str(info.value)
+
+
 def test_numpy_and_torch_scalars_are_fine():
     rig = FakeRig()
     trial = D.evaluate(rig, Const([np.float32(1.0), torch.tensor(2.0), np.array([3.0]), 4]), np.full(6, 0.3))

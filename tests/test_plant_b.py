@@ -100,6 +100,8 @@ def test_errors() -> None:
     tw.reset()
     with pytest.raises(ValueError, match="NaN"):
         tw.step(float("nan"))
+    with pytest.raises(ValueError, match=r"BendingActuatorTwin.step\(u\): u=inf is not finite"):
+        tw.step(float("inf"))
     with pytest.raises(ValueError, match="seed"):
         BendingActuatorTwin(-1)
     with pytest.raises(ValueError, match="tau_fill"):

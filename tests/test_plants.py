@@ -48,6 +48,16 @@ def test_rig_protocol_and_determinism(name):
 
 
 @pytest.mark.parametrize("name", AVAILABLE)
+def test_non_finite_commands_are_refused(name):
+    rig = make_plant(name, 0)
+    rig.reset()
+    for bad in (math.nan, math.inf, -math.inf):  # an error, as the rig driver's safe stop: never a command at a limit
+        with pytest.raises(ValueError, match=r"step\(u\): u=.* is not finite"):
+            rig.step(bad)
+    assert math.isfinite(rig.step(0.0))  # nothing was applied: the plant goes on
+
+
+@pytest.mark.parametrize("name", AVAILABLE)
 def test_evaluation_references(name):
     spec = PLANTS[name]
     refs = evaluation_references(name)

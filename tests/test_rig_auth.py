@@ -8,7 +8,6 @@ on-path attacks (forgery, replay) use :class:`anodec.rig.campaign.MitmProxy` thr
 from __future__ import annotations
 
 import contextlib
-import math
 import select
 import signal
 import subprocess
@@ -214,23 +213,6 @@ def test_unacknowledged_stop_at_close_warns(lab):
         e.proc.send_signal(signal.SIGCONT)
 
 
-class _FreezeThenNaN:
-    """A controller runtime: SIGSTOPs the emulator (the embedded side freezes), then returns NaN at sample 29."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.proc, self.k = proc, 0
-
-    def reset(self) -> None:
-        self.k = 0
-
-    def step(self, phi: float, reference: float) -> float:
-        self.k += 1
-        if self.k == 30:
-            self.proc.send_signal(signal.SIGSTOP)
-            return math.nan
-        return 0.5
-
-
 def test_evaluate_names_an_unacknowledged_stop_and_warns(lab):
     from anodec import RigError, evaluate
 
@@ -241,7 +223,7 @@ def test_evaluate_names_an_unacknowledged_stop_and_warns(lab):
         with pytest.warns(StopNotAcknowledged, match="controller output nan at sample 29.*NOT acknowledged"):
             with pytest.raises(RigError, match=r"controller output nan at sample 29 .*not sent.*NOT acknowledged by the "
                                                r"embedded side after 3 tries.*check the rig") as info:
-                evaluate(rig, _FreezeThenNaN(e.proc), [0.2] * 100)
+                evaluate(rig, C.FreezeThenNaN(e.proc, at=29), [0.2] * 100)
         assert rig.last_stop is not None and rig.last_stop.acknowledged is False
         assert str(rig.last_stop.detail) in str(info.value)
     finally:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -44,6 +45,9 @@ def test_step_clips_and_rejects_nan(twin1):
     assert a == b
     with pytest.raises(ValueError, match="NaN"):
         twin1.step(float("nan"))
+    for bad in (math.inf, -math.inf):  # not u_max / u_min: refused, as the rig driver's safe stop refuses it
+        with pytest.raises(ValueError, match=r"PneumaticArmTwin.step\(u\): u=-?inf is not finite"):
+            twin1.step(bad)
     with pytest.raises(RuntimeError, match="before reset"):
         PneumaticArmTwin(1, 0).step(0.0)
 

@@ -40,8 +40,8 @@ from .udp import StopNotAcknowledged
 if TYPE_CHECKING:
     from .udp import SafeStop, UdpRig
 
-__all__ = ["Outcome", "Scenario", "MitmProxy", "RawHost", "EmulatorProcess", "SCENARIOS", "SHORT", "run_scenario",
-           "run_campaign", "format_table", "main"]
+__all__ = ["Outcome", "Scenario", "MitmProxy", "RawHost", "EmulatorProcess", "FreezeThenNaN", "SCENARIOS", "SHORT",
+           "run_scenario", "run_campaign", "format_table", "main"]
 
 _ROOT = Path(__file__).resolve().parents[2]
 # the emulator process imports anodec.rig without anodec/__init__.py (torch): a stub parent package
@@ -779,9 +779,10 @@ def _host_process(ctx: _Ctx, sig: signal.Signals):
     rec = ctx.work / "rec"
     p = subprocess.Popen([sys.executable, "-c", _HOST, str(ctx.emu.port), str(rec), str(ctx.key_file)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout is not None  # a PIPE
     try:
         ready, _, _ = select.select([p.stdout], [], [], 30)
-        if not (ready and p.stdout is not None and p.stdout.readline().startswith("RUNNING")):
+        if not (ready and p.stdout.readline().startswith("RUNNING")):
             raise RuntimeError(f"host process did not start: {p.communicate(timeout=10)[1][-2000:]}")
         time.sleep(ONSET)
         t_kill = time.monotonic_ns()
@@ -821,33 +822,54 @@ def _host_process(ctx: _Ctx, sig: signal.Signals):
             f"a shell shows {128 + int(sig)}), embedded {P.State(st.state).name}; {kept}"), ok
 
 
+class FreezeThenNaN:
+    """A controller runtime that freezes the embedded side (SIGSTOP to its process), then returns NaN.
+
+    Parameters
+    ----------
+    proc : subprocess.Popen
+        The emulator process (send it SIGCONT afterwards).
+    at : int
+        The sample whose command is NaN (29: the 30th ``step``).
+    u : float
+        The command before.
+    """
+
+    def __init__(self, proc: subprocess.Popen, at: int = 29, u: float = 0.5) -> None:
+        self.proc, self.at, self.u = proc, int(at), float(u)
+        self.k = 0
+        self.t_frozen: float | None = None
+
+    def reset(self) -> None:
+        """Start a trial."""
+        self.k = 0
+
+    def step(self, phi: float, reference: float) -> float:  # noqa: ARG002
+        """``u`` until sample ``at``; there, SIGSTOP the emulator and return NaN."""
+        k, self.k = self.k, self.k + 1
+        if k == self.at:
+            self.t_frozen = time.monotonic()
+            self.proc.send_signal(signal.SIGSTOP)
+            return math.nan
+        return self.u
+
+
 def _frozen_then_nan(ctx: _Ctx):
     from ..pipeline import RigError, run_trial
 
     emu = ctx.start_emulator()
     rig = ctx.make_rig()
     rig.arm()
-
-    class Runtime:  # freezes the embedded side (SIGSTOP), then asks for NaN at sample 29
-        def reset(self) -> None:
-            self.k = 0
-
-        def step(self, phi: float, reference: float) -> float:
-            self.k += 1
-            if self.k == 30:
-                ctx.onset_t = time.monotonic()
-                emu.proc.send_signal(signal.SIGSTOP)
-                return math.nan
-            return 0.5
-
     ctx.t_trial0 = time.monotonic()
     msg = ""
+    runtime = FreezeThenNaN(emu.proc)
     try:
-        run_trial(rig, controller=Runtime(), reference=[0.3] * N_STEPS)
+        run_trial(rig, controller=runtime, reference=[0.3] * N_STEPS)
     except RigError as exc:
         msg = str(exc)
     finally:
         emu.proc.send_signal(signal.SIGCONT)
+    ctx.onset_t = runtime.t_frozen
     ctx.stop = rig.last_stop
     ctx.stop_t = ctx.stop.t_detected if ctx.stop is not None else None
     ok = "NOT acknowledged" in msg and "check the rig" in msg
