@@ -174,7 +174,7 @@ class ErrorCode(enum.IntEnum):
     BAD_VALUE = 11
     INTERNAL = 12
     BAD_SESSION = 13
-    """The datagram belongs to no session the receiver knows (earlier session, stale device nonce)."""
+    """The datagram belongs to no session the receiver knows (earlier session, a spent or unknown challenge)."""
     REPLAY = 14
     """Sequence number not newer than the last one accepted in this session (replay or reordering)."""
     NOT_HOST = 15
@@ -301,7 +301,7 @@ class Heartbeat(Message):
     """Host -> embedded: subscribe to the measurement stream (type 0x03, 16 B payload).
 
     Layout ``<BB6xQ``: state u8 (:class:`State`, the host's own view), error u8, 6 pad
-    bytes, challenge u64: the device nonce of the ACK to this host's :class:`Hello` of the
+    bytes, challenge u64: the challenge (``nonce``) of the ACK to this host's :class:`Hello` of the
     same session (header ``session``). The embedded side redirects its stream to the sender
     only for a challenge it issued and has not spent yet, so a replayed heartbeat is inert.
     """
@@ -320,7 +320,8 @@ class ArmCommand(Message):
     Layout ``<fffIQ``: u_min f32, u_max f32 [bar] (embedded clips to them),
     p_mean f32 [bar] (p_m of the mean-pressure approach), watchdog_ms u32
     (no command for this long while armed -> latched SAFE_STOP, u = 0),
-    device_nonce u64 (the embedded side's nonce from the ACK to :class:`Hello`).
+    device_nonce u64 (the challenge from the ACK to this host's :class:`Hello` of the same
+    session, from the same address: single use).
     """
 
     TYPE = MsgType.ARM
@@ -371,7 +372,7 @@ class Ack(Message):
 
     Layout ``<BBxxIQ``: acked_type u8 (:class:`MsgType`), result u8
     (:class:`ErrorCode`, 0 = done), 2 pad bytes, acked_seq u32, nonce u64 (the
-    embedded side's current device nonce in the reply to HELLO, else 0). Its header
+    single-use challenge in the reply to HELLO, else 0). Its header
     ``session`` is the session of the acknowledged message.
     """
 
@@ -432,10 +433,12 @@ class ErrorReport(Message):
 
 @dataclass(frozen=True)
 class Hello(Message):
-    """Host -> embedded: ask for the device nonce before ARM (type 0x0C, empty payload).
+    """Host -> embedded: ask for a challenge before ARM or HEARTBEAT (type 0x0C, empty payload).
 
     Its header ``session`` is the session nonce the host proposes (fresh, random); the
-    ACK carries the same session and, in ``nonce``, the device nonce to put in the ARM.
+    ACK carries the same session and, in ``nonce``, a fresh challenge bound to that session and
+    the sender's address, to put in the ARM (``device_nonce``) or HEARTBEAT (``challenge``); it changes
+    nothing else (not the stream's address), so a replayed HELLO is inert.
     """
 
     TYPE = MsgType.HELLO
