@@ -13,8 +13,9 @@ It keeps the driver's essential safety (arming, absolute deadlines, clipping,
 stale / NaN / angle-limit stop with :class:`~anodec.rig.udp.SafeStop`, stop on
 Ctrl-C and on exceptions) but not the ACKs, status query or recorder of
 :class:`~anodec.rig.udp.UdpRig`; prefer the UDP driver. Importing this module
-without ``rclpy`` raises ``ImportError`` with an explanation. Not exercised in
-CI (no ROS 2 there); ``tests/test_rig_udp.py`` skips it.
+without ``rclpy`` raises ``ImportError`` with an explanation. CI has no ROS 2:
+``tests/test_rig_ros2.py`` runs the adapter's logic (topics, arming, clipping, the safe
+stops) against a fake ``rclpy``; a real ROS 2 graph is not tested.
 """
 
 from __future__ import annotations
