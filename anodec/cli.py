@@ -781,3 +781,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ArgumentError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        if getattr(exc, "signal_name", None) == "SIGTERM" or exc.args[:1] == ("SIGTERM",):
+            # ended by SIGTERM (a design turns it into an interruption): say so, and exit with SIGTERM's status
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 128 + 15
+        raise

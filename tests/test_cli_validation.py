@@ -94,3 +94,23 @@ def test_recipe_options_reach_design(monkeypatch, tmp_path):
         cli.main(["design", "--recipe", "robust", "--recipe-option", "tuner_data=true", "--recipe-option", "keep_rule=every",
                   "--out", str(tmp_path / "d"), "--no-progress"])
     assert seen["recipe"] == RobustRecipe(tuner_data=True, keep_rule="every")
+
+
+def test_a_command_ended_by_sigterm_exits_with_sigterms_status(monkeypatch, capsys):
+    """SIGTERM during a command (a design turns it into an interruption named SIGTERM): status 143, not SIGINT's."""
+    import anodec.cli as cli
+    from anodec.pipeline import DesignInterrupted
+
+    def interrupted(args):
+        raise DesignInterrupted("model", "SIGTERM")
+
+    monkeypatch.setattr(cli, "_design", interrupted)
+    assert cli.main(["design", "--twin", "1", "--out", "unused", "--model-steps", "10", "--controller-steps", "2"]) == 143
+    assert "interrupted by SIGTERM during model" in capsys.readouterr().err
+
+    def ctrl_c(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_design", ctrl_c)
+    with pytest.raises(KeyboardInterrupt):  # Ctrl-C itself still ends the process as Ctrl-C does
+        cli.main(["design", "--twin", "1", "--out", "unused", "--model-steps", "10", "--controller-steps", "2"])
