@@ -22,6 +22,7 @@ __all__ = [
     "step_reference",
     "double_step_reference",
     "spline_reference",
+    "evaluation_references",
 ]
 
 SeedLike = int | np.random.Generator
@@ -250,3 +251,45 @@ def spline_reference(t: np.ndarray, knot_times: Sequence[float], knot_values: Se
     numpy.ndarray
     """
     return CubicSpline(np.asarray(knot_times, float), np.asarray(knot_values, float), bc_type="clamped")(t)
+
+
+def evaluation_references(n: int, duration: float, dt: float, phi_min: float, phi_max: float,
+                          seed: int) -> list[tuple[str, np.ndarray]]:
+    """``n`` seeded references inside the middle 80 % of ``[phi_min, phi_max]``: steps, double steps and splines in turn.
+
+    The references of ``anodec design`` / ``anodec evaluate`` and of :func:`anodec.report`.
+
+    Parameters
+    ----------
+    n : int
+        Number of references.
+    duration, dt : float
+        Length and sample period (s).
+    phi_min, phi_max : float
+        The rig's angle range.
+    seed : int
+        Seed of the draw (``numpy.random.default_rng([seed, 1013])``).
+
+    Returns
+    -------
+    list of (str, numpy.ndarray)
+        ``("step_00", ref), ("double_step_01", ref), ("spline_02", ref), ...``; a
+        double step switches at its middle sample, a spline runs through 5 evenly spaced knots.
+    """
+    rng = np.random.default_rng([seed, 1013])
+    span = phi_max - phi_min
+    lo, hi = phi_min + 0.1 * span, phi_max - 0.1 * span
+    samples = int(round(duration / dt))
+    t = np.arange(samples) * dt
+    out = []
+    for i in range(n):
+        kind = ("step", "double_step", "spline")[i % 3]
+        if kind == "step":
+            ref = step_reference(samples, rng.uniform(lo, hi))
+        elif kind == "double_step":
+            ref = double_step_reference(samples, rng.uniform(lo, hi), rng.uniform(lo, hi), samples // 2)
+        else:
+            knots = np.linspace(0.0, t[-1], 5)
+            ref = spline_reference(t, knots, rng.uniform(lo, hi, size=knots.size))
+        out.append((f"{kind}_{i:02d}", ref))
+    return out
