@@ -16,7 +16,8 @@ from . import checkpoint
 from ._version import __version__
 from .controllers import PID, NeuralODEController
 from .export import export
-from .metrics import mean_std, rmse_deg
+from .loop import UnstableControllerWarning
+from .metrics import FamilyMetrics, StepMetrics, TrialMetrics, family_metrics, mean_std, rmse_deg, step_metrics, trial_metrics
 from .models import NeuralODEModel
 from .pipeline import DesignInterrupted, DesignResult, ProbingData, RigError, Trial, design, evaluate, probe, run_trial
 from .protocols import Controller, ControllerRuntime, Rig, check_rig
@@ -52,6 +53,13 @@ __all__ = [
     "fit_controller",
     "rmse_deg",
     "mean_std",
+    "StepMetrics",
+    "TrialMetrics",
+    "FamilyMetrics",
+    "step_metrics",
+    "trial_metrics",
+    "family_metrics",
+    "UnstableControllerWarning",
     "PneumaticArmTwin",
     "TwinParams",
     "Disturbance",

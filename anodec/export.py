@@ -40,6 +40,7 @@ import argparse
 import json
 import math
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -473,6 +474,12 @@ def export(
     ExportError
         Missing or invalid ``dt``, unknown format, bad ranges or a
         non-finite controller.
+
+    Warns
+    -----
+    anodec.loop.UnstableControllerWarning
+        If the controller's linear part is unstable on its own (a pole of ``M``
+        with ``|z| > 1``, see :func:`anodec.loop.check_stability`); it is exported all the same.
     """
     from .pipeline import DesignResult
 
@@ -493,6 +500,9 @@ def export(
     if unknown or not formats:
         raise ExportError(f"unknown export format(s) {unknown}; choose from {list(FORMATS)}")
     folded = folded_controller(controller, dt)
+    from .loop import check_stability
+
+    check_stability(controller, folded.dt, stacklevel=3)  # warns (UnstableControllerWarning) for |z| > 1; still exported
     rng = _ranges(controller, ranges)
     prov = _provenance(seed, data_hash, meta)
     out_dir = Path(out_dir)
@@ -535,6 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``anodec export CHECKPOINT --out DIR``; returns the exit status (0 ok, 2 bad input)."""
     from . import checkpoint
+    from .loop import UnstableControllerWarning
 
     args = build_parser().parse_args(argv)
     try:
@@ -546,7 +557,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.phi_min is not None or args.phi_max is not None:
             ranges = {k: v for k, v in (meta.get("ranges") or {}).items() if k in ("phi_min", "phi_max")}
             ranges.update({k: v for k, v in (("phi_min", args.phi_min), ("phi_max", args.phi_max)) if v is not None})
-        paths = export(module, args.out, dt=args.dt, formats=args.formats or FORMATS, ranges=ranges, meta=meta, overwrite=args.overwrite)
+        with warnings.catch_warnings(record=True) as caught:  # the stability warning as one line of the command
+            warnings.simplefilter("always", UnstableControllerWarning)
+            paths = export(module, args.out, dt=args.dt, formats=args.formats or FORMATS, ranges=ranges, meta=meta, overwrite=args.overwrite)
+        for w in caught:
+            if issubclass(w.category, UnstableControllerWarning):
+                print(f"anodec export: warning: {w.message}", file=sys.stderr)
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     except (ExportError, checkpoint.CheckpointError, FileExistsError) as exc:
         print(f"anodec export: error: {exc}", file=sys.stderr)
         return 2

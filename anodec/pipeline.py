@@ -99,6 +99,15 @@ class Trial:
             raise ValueError("this trial has no reference (an open-loop probing trial)")
         return rmse_deg(self.phi, self.reference)
 
+    def plot(self, rig: Rig | None = None, **kwargs):
+        """Reference, ``phi`` and ``u`` over time, with ``rig``'s limits (:func:`anodec.plots.plot_trial`; needs matplotlib)."""
+        from .plots import plot_trial
+
+        if rig is not None:
+            kwargs.setdefault("u_range", (float(rig.u_min), float(rig.u_max)))
+            kwargs.setdefault("phi_range", (float(rig.phi_min), float(rig.phi_max)))
+        return plot_trial(self, **kwargs)
+
     def to_recording(self, rig: Rig, *, source: str, start_time: str | None = None, **meta) -> Recording:
         """This trial as a :class:`~anodec.data.Recording` (columns ``t, u, phi`` and ``reference`` if any).
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -30,6 +30,9 @@ __all__ = [
     "plot_tracking_examples",
     "plot_disturbances",
     "plot_controller_training",
+    "plot_trial",
+    "plot_comparison",
+    "plot_bode",
 ]
 
 STYLE = {
@@ -341,4 +344,157 @@ def plot_controller_training(
         ax_cl.set_xlabel("t [s]")
         ax_cl.set_ylabel(r"$\hat\varphi$ [rad] (model)")
         fig.suptitle(title)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# a user's own plant: one trial, several controllers, the loop view
+
+
+def _limit_lines(ax: plt.Axes, limits: tuple[float, float] | None, label: str | None = None) -> None:
+    if limits is not None:
+        for i, bound in enumerate(limits):
+            ax.axhline(bound, color=COLORS["limit"], lw=0.8, ls=":", label=label if i == 0 else None)
+
+
+def _finish_trial_axes(fig: plt.Figure, ax: plt.Axes, ax_u: plt.Axes, phi_range, u_range, unit: str, title: str,
+                       limit_label: str | None = None) -> None:
+    """The limits, labels, legend and title of an output-over-command pair of panels."""
+    _limit_lines(ax, phi_range, limit_label)
+    _limit_lines(ax_u, u_range)
+    ax.set_ylabel(rf"$\varphi$ [{unit}]")
+    ax_u.set_ylabel("u")
+    ax_u.set_xlabel("t [s]")
+    ax.legend(loc="best")
+    if title:
+        fig.suptitle(title)
+
+
+def _metrics_label(name: str, trial, unit: str) -> str:
+    from .metrics import RADIAN_UNITS, trial_metrics
+
+    m = trial_metrics(trial)
+    scale, shown = (180.0 / np.pi, "°") if unit.strip().lower() in RADIAN_UNITS else (1.0, f" {unit}")
+    text = f"{name}: RMSE {m.rmse * scale:.2f}{shown}"
+    if m.steps and not np.isnan(m.overshoot_pct):
+        settle = "not settled" if np.isnan(m.settling_time_s) else f"t_s {m.settling_time_s:.2f} s"
+        text += f", OS {m.overshoot_pct:.0f} %, {settle}"
+    return text
+
+
+def plot_trial(trial, *, u_range: tuple[float, float] | None = None, phi_range: tuple[float, float] | None = None,
+               unit: str = "rad", title: str = "", label: str = "measured") -> plt.Figure:
+    """One trial: reference and measured output above, the command below, with the rig's limits dotted.
+
+    Parameters
+    ----------
+    trial : Trial
+        Open or closed loop (an open-loop trial has no reference line).
+    u_range, phi_range : (float, float), optional
+        The rig's limits (``(rig.u_min, rig.u_max)``, ``(rig.phi_min, rig.phi_max)``); None: not drawn.
+    unit : str
+        Unit of ``phi`` (``"rad"``: the legend's RMSE in degrees).
+    title, label : str
+        Figure title; the measured curve's legend name.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    with figure_style():
+        fig, (ax, ax_u) = plt.subplots(2, 1, figsize=(6.5, 3.8), sharex=True, height_ratios=(2, 1))
+        if trial.reference is not None:
+            ax.plot(trial.t, trial.reference, color=COLORS["reference"], ls="--", label="reference")
+            label = _metrics_label(label, trial, unit)
+        ax.plot(trial.t, trial.phi, color=COLORS["anodec"], label=label)
+        ax_u.plot(trial.t, trial.u, color=COLORS["anodec"], lw=0.9)
+        _finish_trial_axes(fig, ax, ax_u, phi_range, u_range, unit, title, "limits")
+    return fig
+
+
+def plot_comparison(trials: Mapping[str, Any], *, u_range: tuple[float, float] | None = None,
+                    phi_range: tuple[float, float] | None = None, unit: str = "rad", title: str = "") -> plt.Figure:
+    """Several controllers' trials on one reference: outputs and commands, the metrics in the legend.
+
+    Parameters
+    ----------
+    trials : mapping of str to Trial
+        Closed-loop trials on the same reference (and time grid), by controller name.
+    u_range, phi_range : (float, float), optional
+        The rig's limits, dotted.
+    unit : str
+        Unit of ``phi``.
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The legend gives each trial's RMSE and, for step references, overshoot and
+        settling time (:func:`anodec.metrics.trial_metrics`).
+
+    Raises
+    ------
+    ValueError
+        No trials, an open-loop trial, or trials on different references.
+    """
+    items = list(trials.items())
+    if not items:
+        raise ValueError("plot_comparison needs at least one trial")
+    first = items[0][1]
+    for name, tr in items:
+        if getattr(tr, "reference", None) is None:
+            raise ValueError(f"trial {name!r} has no reference (an open-loop trial)")
+        if tr.reference.shape != first.reference.shape or not np.allclose(tr.reference, first.reference):
+            raise ValueError(f"trial {name!r} ran on another reference than {items[0][0]!r}; compare trials on one reference")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    with figure_style():
+        fig, (ax, ax_u) = plt.subplots(2, 1, figsize=(6.5, 4.0), sharex=True, height_ratios=(2, 1))
+        ax.plot(first.t, first.reference, color=COLORS["reference"], ls="--", label="reference")
+        for i, (name, tr) in enumerate(items):
+            color = colors[i % len(colors)]
+            ax.plot(tr.t, tr.phi, color=color, label=_metrics_label(name, tr, unit))
+            ax_u.plot(tr.t, tr.u, color=color, lw=0.9)
+        _finish_trial_axes(fig, ax, ax_u, phi_range, u_range, unit, title)
+    return fig
+
+
+def plot_bode(loops: Mapping[str, Any], *, title: str = "") -> plt.Figure:
+    """Bode plot of loop gains (``anodec.loop.loop_gain``), gain and phase margins in the legend.
+
+    Parameters
+    ----------
+    loops : mapping of str to control.StateSpace
+        Discrete loop gains by controller name (python-control systems).
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Up to the Nyquist frequency ``pi / dt``.
+
+    Raises
+    ------
+    ImportError
+        Without python-control (``pip install 'anodec[control]'``).
+    """
+    from .loop import _control, frequency_response
+
+    control = _control()
+    with figure_style():
+        fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(6.5, 4.2), sharex=True)
+        for name, L in loops.items():
+            w, mag, phase = frequency_response(L)
+            gm, pm, _, _, _, _ = control.stability_margins((mag, phase, w))
+            (line,) = ax_m.plot(w, 20 * np.log10(mag), label=f"{name}: GM {20 * np.log10(gm):.1f} dB, PM {pm:.0f}°"
+                                if np.isfinite(gm) and gm > 0 else f"{name}: GM inf, PM {pm:.0f}°")
+            ax_p.plot(w, phase, color=line.get_color())
+        ax_m.axhline(0.0, color="black", lw=0.7)
+        ax_p.axhline(-180.0, color="black", lw=0.7)
+        ax_m.set_xscale("log")
+        ax_m.set_ylabel("|L| [dB]")
+        ax_p.set_ylabel("phase [°]")
+        ax_p.set_xlabel(r"$\omega$ [rad/s]")
+        ax_m.legend(loc="best")
+        if title:
+            fig.suptitle(title)
     return fig
