@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 from . import checkpoint
 from ._version import __version__
 from .controllers import PID, NeuralODEController
+from .design_report import report
 from .export import export
 from .loop import UnstableControllerWarning
 from .metrics import FamilyMetrics, StepMetrics, TrialMetrics, family_metrics, mean_std, rmse_deg, step_metrics, trial_metrics
@@ -60,6 +61,7 @@ __all__ = [
     "trial_metrics",
     "family_metrics",
     "UnstableControllerWarning",
+    "report",
     "PneumaticArmTwin",
     "TwinParams",
     "Disturbance",

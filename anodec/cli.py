@@ -276,31 +276,14 @@ def _close(rig: Any) -> None:
 
 
 def eval_references(n: int, duration: float, dt: float, phi_min: float, phi_max: float, seed: int) -> list[tuple[str, Any]]:
-    """``n`` seeded references inside the middle 80 % of ``[phi_min, phi_max]``: steps, double steps and splines in turn."""
-    import numpy as np
+    """``n`` seeded references inside the middle 80 % of ``[phi_min, phi_max]``: :func:`anodec.signals.evaluation_references`."""
+    from .signals import evaluation_references
 
-    from .signals import double_step_reference, spline_reference, step_reference
-
-    rng = np.random.default_rng([seed, 1013])
-    span = phi_max - phi_min
-    lo, hi = phi_min + 0.1 * span, phi_max - 0.1 * span
-    samples = int(round(duration / dt))
-    t = np.arange(samples) * dt
-    out = []
-    for i in range(n):
-        kind = ("step", "double_step", "spline")[i % 3]
-        if kind == "step":
-            ref = step_reference(samples, rng.uniform(lo, hi))
-        elif kind == "double_step":
-            ref = double_step_reference(samples, rng.uniform(lo, hi), rng.uniform(lo, hi), samples // 2)
-        else:
-            knots = np.linspace(0.0, t[-1], 5)
-            ref = spline_reference(t, knots, rng.uniform(lo, hi, size=knots.size))
-        out.append((f"{kind}_{i:02d}", ref))
-    return out
+    return evaluation_references(n, duration, dt, phi_min, phi_max, seed)
 
 
-def _evaluation_table(rig: Any, controllers: dict, references: list, unit: str) -> list[dict]:
+def _evaluation_table(rig: Any, controllers: dict, references: list, unit: str, trials: dict | None = None) -> list[dict]:
+    """RMSE per reference and controller; ``trials`` (optional) receives each controller's trials by label."""
     from .metrics import rmse_in_unit
     from .pipeline import evaluate
 
@@ -309,6 +292,8 @@ def _evaluation_table(rig: Any, controllers: dict, references: list, unit: str) 
         row: dict[str, Any] = {"reference": name}
         for label, controller in controllers.items():
             trial = evaluate(rig, controller, ref)
+            if trials is not None:
+                trials.setdefault(label, []).append(trial)
             row[label], row["unit"] = rmse_in_unit(trial.phi, trial.reference, unit)
         rows.append(row)
     return rows
@@ -414,17 +399,23 @@ def _design(args: argparse.Namespace) -> int:
             chosen = next((h["chosen"] for h in result.config["history"] if "chosen" in h), "round 0")
             _log(f"robust recipe: kept {chosen!r} ({type(result.controller).__name__}); rig time {result.config['rig_time_s']:.0f} s")
         rows: list[dict] = []
-        if args.eval_references:
-            if isinstance(rig, RecordedData):
-                from .plants.model_rig import ModelRig
+        trials: dict = {}
+        report_trials: dict = {}
+        baselines: dict = {}
+        eval_rig: Any = rig
+        eval_where = where
+        if isinstance(rig, RecordedData) and (args.eval_references or args.report):
+            from .plants.model_rig import ModelRig
 
-                eval_rig: Any = ModelRig.from_dataset(result.model, data)
-                eval_where = "the learned model (recorded data: no plant to run)"
-            else:
-                eval_rig, eval_where = rig, where
-            refs = eval_references(args.eval_references, data.duration, data.dt, data.phi_min, data.phi_max, args.seed)
-            rows = _evaluation_table(eval_rig, {"pi": _pi(args, data.u_min, data.u_max), "anodec": result.controller}, refs, unit)
+            eval_rig = ModelRig.from_dataset(result.model, data)
+            eval_where = "the learned model (recorded data: no plant to run)"
+        refs = eval_references(args.eval_references or 6, data.duration, data.dt, data.phi_min, data.phi_max, args.seed)
+        if args.eval_references:
+            rows = _evaluation_table(eval_rig, {"pi": _pi(args, data.u_min, data.u_max), "anodec": result.controller}, refs, unit,
+                                     trials)
             _print_evaluation(rows, ("pi", "anodec"), eval_where)
+        if args.report:  # its trials now, while the plant is open; the file once the checkpoints are saved
+            report_trials, baselines = _report_trials(args, result, eval_rig, refs, trials)
     finally:
         _close(rig)
     ranges = {"u_min": data.u_min, "u_max": data.u_max, "phi_min": data.phi_min, "phi_max": data.phi_max}
@@ -446,7 +437,30 @@ def _design(args: argparse.Namespace) -> int:
         checkpoint.save(module, out / name, seed=args.seed, data_hash=data.fingerprint(), extra=extra, dt=data.dt, ranges=ranges, overwrite=args.overwrite)
     _log(f"design: model and controller saved under {out} ({result.config['train_time_s']:.0f} s of training); "
          f"export with: anodec export {out / 'controller.pt'} --out {out / 'export'}")
+    if args.report:
+        from .design_report import report
+
+        path = report(result, args.report, references=refs, trials=report_trials, baselines=baselines, unit=unit,
+                      where=eval_where, overwrite=args.overwrite)
+        _log(f"design: report written to {path}")
     return 0
+
+
+def _report_trials(args: argparse.Namespace, result: Any, rig: Any, refs: list, trials: dict) -> tuple[dict, dict]:
+    """``design --report``'s trials by controller: the evaluation's (PI and the kept controller, not run again), and
+    the robust recipe's tuned PI on the same references. Returns ``(trials, baselines)``."""
+    from .design_report import default_baselines, kept_label
+    from .pipeline import evaluate
+
+    data = result.dataset
+    pi_name = f"PI ({args.pi_kp:g}, {args.pi_ki:g})"
+    baselines = {pi_name: _pi(args, data.u_min, data.u_max), **(default_baselines(result) if args.recipe == "robust" else {})}
+    baselines = {name: c for name, c in baselines.items() if c is not result.controller}
+    done = {kept_label(result): trials.get("anodec"), pi_name: trials.get("pi")}
+    for name, controller in {kept_label(result): result.controller, **baselines}.items():
+        if not done.get(name):
+            done[name] = [evaluate(rig, controller, ref) for _, ref in refs]
+    return done, baselines
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -618,6 +632,12 @@ def _validate_args(args: argparse.Namespace) -> None:
             existing = [str(Path(args.out) / f"{n}{s}") for n in DESIGN_FILES for s in (".pt", ".json") if (Path(args.out) / f"{n}{s}").exists()]
             if existing:
                 raise ArgumentError(f"--out {args.out}: already holds {existing[0]}; choose another folder or pass --overwrite")
+        if args.command == "design" and getattr(args, "report", None):
+            report = Path(args.report)
+            if not report.parent.is_dir():
+                raise ArgumentError(f"--report {args.report}: no folder {report.parent} to write it in")
+            if report.is_dir() or (report.exists() and not args.overwrite):
+                raise ArgumentError(f"--report {args.report}: exists; choose another file or pass --overwrite")
         if args.command in ("evaluate", "tune-pid") and not args.overwrite:
             target = Path(args.out) / ("evaluation.json" if args.command == "evaluate" else "pid.json")
             if target.exists():
@@ -701,7 +721,10 @@ def build_parser() -> argparse.ArgumentParser:
     des.add_argument("--eval-references", type=int, default=3, help="references of the short evaluation after the design (0: none)")
     _pi_options(des)
     des.add_argument("--out", "--output", dest="out", default="anodec-design", help="folder for model.pt/.json and controller.pt/.json (relative to the current folder)")
-    des.add_argument("--overwrite", action="store_true", help="replace checkpoints already in --out (default: refuse)")
+    des.add_argument("--report", metavar="PATH", default=None,
+                     help="also write a self-contained HTML design report there: data, fit, kept controller, loop view, "
+                          "tracking against the PI (default: none)")
+    des.add_argument("--overwrite", action="store_true", help="replace checkpoints already in --out (and --report) (default: refuse)")
     des.add_argument("--no-progress", action="store_true", help="no progress bars")
     des.set_defaults(func=_design)
 
