@@ -81,9 +81,9 @@ def default_baselines(result) -> dict[str, Any]:
     -------
     dict of str to PID
         One entry: ``{"tuned PI": PID(...)}`` when the result holds PI gains tuned on the
-        rig (``config["pi_start"]`` with a ``"tuned PI"`` candidate in ``config["history"]``,
-        or the kept controller is that PID), ``{"PI start (model)": ...}`` for PI gains
-        from the model, otherwise ``{"PI (2, 30)": PID(2, 30)}`` clipped to the data's input range.
+        rig (``config["pi_start"]`` with ``config["pi_tuned"]``, or the kept controller is
+        that PID), ``{"PI start (model)": ...}`` for PI gains from the models, otherwise
+        ``{"PI (2, 30)": PID(2, 30)}`` (the paper's) clipped to the data's input range.
     """
     from .controllers import PID
 
@@ -92,7 +92,9 @@ def default_baselines(result) -> dict[str, Any]:
         return {"tuned PI": result.controller}
     gains = result.config.get("pi_start")
     if isinstance(gains, Mapping) and "kp" in gains:
-        tuned = any(str(h.get("candidate", "")).startswith("tuned PI") for h in result.config.get("history", []))
+        tuned = result.config.get("pi_tuned")
+        if tuned is None:  # a result from before ``pi_tuned``: the tuner's pick ran on the rig under its name
+            tuned = any(str(h.get("candidate", "")).startswith("tuned PI") for h in result.config.get("history", []))
         return {"tuned PI" if tuned else "PI start (model)": _pid(gains["kp"], gains["ki"], ds.u_min, ds.u_max)}
     return {"PI (2, 30)": _pid(2.0, 30.0, ds.u_min, ds.u_max)}
 

@@ -741,7 +741,8 @@ def _design_robust(
     DesignResult
         ``model`` is the ensemble's first model, ``ensemble`` all of them;
         ``config`` holds the recipe, ``rig_time_s``, ``identification``
-        (``"open-loop"`` or ``"closed-loop"``), the PI start gains and the rounds
+        (``"open-loop"`` or ``"closed-loop"``), the PI start gains (``pi_start``; ``pi_tuned``:
+        whether :func:`~anodec.tune_pid` found them on the rig) and the rounds
         (``history``: each candidate's rig RMSE on the loop references).
     """
     from dataclasses import asdict, replace
@@ -909,6 +910,7 @@ def _design_robust(
     config = {"recipe": "robust", "seed": int(seed), "trial_duration": float(trial_duration), **asdict(recipe),
               "rig_time_s": rig_time[0], "identification": identification,
               "pi_start": None if pi_gains is None else {"kp": pi_gains[0], "ki": pi_gains[1]},
+              "pi_tuned": pid is not None,  # pi_start's gains come from tune_pid on the rig (else from the models)
               "reachable_band": [lo, hi], "loop_stopped": stopped, "history": history,
               "train_time_s": time.perf_counter() - start}
     return DesignResult(models[0], controller, dataset, model_fits[0], controller_fit, config, ensemble=models)

@@ -86,14 +86,32 @@ def test_robust_result_shows_the_ensemble_spread_the_decision_log_and_the_tuned_
     config = {**small_design.config, "recipe": "robust", "pi_start": {"kp": 1.5, "ki": 20.0}, "history": history,
               "keep_margin": 0.02, "keep_rule": "mean", "loop_stopped": "rounds done", "rig_time_s": 12.0}
     result = dataclasses.replace(small_design, config=config, ensemble=[small_design.model, other])
-    (name, pid), = default_baselines(result).items()
+    (name, pid), = default_baselines(result).items()  # no pi_tuned (an older result): the history says it
     assert name == "tuned PI" and (pid.kp, pid.ki) == (1.5, 20.0)
+    assert list(default_baselines(dataclasses.replace(result, config={**config, "pi_tuned": False}))) == ["PI start (model)"]
     trials = {"ANODEC (kept)": [anodec.evaluate(FirstOrderPlant(), result.controller, np.full(100, 0.2))],
               "tuned PI": [anodec.evaluate(FirstOrderPlant(), pid, np.full(100, 0.2))]}
     text = anodec.report(result, tmp_path / "r.html", trials=trials).read_text(encoding="utf-8")
     assert "ensemble std, mean" in text and "an ensemble; the band is ±2 standard deviations" in text
     assert "<tr class='kept'><td>round 0</td>" in text and "kept <b>round 0</b>" in text
     assert "tuned PI" in text and "reference_00" in text
+
+
+@pytest.mark.slow  # a robust design: ~30 s here, most of it compiling its kernels
+def test_report_of_a_real_robust_design(tmp_path):
+    from anodec.plants.suite import make_plant
+    from anodec.robust import RobustRecipe
+
+    tiny = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, controller_steps=6, retrain_steps=3,
+                        batch_size=4, pool_size=8, loop_references=1)
+    rig = make_plant("dead_time", 0)
+    result = anodec.design(rig, seed=0, recipe=tiny, trial_duration=1.0, progress=False)
+    assert result.config["pi_tuned"] is True and "tuned PI" in default_baselines(result)
+    refs = evaluation_references(3, 1.0, rig.dt, rig.phi_min, rig.phi_max, 0)
+    text = anodec.report(result, tmp_path / "r.html", rig=rig, references=refs).read_text(encoding="utf-8")
+    chosen = next(h["chosen"] for h in result.config["history"] if "chosen" in h)
+    assert f"kept <b>{chosen}</b>" in text and f"<tr class='kept'><td>{chosen}</td>" in text
+    assert "ensemble std, mean" in text and "tuned PI" in text
 
 
 def test_bad_arguments(small_design, tmp_path):
