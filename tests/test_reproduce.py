@@ -103,3 +103,20 @@ def test_model_closed_loop_check_reports_a_model_that_drifts_out_of_range():
     check = rp.model_closed_loop_check(2, model, data, n_levels=2)
     assert np.isfinite(check[["pid_rmse_model", "final_model"]].to_numpy()).all()
     assert (check.final_model > data.phi_max + 2.0 * span).all()
+
+
+@pytest.mark.parametrize("setup", [1, 2])
+def test_reference_trial_is_the_trial_of_evaluate_references(setup):
+    _, trials = rp.evaluate_references(setup, {"pid": rp.baseline_pid()})
+    for (family, index, _), trial in trials.items():
+        again = rp.reference_trial(setup, family, index, rp.baseline_pid())
+        assert np.array_equal(again.phi, trial.phi) and np.array_equal(again.u, trial.u), (family, index)
+
+
+def test_reference_trial_names_what_is_wrong():
+    with pytest.raises(ValueError, match=r"family 'ramp': Setup 1 has the reference families \['step', 'double_step', 'spline'\]"):
+        rp.reference_trial(1, "ramp", 0, rp.baseline_pid())
+    with pytest.raises(ValueError, match="index 4: Setup 2 has 4 spline references, 0 to 3"):
+        rp.reference_trial(2, "spline", 4, rp.baseline_pid())
+    with pytest.raises(ValueError, match="setup must be 1"):
+        rp.reference_trial(3, "step", 0, rp.baseline_pid())

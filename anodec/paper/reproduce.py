@@ -71,6 +71,7 @@ __all__ = [
     "learn_model",
     "learn_controller",
     "evaluate_references",
+    "reference_trial",
     "disturbance_trials",
     "table1",
     "table1_markdown",
@@ -90,6 +91,7 @@ __all__ = [
     "SETUPS",
     "SETUP_NAMES",
     "FAMILY_NAMES",
+    "REFERENCE_FAMILIES",
     "TRIAL_DURATION",
     "PAPER_TABLE1",
     "PAPER",
@@ -363,6 +365,32 @@ def evaluate_references(setup: int, controllers: dict, *, save_to: Path | None =
                     save_recording(Path(save_to) / f"{family}_{index:02d}_{name}", trial.to_recording(rig, source="twin", start_time=SIM_EPOCH, controller=name, reference_family=family, reference_index=index), overwrite=True)
             trial_number += 1
     return pd.DataFrame(rows), trials
+
+
+def reference_trial(setup: int, family: str, index: int, controller) -> Trial:
+    """One trial of :func:`evaluate_references`: ``controller`` on committed reference ``index`` of ``family``.
+
+    The same reference, twin trial number (so the same sensor-noise stream) and start state as there, so
+    the RMSE is the one ``rmse_setup<N>.csv`` records for that controller; a fraction of a second (the
+    explorer notebook runs one per controller and selection).
+
+    Raises
+    ------
+    ValueError
+        An unknown ``setup``, a ``family`` not in :data:`REFERENCE_FAMILIES` of the setup, or an ``index``
+        outside ``0 .. count - 1`` of the family.
+    """
+    families = REFERENCE_FAMILIES[check_setup(setup)]
+    names = [f.name for f in families]
+    if family not in names:
+        raise ValueError(f"family {family!r}: Setup {setup} has the reference families {names}")
+    position = names.index(family)
+    count = families[position].count
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < count:
+        raise ValueError(f"index {index!r}: Setup {setup} has {count} {family} references, 0 to {count - 1}")
+    reference = load_references(setup, paths.data_dir())[family][index]
+    first_trial = EVAL_TRIAL_BASE + sum(f.count for f in families[:position]) + int(index)
+    return evaluate(twin(setup, first_trial=first_trial), controller, reference)
 
 
 def disturbance_trials(setup: int, controller, reference_level: float = 0.0, *, duration: float | None = None) -> dict[str, tuple[Trial, list[Disturbance]]]:
