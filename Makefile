@@ -32,13 +32,15 @@ lint: $(STAMP)
 test: lint
 	ANODEC_QUICK=1 $(BIN)/python -m pytest -q -m "not slow" tests notebooks --nbval-lax -p no:cacheprovider
 
-## JupyterLab in a real browser (not part of `make test`): notebook 01 in headless Chromium, quick mode, a figure must render.
+## JupyterLab in a real browser (not part of `make test`): notebook 01 in headless Chromium, quick mode, a figure must render;
+## then the explorer (10), whose family dropdown is changed and whose widget figure must redraw.
 ## Installs what it needs: the lab-test extra (Playwright from PyPI) and, only if missing, Debian's chromium package.
 ## Playwright drives the system chromium (`playwright install` is never run).
 test-lab: $(STAMP)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e '.[notebooks,test,lab-test]'
 	@command -v chromium >/dev/null 2>&1 || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium)
 	$(BIN)/python tests/lab_smoke.py
+	$(BIN)/python tests/lab_smoke.py --notebook 10_explorer.ipynb --widget
 
 ## Only the library tests (no notebooks).
 test-fast: $(STAMP)

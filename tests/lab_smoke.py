@@ -4,9 +4,11 @@ Starts JupyterLab headless on a free port with a random token, serving a tempora
 of notebook 01 (so JupyterLab's autosave never writes outputs into the checkout), opens it in headless
 Chromium (the system's ``chromium``, driven by Playwright; no browser download), runs every cell in quick
 mode (``ANODEC_QUICK=1``, outputs under a temporary ``ANODEC_BUILD_DIR``) and checks that a PNG figure
-rendered in the page and that no cell failed. Exit status 0 on success, 1 on failure.
+rendered in the page and that no cell failed. With ``--widget`` (for the explorer, ``10_explorer.ipynb``) it then
+picks another reference family in the page's second dropdown and checks that the figure of the first widget
+output is drawn again. Exit status 0 on success, 1 on failure.
 
-Usage: ``python tests/lab_smoke.py [--notebook 01_data.ipynb] [--timeout 300] [--chromium PATH]``.
+Usage: ``python tests/lab_smoke.py [--notebook 01_data.ipynb] [--widget] [--timeout 300] [--chromium PATH]``.
 """
 
 from __future__ import annotations
@@ -46,7 +48,28 @@ def wait_for_server(url: str, proc: subprocess.Popen, timeout: float) -> None:
     raise TimeoutError(f"JupyterLab did not answer {url} within {timeout:g} s")
 
 
-def run(notebook: str, timeout: float, chromium: str) -> int:
+#: the first figure drawn by a widget (``ipywidgets.interactive_output``), not a cell's own output
+WIDGET_FIGURE = ".widget-output img[src^='data:image/png']"
+
+
+def drive_widget(page, timeout: float) -> str:
+    """Select the next option of the page's second dropdown (the explorer's family); return it once the figure redrew."""
+    page.wait_for_selector(WIDGET_FIGURE, timeout=timeout * 1000)
+    before = page.eval_on_selector(WIDGET_FIGURE, "i => i.src")
+    dropdown = page.locator(".widget-dropdown select").nth(1)
+    count, selected = dropdown.evaluate("s => [s.options.length, s.selectedIndex]")
+    if count < 2:
+        raise RuntimeError(f"the second dropdown has {count} option(s); nothing to change")
+    target = (selected + 1) % count
+    label = dropdown.evaluate("(s, k) => s.options[k].textContent", target).replace("\xa0", " ")
+    dropdown.select_option(index=target)
+    page.wait_for_function("([sel, before]) => { const i = document.querySelector(sel); "
+                           "return i && i.src !== before && i.complete && i.naturalWidth > 0; }",
+                           arg=[WIDGET_FIGURE, before], timeout=timeout * 1000)
+    return str(label)
+
+
+def run(notebook: str, timeout: float, chromium: str, widget: bool = False) -> int:
     from playwright.sync_api import sync_playwright
 
     work = Path(tempfile.mkdtemp(prefix="anodec-lab-"))
@@ -83,6 +106,8 @@ def run(notebook: str, timeout: float, chromium: str) -> int:
                                    timeout=timeout * 1000)
             width = page.evaluate("() => document.querySelector(\".jp-OutputArea-output img[src^='data:image/png']\").naturalWidth")
             errors = page.evaluate("() => [...document.querySelectorAll('.jp-OutputArea-output')].filter(e => e.textContent.includes('Traceback')).length")
+            picked = drive_widget(page, timeout) if widget and not errors else None
+            errors = page.evaluate("() => [...document.querySelectorAll('.jp-OutputArea-output')].filter(e => e.textContent.includes('Traceback')).length")
             page.screenshot(path=str(work / "lab.png"))
             browser.close()
         if errors:
@@ -91,7 +116,8 @@ def run(notebook: str, timeout: float, chromium: str) -> int:
         if width <= 100:
             print(f"test-lab: FAILED: the figure rendered {width} px wide")
             return 1
-        print(f"test-lab: ok: {notebook} ran in JupyterLab (headless Chromium) in quick mode; a {width} px wide PNG figure rendered")
+        redrawn = f"; picking {picked!r} in a dropdown redrew the widget's figure" if picked is not None else ""
+        print(f"test-lab: ok: {notebook} ran in JupyterLab (headless Chromium) in quick mode; a {width} px wide PNG figure rendered{redrawn}")
         ok = True
         return 0
     except Exception as exc:  # report, keep the log
@@ -117,13 +143,14 @@ def _default_chromium() -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--notebook", default="01_data.ipynb", help="notebook of notebooks/ to run")
-    parser.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the figure and for all cells")
+    parser.add_argument("--widget", action="store_true", help="then change the second dropdown and wait for the widget's figure to redraw")
+    parser.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the figure, for all cells and for a widget's redraw")
     parser.add_argument("--chromium", default=_default_chromium(), help="the browser binary")
     args = parser.parse_args(argv)
     if not shutil.which(args.chromium) and not Path(args.chromium).is_file():
         print(f"test-lab: no Chromium at {args.chromium!r}; install Debian's package: apt-get install -y chromium")
         return 1
-    return run(args.notebook, args.timeout, args.chromium)
+    return run(args.notebook, args.timeout, args.chromium, widget=args.widget)
 
 
 if __name__ == "__main__":
