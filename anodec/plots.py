@@ -59,9 +59,18 @@ PAPER_U_RANGE = (-6.0, 6.0)
 
 @contextmanager
 def figure_style() -> Iterator[None]:
-    """Context manager with the package's plot style (scoped ``plt.rc_context``)."""
+    """Context manager with the package's plot style (scoped ``plt.rc_context``).
+
+    Interactive mode is kept as it is at the end: Jupyter's inline backend turns it on when it draws its first
+    figure, and restoring it with the style would turn it off again, so later cells' figures would not show.
+    """
+    interactive = plt.isinteractive()
     with plt.rc_context(STYLE):  # pyright: ignore[reportArgumentType]
-        yield
+        try:
+            yield
+        finally:
+            interactive = plt.isinteractive()
+    plt.interactive(interactive)
 
 
 def save_figure(fig: plt.Figure, name: str, directory: str | Path) -> list[Path]:

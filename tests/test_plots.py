@@ -182,3 +182,22 @@ def test_an_executed_notebook_shows_the_figure_inline(tmp_path, monkeypatch):
     outputs = nb.cells[1].outputs
     assert any("image/png" in out.get("data", {}) for out in outputs), outputs
     assert (tmp_path / "loss.pdf").exists() and (tmp_path / "loss.png").exists()
+
+
+def test_figure_style_keeps_the_interactive_mode_it_ends_with():
+    """Jupyter's inline backend turns interactive mode on inside the first styled figure; the style must not undo that."""
+    import matplotlib.pyplot as plt
+
+    from anodec.plots import figure_style
+
+    before = plt.isinteractive()
+    try:
+        plt.interactive(False)
+        with figure_style():
+            plt.interactive(True)  # what the inline backend does when it draws the first figure
+        assert plt.isinteractive()
+        with figure_style():
+            pass
+        assert plt.isinteractive()
+    finally:
+        plt.interactive(before)
