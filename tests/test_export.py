@@ -7,6 +7,7 @@ import os
 import shutil
 import stat
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -61,6 +62,24 @@ def python_run(controller, phi, ref) -> np.ndarray:
     return np.array([rt.step(float(p), float(r)) for p, r in zip(phi, ref)])
 
 
+def compile_driver(out: Path, tmp_path: Path) -> str:
+    """Compile the export in ``out`` with :data:`DRIVER` (strict C99); return the executable."""
+    Path(out, "driver.c").write_text(DRIVER)
+    exe = str(tmp_path / "driver")
+    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", exe, "driver.c", "anodec_controller.c", "-lm"],
+                   cwd=out, check=True, capture_output=True, text=True)
+    return exe
+
+
+def run_c_with_reset(exe: str, phi: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, int]:
+    """Run the compiled controller on ``phi``/``ref`` with a reset (a NaN line) half-way; return u and the half."""
+    half = len(phi) // 2
+    lines = "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[:half], ref[:half])) + "nan 0\n" + \
+        "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[half:], ref[half:]))
+    out = subprocess.run([exe], input=lines, capture_output=True, text=True, check=True).stdout.split()
+    return np.array([float(v) for v in out]), half
+
+
 @pytest.fixture
 def controller() -> NeuralODEController:
     return make_controller()
@@ -78,20 +97,9 @@ def test_c_export_matches_python_runtime(tmp_path, controller):
         "#define ANODEC_NX 5",
     ):
         assert decl in header
-    (tmp_path / "out" / "driver.c").write_text(DRIVER)
-    exe = tmp_path / "driver"
-    subprocess.run(
-        [CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe),
-         "driver.c", "anodec_controller.c", "-lm"],
-        cwd=tmp_path / "out", check=True, capture_output=True, text=True,
-    )
+    exe = compile_driver(tmp_path / "out", tmp_path)
     phi, ref = signals()
-    # a NaN line resets; the second half then runs from a zero state again
-    half = len(phi) // 2
-    lines = "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[:half], ref[:half])) + "nan 0\n" + \
-        "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[half:], ref[half:]))
-    out = subprocess.run([str(exe)], input=lines, capture_output=True, text=True, check=True).stdout.split()
-    u_c = np.array([float(v) for v in out])
+    u_c, half = run_c_with_reset(exe, phi, ref)  # a NaN line resets; the second half runs from a zero state again
     u_py = np.concatenate([python_run(controller, phi[:half], ref[:half]), python_run(controller, phi[half:], ref[half:])])
     assert u_c.shape == (10_000,)
     diff = np.abs(u_c - u_py)
@@ -281,9 +289,6 @@ def test_statespace_with_anti_windup_has_the_feedback_input(feedthrough, zone):
     np.testing.assert_allclose(us, python_run(c, phi, ref), atol=1e-10, rtol=0)
 
 
-PID_DRIVER = DRIVER  # the same driver: a PID export has the same two entry points
-
-
 def pid_python_run(pid, phi, ref) -> np.ndarray:
     rt = pid.runtime(DT)
     rt.reset()
@@ -301,16 +306,9 @@ def test_pid_c_export_matches_the_python_runtime(tmp_path, pid):
     header = paths["h"].read_text()
     assert "void anodec_controller_reset(anodec_controller_state *s);" in header
     assert "double anodec_controller_step(anodec_controller_state *s, double phi, double reference);" in header
-    (tmp_path / "out" / "driver.c").write_text(PID_DRIVER)
-    exe = tmp_path / "driver"
-    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", str(exe), "driver.c", "anodec_controller.c", "-lm"],
-                   cwd=tmp_path / "out", check=True, capture_output=True, text=True)
+    exe = compile_driver(tmp_path / "out", tmp_path)  # the same driver: a PID export has the same two entry points
     phi, ref = signals(4_000)
-    half = len(phi) // 2
-    lines = "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[:half], ref[:half])) + "nan 0\n" + \
-        "".join(f"{p:.17g} {r:.17g}\n" for p, r in zip(phi[half:], ref[half:]))
-    out = subprocess.run([str(exe)], input=lines, capture_output=True, text=True, check=True).stdout.split()
-    u_c = np.array([float(v) for v in out])
+    u_c, half = run_c_with_reset(exe, phi, ref)
     u_py = np.concatenate([pid_python_run(pid, phi[:half], ref[:half]), pid_python_run(pid, phi[half:], ref[half:])])
     assert u_c.shape == u_py.shape == (4_000,)
     assert np.abs(u_c - u_py).max() <= 1e-12
