@@ -3,30 +3,48 @@
 ``<name>.pt`` holds the tensors (loaded with ``torch.load(weights_only=True)``),
 ``<name>.json`` the class, its hyperparameters, the seed, a hash of the
 training data, the package version and anything else passed as ``extra``.
-Both files are written atomically; nothing is overwritten unless asked
-(``overwrite=True``); a name with dots is kept whole (``run.v2`` -> ``run.v2.pt``).
-Loading checks everything and raises :class:`CheckpointError` on any failure:
-a missing or mismatching ``weights_sha256``, an unreadable file, tensors whose
-names, shapes or dtypes do not fit the class, non-finite weights.
+A :class:`~anodec.controllers.PID` has no tensors: its checkpoint is the JSON
+file alone (``"class": "PID"``, the gains as hyperparameters).
+The files are written as one unit (:func:`anodec._io.write_unit`), the sidecar
+last: a crash leaves either nothing new under the names or a complete pending
+unit that the next :func:`save` of the name or :func:`recover` finishes.
+Nothing is overwritten unless asked (``overwrite=True``); of two concurrent
+saves of one name exactly one wins, the other raises :class:`FileExistsError`;
+a name with dots is kept whole (``run.v2`` -> ``run.v2.pt``).
+Loading checks everything, before it builds anything, and raises
+:class:`CheckpointError` on any failure: a missing or mismatching
+``weights_sha256``, an unreadable or oversized file, sidecar fields of the
+wrong type, a ``latent_size`` over :data:`MAX_LATENT_SIZE` or not that of the
+stored tensors, tensors whose names, shapes or dtypes do not fit the class,
+non-finite weights or gains.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import io
 import json
+import math
 import os
 from pathlib import Path
 
 import torch
 
-from ._io import atomic_write
+from ._io import folder_lock, read_json, settle_unit, write_unit
 from ._version import __version__
-from .controllers import NeuralODEController
+from .controllers import PID, NeuralODEController
 from .models import NeuralODEModel
 
-__all__ = ["save", "load", "read_sidecar", "config_hash", "CheckpointError"]
+__all__ = ["save", "load", "recover", "read_sidecar", "config_hash", "CheckpointError", "MAX_LATENT_SIZE"]
 
 _CLASSES = {"NeuralODEModel": NeuralODEModel, "NeuralODEController": NeuralODEController}
+#: the kinds a checkpoint holds
+_KINDS = sorted([*_CLASSES, "PID"])
+#: largest ``latent_size`` a checkpoint may declare (the paper's are 5 and 9)
+MAX_LATENT_SIZE = 1024
+#: the PID fields a checkpoint stores (its ``tuning`` record is not kept)
+_PID_FIELDS = tuple(f.name for f in dataclasses.fields(PID) if f.name != "tuning")
 
 
 class CheckpointError(ValueError):
@@ -43,18 +61,24 @@ def _with(base: Path, suffix: str) -> Path:
     return base.with_name(base.name + suffix)
 
 
+def _exists(p: Path) -> FileExistsError:
+    return FileExistsError(f"{p}: exists; refusing to overwrite a checkpoint (choose another name, "
+                           "or pass overwrite=True)")
+
+
 def config_hash(config: dict) -> str:
     """SHA-256 of a JSON-serialisable configuration (keys sorted)."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def save(module: NeuralODEModel | NeuralODEController, path: str | os.PathLike, *, seed: int | None = None, data_hash: str | None = None, extra: dict | None = None,
-         dt: float | None = None, ranges: dict | None = None, overwrite: bool = False) -> Path:
-    """Save a model or controller to ``path.pt`` + ``path.json``.
+def save(module: NeuralODEModel | NeuralODEController | PID, path: str | os.PathLike, *, seed: int | None = None,
+         data_hash: str | None = None, extra: dict | None = None, dt: float | None = None, ranges: dict | None = None,
+         overwrite: bool = False) -> Path:
+    """Save a model or controller to ``path.pt`` + ``path.json`` (a :class:`PID` to ``path.json`` alone).
 
     Parameters
     ----------
-    module : NeuralODEModel or NeuralODEController
+    module : NeuralODEModel, NeuralODEController or PID
         What to save.
     path : str or pathlib.Path
         Target without suffix (a ``.pt`` or ``.json`` suffix is dropped; other dots are kept).
@@ -74,79 +98,156 @@ def save(module: NeuralODEModel | NeuralODEController, path: str | os.PathLike, 
     Returns
     -------
     pathlib.Path
-        The ``.pt`` file.
+        The ``.pt`` file (for a PID, the ``.json`` file).
 
     Raises
     ------
     FileExistsError
-        If ``<path>.pt`` or ``<path>.json`` exists and ``overwrite`` is false.
+        If ``<path>.pt`` or ``<path>.json`` exists and ``overwrite`` is false,
+        or a concurrent save of the name won.
+
+    Examples
+    --------
+    >>> save(PID(kp=2.0, ki=30.0), "runs/pi")  # doctest: +SKIP
+    PosixPath('runs/pi.json')
+    >>> load("runs/pi")  # doctest: +SKIP
+    PID(kp=2.0, ki=30.0, kd=0.0, u_min=-6.0, u_max=6.0, feedforward=0.0, derivative_filter=0.02, anti_windup=True)
     """
     kind = type(module).__name__
-    if kind not in _CLASSES:
-        raise TypeError(f"can only save {sorted(_CLASSES)}, got {kind}")
+    if kind not in _KINDS:
+        raise TypeError(f"can only save {_KINDS}, got {kind}")
     base = _base(path)
-    weights = _with(base, ".pt")
-    if not overwrite:
-        for p in (weights, _with(base, ".json")):
-            if p.exists():
-                raise FileExistsError(f"{p}: exists; refusing to overwrite a checkpoint (choose another name, "
-                                      "or pass overwrite=True)")
+    weights, side = _with(base, ".pt"), _with(base, ".json")
     sidecar = {
         "class": kind,
-        "hyperparameters": module.hyperparameters(),
+        "hyperparameters": None,
         "seed": seed,
         "data_hash": data_hash,
         "dt": dt,
         "ranges": ranges,
         "anodec_version": __version__,
         "torch_version": torch.__version__,
-        "n_parameters": sum(p.numel() for p in module.parameters()),
+        "n_parameters": 0,
         "extra": extra or {},
     }
+    if isinstance(module, PID):
+        sidecar["hyperparameters"] = {name: getattr(module, name) for name in _PID_FIELDS}
+        data = json.dumps(sidecar, indent=2, default=str).encode()
+        with folder_lock(side.parent) as locked:
+            if locked:
+                settle_unit([weights, side])
+            if not overwrite and weights.exists():  # a neural checkpoint of that name
+                raise _exists(weights)
+            # a stale .pt of a neural checkpoint replaced by this one goes in the same commit
+            write_unit([(side, data)], overwrite=overwrite, remove=[weights], exists=_exists)
+        return side
+    sidecar["hyperparameters"] = module.hyperparameters()
+    sidecar["n_parameters"] = sum(p.numel() for p in module.parameters())
     state = {k: v.detach().clone() for k, v in module.state_dict().items()}
-    atomic_write(weights, lambda fh: torch.save(state, fh))
-    sidecar["weights_sha256"] = hashlib.sha256(weights.read_bytes()).hexdigest()
-    atomic_write(_with(base, ".json"), lambda fh: fh.write(json.dumps(sidecar, indent=2, default=str).encode()))
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    blob = buf.getvalue()
+    sidecar["weights_sha256"] = hashlib.sha256(blob).hexdigest()
+    data = json.dumps(sidecar, indent=2, default=str).encode()
+    write_unit([(weights, blob), (side, data)], overwrite=overwrite, exists=_exists)
     return weights
 
 
+def recover(path: str | os.PathLike) -> str | None:
+    """Finish or undo what a :func:`save` of ``path`` that was killed left.
+
+    A save killed after its files were complete is finished (``"completed"``);
+    one killed earlier left nothing under the names, and its leftovers are
+    removed (``"discarded"``); None: nothing was left. :func:`save` does
+    this itself before it writes.
+    """
+    base = _base(path)
+    with folder_lock(base.parent):
+        return settle_unit([_with(base, ".pt"), _with(base, ".json")])
+
+
+def _number(value: object, *, positive: bool = False) -> bool:
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    return ok and (not positive or value > 0)  # pyright: ignore[reportOperatorIssue]
+
+
+def _check_sidecar(meta: dict, side: Path) -> None:
+    """Types of the sidecar's fields (before anything uses them)."""
+    def bad(field: str, want: str) -> CheckpointError:
+        text = repr(meta[field])
+        return CheckpointError(f"{side}: field {field!r} must be {want}, got {text if len(text) < 80 else text[:77] + '...'}")
+
+    kind = meta.get("class")
+    if not isinstance(kind, str) or kind not in _KINDS:
+        raise CheckpointError(f"{side}: field 'class' must be one of {_KINDS}, got {kind!r}")
+    if not isinstance(meta.get("hyperparameters", {}), dict):
+        raise bad("hyperparameters", "an object")
+    for field, types, want in (("seed", (int,), "an integer or null"), ("data_hash", (str,), "a string or null"),
+                               ("anodec_version", (str,), "a string"), ("torch_version", (str,), "a string"),
+                               ("n_parameters", (int,), "an integer")):
+        value = meta.get(field)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, types)):
+            raise bad(field, want)
+    if meta.get("dt") is not None and not _number(meta["dt"], positive=True):
+        raise bad("dt", "a sample period > 0 (s) or null")
+    ranges = meta.get("ranges")
+    if ranges is not None and not (isinstance(ranges, dict) and all(_number(v) for v in ranges.values())):
+        raise bad("ranges", "an object of finite numbers (u_min, u_max, phi_min, phi_max) or null")
+    if meta.get("extra") is not None and not isinstance(meta["extra"], dict):
+        raise bad("extra", "an object")
+
+
 def read_sidecar(path: str | os.PathLike) -> dict:
-    """Read the JSON sidecar of a checkpoint (``path`` with or without suffix)."""
-    sidecar = _with(_base(path), ".json")
-    if not sidecar.exists():
-        raise CheckpointError(f"{sidecar}: sidecar missing; a checkpoint is a .pt file plus a .json file")
-    try:
-        meta = json.loads(sidecar.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
-        raise CheckpointError(f"{sidecar}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise CheckpointError(f"{sidecar}: expected a JSON object, got {type(meta).__name__}")
-    return meta
-
-
-def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController:
-    """Load a checkpoint written by :func:`save`.
-
-    Parameters
-    ----------
-    path : str or pathlib.Path
-        ``.pt`` file or its base name.
-
-    Returns
-    -------
-    NeuralODEModel or NeuralODEController
-        With ``requires_grad=False``.
+    """Read and check the JSON sidecar of a checkpoint (``path`` with or without suffix).
 
     Raises
     ------
     CheckpointError
-        If a file is missing, the weights do not match the sidecar's hash or
-        class, or the class is unknown.
+        Missing, oversized, not a JSON object, or a field of the wrong type.
+    """
+    sidecar = _with(_base(path), ".json")
+    if not sidecar.exists():
+        raise CheckpointError(f"{sidecar}: sidecar missing; a checkpoint is a .pt file plus a .json file "
+                              "(a PID checkpoint: the .json file alone)")
+    meta = read_json(sidecar, CheckpointError)
+    _check_sidecar(meta, sidecar)
+    return meta
+
+
+def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID:
+    """Load a checkpoint written by :func:`save`.
+
+    Everything read from the files is checked before anything is built: the
+    sidecar's field types, the weights' SHA-256, ``latent_size`` (at most
+    :data:`MAX_LATENT_SIZE`, and that of the stored tensors, so a sidecar
+    cannot make this allocate more than the weights file holds), then the
+    names, shapes, dtypes and finiteness of the tensors.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        ``.pt`` or ``.json`` file, or their base name.
+
+    Returns
+    -------
+    NeuralODEModel, NeuralODEController or PID
+        A module with ``requires_grad=False``, or the PID.
+
+    Raises
+    ------
+    CheckpointError
+        If a file is missing, the weights do not match the sidecar's hash,
+        class or hyperparameters, or the class is unknown (the message names
+        the file and the field).
     """
     base = _base(path)
     weights = _with(base, ".pt")
     side = _with(base, ".json")
     meta = read_sidecar(base)
+    kind = meta["class"]
+    hp = dict(meta.get("hyperparameters", {}))
+    if kind == "PID":
+        return _load_pid(hp, side)
     if not weights.exists():
         raise CheckpointError(f"{weights}: weights file missing")
     want = meta.get("weights_sha256")
@@ -157,29 +258,29 @@ def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController:
     digest = hashlib.sha256(data).hexdigest()
     if digest != want:
         raise CheckpointError(f"{weights}: sha256 {digest[:12]}… does not match the sidecar's {want[:12]}…")
-    kind = meta.get("class")
-    if kind not in _CLASSES:
-        raise CheckpointError(f"{side}: field 'class' must be one of {sorted(_CLASSES)}, got {kind!r}")
-    hp = meta.get("hyperparameters", {})
-    if not isinstance(hp, dict):
-        raise CheckpointError(f"{side}: field 'hyperparameters' must be an object, got {hp!r}")
-    hp = dict(hp)
     dtype_name = hp.pop("dtype", "float64")
     if dtype_name not in ("float32", "float64"):
         raise CheckpointError(f"{side}: hyperparameter 'dtype' must be 'float32' or 'float64', got {dtype_name!r}")
     dtype = getattr(torch, dtype_name)
+    n = hp.get("latent_size")
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_LATENT_SIZE:
+        raise CheckpointError(f"{side}: hyperparameter 'latent_size' must be an integer from 1 to {MAX_LATENT_SIZE}, "
+                              f"got {n!r}")
     try:
-        module = _CLASSES[kind](**hp, dtype=dtype)
-    except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"{side}: hyperparameters {hp} do not build a {kind}: {exc}") from None
-    try:
-        import io
-
         state = torch.load(io.BytesIO(data), weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure is a damaged checkpoint
         raise CheckpointError(f"{weights}: cannot read the weights ({type(exc).__name__}: {exc})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise CheckpointError(f"{weights}: expected a state_dict of tensors, got {type(state).__name__}")
+    a1 = state.get("A1")
+    if a1 is None or a1.dim() != 2 or a1.shape[0] != n:
+        shape = None if a1 is None else tuple(a1.shape)
+        raise CheckpointError(f"{weights}: tensor 'A1' has shape {shape}, but {side.name}'s hyperparameter "
+                              f"latent_size={n} needs {n} rows: the weights and the sidecar do not belong together")
+    try:  # its size is now that of the stored tensors
+        module = _CLASSES[kind](**hp, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{side}: hyperparameters {hp} do not build a {kind}: {exc}") from None
     expected = module.state_dict()
     for name, tensor in state.items():
         ref = expected.get(name)
@@ -194,3 +295,21 @@ def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController:
     except RuntimeError as exc:
         raise CheckpointError(f"{weights}: weights do not fit {kind}({hp}): {exc}") from None
     return module.requires_grad_(False)
+
+
+def _load_pid(hp: dict, side: Path) -> PID:
+    """The PID of a JSON-only checkpoint (every stored field checked)."""
+    missing = [f for f in _PID_FIELDS if f not in hp]
+    unknown = sorted(set(hp) - set(_PID_FIELDS))
+    if missing or unknown:
+        raise CheckpointError(f"{side}: a PID checkpoint's hyperparameters are {list(_PID_FIELDS)}; missing {missing}, "
+                              f"unknown {unknown}")
+    for name in _PID_FIELDS:
+        ok = isinstance(hp[name], bool) if name == "anti_windup" else _number(hp[name])
+        if not ok:
+            want = "true or false" if name == "anti_windup" else "a finite number"
+            raise CheckpointError(f"{side}: hyperparameter {name!r} must be {want}, got {hp[name]!r}")
+    try:
+        return PID(**hp)
+    except ValueError as exc:
+        raise CheckpointError(f"{side}: hyperparameters {hp} do not build a PID: {exc}") from None

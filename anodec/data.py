@@ -13,10 +13,15 @@ A recording ``<stem>`` is two files:
     The metadata (:data:`REQUIRED_META`), the column order, the row count and
     the SHA-256 of the CSV bytes.
 
-Both files are written to a temporary file in the same folder, fsynced and
-moved into place with :func:`os.replace`, CSV first, so a crash leaves either
-the old pair, or a new CSV whose checksum the old sidecar rejects. Nothing is
-overwritten unless asked (``overwrite=True``); a stem is kept whole
+The two files are written as one unit (:func:`anodec._io.write_unit`): both
+are fsynced under pending names first, then get their final names, the JSON
+sidecar last; the sidecar is the commit mark. A crash (even ``SIGKILL``)
+leaves either nothing new under the final names or a complete pending unit
+that the next save, the next :class:`RecordingWriter` of the stem, or
+:meth:`RecordingWriter.recover` finishes; a CSV without its sidecar is an
+incomplete save, never a recording. Nothing is overwritten unless asked
+(``overwrite=True``); of two concurrent saves of one stem exactly one wins,
+the other raises :class:`RecordingExistsError`. A stem is kept whole
 (``run.v2`` -> ``run.v2.csv``). The ``t`` column is written with as many digits
 as it needs to keep every sample time to 1 ns or exactly (a trial at
 ``t_0 = 1e9`` s keeps its 10 ms steps). ``format_version`` other than
@@ -36,13 +41,26 @@ import json
 import math
 import os
 import pathlib
+import re
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._io import atomic_write
+from ._io import (
+    FILE_MODE,
+    atomic_write,
+    drop_temps,
+    folder_lock,
+    hold_file,
+    in_use,
+    pending_path,
+    read_json,
+    settle_unit,
+    write_unit,
+)
 from ._version import __version__
 
 __all__ = [
@@ -226,7 +244,7 @@ def _check_meta(meta: Mapping, where: str) -> None:
     missing = [k for k in REQUIRED_META if k not in meta]
     if missing:
         raise _fail(where, f"metadata is missing {missing}; a recording needs {list(REQUIRED_META)}")
-    if meta["kind"] not in _REQUIRED_COLUMNS:
+    if not isinstance(meta["kind"], str) or meta["kind"] not in _REQUIRED_COLUMNS:
         raise _fail(where, f"meta field 'kind' must be one of {sorted(_REQUIRED_COLUMNS)}, got {meta['kind']!r}")
     for key in ("sample_rate_hz", "u_min", "u_max", "phi_min", "phi_max"):
         v = meta[key]
@@ -241,8 +259,12 @@ def _check_meta(meta: Mapping, where: str) -> None:
         raise _fail(where, f"meta field 'interrupted' must be true/false, got {meta['interrupted']!r}")
     if meta["interrupted"] and not meta["interrupt_reason"]:
         raise _fail(where, "meta field 'interrupt_reason' must say why when 'interrupted' is true")
-    if not isinstance(meta["units"], Mapping):
-        raise _fail(where, f"meta field 'units' must map column -> unit, got {meta['units']!r}")
+    if not isinstance(meta["units"], Mapping) or not all(isinstance(k, str) and isinstance(v, str)
+                                                         for k, v in meta["units"].items()):
+        raise _fail(where, f"meta field 'units' must map column -> unit (strings), got {meta['units']!r}")
+    margin = meta.get("phi_margin", DEFAULT_PHI_MARGIN)
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not math.isfinite(margin) or margin < 0:
+        raise _fail(where, f"meta field 'phi_margin' must be a finite number >= 0 (rad), got {margin!r}")
 
 
 def _row_label(i: int, header: bool) -> str:
@@ -381,14 +403,46 @@ def save_recording(path: str | os.PathLike, recording: Recording, *, overwrite: 
     RecordingError
         If the recording is invalid (nothing is written).
     RecordingExistsError
-        If ``<path>.csv`` or ``<path>.json`` exists and ``overwrite`` is false (nothing is written).
+        If ``<path>.csv`` or ``<path>.json`` exists and ``overwrite`` is false,
+        a concurrent save of the stem won, or a :class:`RecordingWriter` is
+        recording to it (nothing is written).
+
+    Examples
+    --------
+    >>> save_recording(tmp / "trial", Recording.new(columns, source="twin"))  # doctest: +SKIP
+    PosixPath('.../trial.csv')
     """
     csv_path, json_path = recording_paths(path)
-    if not overwrite:
-        for p in (csv_path, json_path):
-            if p.exists():
-                raise RecordingExistsError(f"{p}: exists; refusing to overwrite a recording (choose another stem, "
-                                           "or pass overwrite=True)")
+    return _save(csv_path, json_path, recording, overwrite=overwrite)
+
+
+def _partials(csv_path: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
+    """``<stem>.partial.csv`` and ``<stem>.partial.json``: what a :class:`RecordingWriter` streams to."""
+    stem = csv_path.with_suffix("")
+    return stem.with_name(stem.name + ".partial.csv"), stem.with_name(stem.name + ".partial.json")
+
+
+def _settle(csv_path: pathlib.Path, json_path: pathlib.Path) -> str | None:
+    """Finish (or undo) a save of this stem that died; call it holding :func:`anodec._io.folder_lock`."""
+    drop_temps(_partials(csv_path)[1])  # a writer killed while writing its partial sidecar
+    if csv_path.exists() and not json_path.exists() and not pending_path(json_path).exists():
+        _adopt_orphan(csv_path, json_path, set_aside=False)  # before settle_unit drops the temporary sidecars
+    return settle_unit([csv_path, json_path], remove=_partials(csv_path))
+
+
+def _exists_error(p: pathlib.Path) -> RecordingExistsError:
+    csv_path, json_path = recording_paths(p)
+    if p == csv_path and not json_path.exists():
+        return RecordingExistsError(f"{p}: exists without its sidecar {json_path.name}: an incomplete save (an older "
+                                    f"anodec was interrupted); RecordingWriter.recover({str(p.with_suffix(''))!r}) "
+                                    "completes it or sets it aside")
+    return RecordingExistsError(f"{p}: exists; refusing to overwrite a recording (choose another stem, "
+                                "or pass overwrite=True)")
+
+
+def _save(csv_path: pathlib.Path, json_path: pathlib.Path, recording: Recording, *, overwrite: bool,
+          writer: bool = False) -> pathlib.Path:
+    """:func:`save_recording`; ``writer``: the close of this stem's :class:`RecordingWriter` (its partial files go)."""
     validate_recording(recording, str(csv_path))
     order = _canonical_order(list(recording.columns))
     data = _csv_bytes(recording, order)
@@ -401,13 +455,116 @@ def save_recording(path: str | os.PathLike, recording: Recording, *, overwrite: 
         "csv_sha256": hashlib.sha256(data).hexdigest(),
     })
     side = (json.dumps(meta, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
-    atomic_write(csv_path, data)
-    atomic_write(json_path, side)
+    partials = _partials(csv_path)
+    with folder_lock(csv_path.parent) as locked:
+        if locked:
+            _settle(csv_path, json_path)
+        if not writer and partials[0].exists():
+            raise RecordingExistsError(f"{partials[0]}: a RecordingWriter is recording to this stem, or was and "
+                                       f"crashed (then RecordingWriter.recover({str(csv_path.with_suffix(''))!r}) "
+                                       "saves what it has); choose another stem")
+        write_unit([(csv_path, data), (json_path, side)], overwrite=overwrite, remove=partials if writer else (),
+                   exists=_exists_error)
     return csv_path
 
 
 # ---------------------------------------------------------------------------
 # loading
+
+#: most columns a recording may declare
+MAX_COLUMNS = 1024
+#: a number as :func:`save_recording` writes it (``float()`` would also take ``1_0``, `` 1`` or ``0x1p3``-like text)
+_NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)", re.IGNORECASE)
+#: a byte a data row of a clean file may hold (anything else takes the slow path that names the line)
+_ROW_BYTE = re.compile(rb"[^0-9eE+\-.,\n]")
+#: bytes of CSV parsed per block (bounds the parser's working memory)
+_BLOCK_BYTES = 32 * 2**20
+#: type of each metadata field a sidecar may carry (None allowed where listed)
+_META_TYPES: dict[str, tuple[type, ...]] = {
+    "source": (str,), "start_time": (str,), "software_version": (str,), "interrupt_reason": (str, type(None)),
+    "seed": (int, type(None)), "param_hash": (str, type(None)), "setup": (int, type(None)),
+    "csv_file": (str,),
+}
+
+
+def _check_sidecar(meta: dict, where: str) -> None:
+    """Types and bounds of the sidecar's own fields and of the metadata (before anything uses them)."""
+    for key in ("format_version", "columns", "n_rows", "csv_sha256"):
+        if key not in meta:
+            raise RecordingError(f"{where}: sidecar field {key!r} missing")
+    fv = meta["format_version"]
+    if isinstance(fv, bool) or not isinstance(fv, int) or fv not in SUPPORTED_FORMAT_VERSIONS:
+        raise RecordingError(f"{where}: sidecar field 'format_version' is {fv!r}; this anodec reads "
+                             f"{list(SUPPORTED_FORMAT_VERSIONS)} (a newer anodec wrote it, or the file is damaged)")
+    cols = meta["columns"]
+    if not isinstance(cols, list) or not cols or not all(isinstance(c, str) and c for c in cols) \
+            or len(set(cols)) != len(cols) or len(cols) > MAX_COLUMNS:
+        raise RecordingError(f"{where}: sidecar field 'columns' must be a list of 1 to {MAX_COLUMNS} distinct "
+                             f"column names, got {_short(cols)}")
+    n = meta["n_rows"]
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise RecordingError(f"{where}: sidecar field 'n_rows' must be a whole number >= 0, got {_short(n)}")
+    digest = meta["csv_sha256"]
+    if not isinstance(digest, str) or not re.fullmatch(r"[0-9a-f]{64}", digest):
+        raise RecordingError(f"{where}: sidecar field 'csv_sha256' must be a SHA-256 hex digest, got {_short(digest)}")
+    for key, types in _META_TYPES.items():
+        if key in meta and (isinstance(meta[key], bool) or not isinstance(meta[key], types)):
+            names = " or ".join("null" if t is type(None) else {"str": "a string", "int": "an integer"}[t.__name__]
+                                for t in types)
+            raise RecordingError(f"{where}: meta field {key!r} must be {names}, got {_short(meta[key])}")
+    _check_meta(meta, where)
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _parse_rows(data: bytes, start: int, header: list[str], n_rows: int, where: str) -> np.ndarray:
+    """The ``(n_rows, len(header))`` values of the data rows from byte ``start`` on.
+
+    A clean file (only number characters, one line per row) is parsed by
+    numpy's C reader block by block, without a Python float per value; any
+    other file, by the strict line-by-line reader that names the line and
+    the field of the first problem.
+    """
+    ncol = len(header)
+    if n_rows and data.endswith(b"\n") and data.count(b"\n", start) == n_rows and not _ROW_BYTE.search(data, start):
+        values = np.empty((n_rows, ncol))
+        row, pos = 0, start
+        try:
+            while pos < len(data):
+                end = data.rfind(b"\n", pos, pos + _BLOCK_BYTES) + 1 if len(data) - pos > _BLOCK_BYTES else len(data)
+                if end <= pos:  # a line longer than a block
+                    break
+                block = np.loadtxt(io.BytesIO(data[pos:end]), delimiter=",", comments=None, dtype=float, ndmin=2)
+                if block.shape[1] != ncol or row + block.shape[0] > n_rows:
+                    break
+                values[row:row + block.shape[0]] = block
+                row, pos = row + block.shape[0], end
+        except ValueError:  # a field that is not a number: the strict reader below names it
+            pass
+        else:
+            if row == n_rows and pos == len(data):
+                return values
+    text = data[start:].decode("ascii")
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    if len(lines) != n_rows:
+        raise RecordingError(f"{where}: length mismatch: {len(lines)} data rows, sidecar says n_rows={n_rows}")
+    values = np.empty((len(lines), ncol))
+    for i, line in enumerate(lines):
+        fields = line.split(",")
+        if len(fields) != ncol:
+            raise RecordingError(f"{where}: {_row_label(i, True)}: {len(fields)} fields, expected {ncol} ({header})")
+        for j, cell in enumerate(fields):
+            if not _NUMBER.fullmatch(cell):
+                raise RecordingError(f"{where}: {_row_label(i, True)}, field {header[j]!r}: {cell!r} is not a number "
+                                     "(expected a decimal like -1.25e-3)")
+            values[i, j] = float(cell)
+    return values
+
 
 def load_recording(path: str | os.PathLike) -> Recording:
     """Read and validate a recording written by :func:`save_recording`.
@@ -424,69 +581,55 @@ def load_recording(path: str | os.PathLike) -> Recording:
     Raises
     ------
     RecordingError
-        Missing sidecar or CSV, bad JSON, missing metadata, checksum mismatch,
-        missing or extra columns, rows with the wrong field count, unparsable,
-        NaN or inf values, wrong row count, non-uniform or wrong sampling,
-        values outside the declared ranges.
+        Missing sidecar or CSV (an incomplete save is named so), bad or
+        oversized JSON, sidecar fields of the wrong type, missing metadata,
+        checksum mismatch, missing or extra columns, rows with the wrong field
+        count, unparsable (``1_0`` included), NaN or inf values, wrong row
+        count, non-uniform or wrong sampling, values outside the declared
+        ranges. Nothing else: every message names the file and the field or
+        line.
     """
     csv_path, json_path = recording_paths(path)
+    stem = str(csv_path.with_suffix(""))
+    if pending_path(json_path).exists():
+        raise RecordingError(f"{json_path}: a save of this recording was interrupted before it was complete; "
+                             f"RecordingWriter.recover({stem!r}) (or the next save of the stem) finishes it")
     if not csv_path.is_file():
         raise RecordingError(f"{csv_path}: CSV file not found")
     if not json_path.is_file():
         raise RecordingError(f"{json_path}: JSON sidecar not found (every recording needs <stem>.csv and "
-                             f"<stem>.json)")
+                             f"<stem>.json; a CSV alone is an incomplete save: RecordingWriter.recover({stem!r}) "
+                             "completes it or sets it aside)")
+    meta = read_json(json_path, RecordingError)
+    _check_sidecar(meta, str(json_path))
     try:
-        meta = json.loads(json_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"{json_path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise RecordingError(f"{json_path}: expected a JSON object, got {type(meta).__name__}")
-    for key in ("format_version", "columns", "n_rows", "csv_sha256"):
-        if key not in meta:
-            raise RecordingError(f"{json_path}: sidecar field {key!r} missing")
-    fv = meta["format_version"]
-    if isinstance(fv, bool) or fv not in SUPPORTED_FORMAT_VERSIONS:
-        raise RecordingError(f"{json_path}: sidecar field 'format_version' is {fv!r}; this anodec reads "
-                             f"{list(SUPPORTED_FORMAT_VERSIONS)} (a newer anodec wrote it, or the file is damaged)")
-    _check_meta(meta, str(json_path))
-    data = csv_path.read_bytes()
+        data = csv_path.read_bytes()
+    except OSError as exc:
+        raise RecordingError(f"{csv_path}: cannot read ({exc})") from None
     digest = hashlib.sha256(data).hexdigest()
     if digest != meta["csv_sha256"]:
         raise RecordingError(f"{csv_path}: checksum mismatch: sha256 {digest}, sidecar {json_path.name} says "
                              f"{meta['csv_sha256']} (file changed or truncated)")
     where = str(csv_path)
-    try:
-        text = data.decode("ascii")
-    except UnicodeDecodeError as exc:
-        raise RecordingError(f"{where}: not ASCII text ({exc})") from None
-    lines = text.split("\n")
-    if lines and lines[-1] == "":
-        lines.pop()
-    if not lines:
+    if not data.isascii():
+        try:
+            data.decode("ascii")
+        except UnicodeDecodeError as exc:
+            raise RecordingError(f"{where}: not ASCII text ({exc})") from None
+    end = data.find(b"\n")
+    if not data:
         raise RecordingError(f"{where}: empty file (expected a header line)")
-    header = lines[0].split(",")
+    header = data[:end if end >= 0 else len(data)].decode("ascii").split(",")
     declared = list(meta["columns"])
     missing = [c for c in declared if c not in header]
     extra = [c for c in header if c not in declared]
     if missing or extra or len(set(header)) != len(header):
         raise RecordingError(f"{where}: line 1 (header): columns {header} do not match the sidecar's {declared}"
                              f" (missing {missing}, extra {extra})")
-    ncol = len(header)
-    rows = lines[1:]
-    if len(rows) != meta["n_rows"]:
-        raise RecordingError(f"{where}: length mismatch: {len(rows)} data rows, sidecar says n_rows={meta['n_rows']}")
-    values = np.empty((len(rows), ncol))
-    for i, line in enumerate(rows):
-        fields = line.split(",")
-        if len(fields) != ncol:
-            raise RecordingError(f"{where}: {_row_label(i, True)}: {len(fields)} fields, expected {ncol} ({header})")
-        for j, s in enumerate(fields):
-            try:
-                values[i, j] = float(s)
-            except ValueError:
-                raise RecordingError(f"{where}: {_row_label(i, True)}, field {header[j]!r}: {s!r} is not a number"
-                                     ) from None
+    values = _parse_rows(data, end + 1 if end >= 0 else len(data), header, meta["n_rows"], where)
+    del data
     columns = {name: values[:, j].copy() for j, name in enumerate(header)}
+    del values
     for key in ("columns", "n_rows", "csv_file", "csv_sha256", "format_version"):
         meta.pop(key, None)
     rec = Recording(columns, meta)
@@ -567,19 +710,23 @@ class RecordingWriter:
         self._rows: list[tuple[float, ...]] = []
         self._closed = False
         self._result: pathlib.Path | None = None
-        self.partial_path = self.stem.with_name(self.stem.name + ".partial.csv")
-        self._partial_meta = self.stem.with_name(self.stem.name + ".partial.json")
-        for p in (self.csv_path, self.json_path):
-            if p.exists():
-                raise RecordingExistsError(f"{p}: exists; a RecordingWriter never replaces a recording "
-                                           "(choose another stem)")
-        for p in (self.partial_path, self._partial_meta):
-            if p.exists():
-                raise RecordingExistsError(f"{p}: a crash leftover of an earlier writer; recover it first with "
-                                           f"RecordingWriter.recover({str(self.stem)!r}) (or move it away)")
-        with open(self._partial_meta, "x") as fh:
-            fh.write(json.dumps(self.meta, sort_keys=True) + "\n")
-        self._fh = open(self.partial_path, "x")
+        self.partial_path, self._partial_meta = _partials(self.csv_path)
+        with folder_lock(self.csv_path.parent) as locked:
+            if locked:
+                _settle(self.csv_path, self.json_path)  # a save that died complete is finished first
+            for p in (self.csv_path, self.json_path):
+                if p.exists():
+                    raise RecordingExistsError(f"{p}: exists; a RecordingWriter never replaces a recording "
+                                               "(choose another stem)")
+            for p in (self.partial_path, self._partial_meta):
+                if p.exists():
+                    raise RecordingExistsError(
+                        f"{p}: another RecordingWriter is recording to this stem, or one crashed: then recover it "
+                        f"first with RecordingWriter.recover({str(self.stem)!r}) (or move it away)")
+            atomic_write(self._partial_meta, (json.dumps(self.meta, sort_keys=True) + "\n").encode(), overwrite=False)
+            fd = os.open(self.partial_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, FILE_MODE)
+            hold_file(fd)  # recover() refuses while this writer lives
+            self._fh = os.fdopen(fd, "w")
         self._fh.write(",".join(self.columns) + "\n")
         m2 = self.meta
         margin = float(m2.get("phi_margin", DEFAULT_PHI_MARGIN))
@@ -652,15 +799,14 @@ class RecordingWriter:
             meta["interrupt_reason"] = reason or "interrupted"
         if n == 0:
             self._result = None
+            with folder_lock(self.csv_path.parent):
+                for p in (self.partial_path, self._partial_meta):
+                    p.unlink(missing_ok=True)
         else:
             arr = np.asarray(self._rows, float)
             rec = Recording({c: arr[:, j] for j, c in enumerate(self.columns)}, meta)
-            self._result = save_recording(self.stem, rec)
-        for p in (self.partial_path, self._partial_meta):
-            try:
-                p.unlink()
-            except FileNotFoundError:
-                pass
+            # one commit: the recording appears and the partial files go together
+            self._result = _save(self.csv_path, self.json_path, rec, overwrite=False, writer=True)
         return self._result
 
     def __enter__(self) -> "RecordingWriter":
@@ -674,37 +820,126 @@ class RecordingWriter:
 
     @staticmethod
     def recover(path: str | os.PathLike) -> pathlib.Path:
-        """Turn a leftover ``<stem>.partial.csv`` (after a hard crash) into an interrupted recording.
+        """Finish what a crash left of recording ``path``; returns the CSV of the recording it leaves.
 
-        A torn last line is dropped. Returns the CSV path of the saved recording.
+        In order: a save that was complete but not yet in place is finished;
+        a CSV without its sidecar (left by an older anodec) gets the leftover
+        temporary sidecar whose checksum matches it, or, when none does, is set
+        aside as ``<stem>.csv.orphan`` with a warning (kept, never a
+        recording); a ``<stem>.partial.csv`` of a :class:`RecordingWriter`
+        killed mid-trial becomes an interrupted recording (a torn last line is
+        dropped; the partial files go in the same commit); the partial files
+        of a recording that was saved are removed.
+
+        Raises
+        ------
+        RecordingError
+            Nothing to recover (when partial files without a complete row were
+            there, the message says they were removed: the stem is free).
+        RecordingExistsError
+            A live :class:`RecordingWriter` is recording to the stem, or a
+            recording and different partial files of it both exist.
+
+        Examples
+        --------
+        >>> rec = load_recording(RecordingWriter.recover("runs/trial-3"))  # doctest: +SKIP
+        >>> rec.meta["interrupted"], rec.meta["interrupt_reason"]  # doctest: +SKIP
+        (True, 'recovered from a partial file after a crash')
         """
-        csv_path, _ = recording_paths(path)
-        stem = csv_path.with_suffix("")
-        part = stem.with_name(stem.name + ".partial.csv")
-        part_meta = stem.with_name(stem.name + ".partial.json")
-        if not part.is_file() or not part_meta.is_file():
-            raise RecordingError(f"{part}: no partial recording to recover")
-        meta = json.loads(part_meta.read_text())
-        lines = part.read_text().split("\n")
-        header = lines[0].split(",")
-        rows = []
-        for line in lines[1:]:
-            try:
-                vals = [float(s) for s in line.split(",")]
-            except ValueError:
-                break
-            if len(vals) != len(header) or not all(math.isfinite(v) for v in vals):
-                break
-            rows.append(vals)
-        if not rows:
-            raise RecordingError(f"{part}: no complete row to recover")
-        arr = np.asarray(rows, float)
-        meta["interrupted"] = True
-        meta["interrupt_reason"] = meta.get("interrupt_reason") or "recovered from a partial file after a crash"
-        out = save_recording(stem, Recording({c: arr[:, j] for j, c in enumerate(header)}, meta))
-        part.unlink()
-        part_meta.unlink()
-        return out
+        csv_path, json_path = recording_paths(path)
+        part, part_meta = _partials(csv_path)
+        with folder_lock(csv_path.parent):
+            if in_use(part):
+                raise RecordingExistsError(f"{part}: a RecordingWriter is recording to this stem now; "
+                                           "recover only what a dead writer left")
+            _settle(csv_path, json_path)
+            if csv_path.exists() and not json_path.exists():
+                _adopt_orphan(csv_path, json_path)
+            if json_path.exists():
+                if part.exists() or part_meta.exists():
+                    _drop_saved_partials(csv_path, json_path)
+                return csv_path
+            if not part_meta.exists():
+                if part.exists():
+                    raise RecordingError(f"{part}: no {part_meta.name} beside it (not left by a RecordingWriter); "
+                                         "nothing recovered")
+                raise RecordingError(f"{csv_path.with_suffix('')}: nothing to recover (no recording, no partial files)")
+            meta = read_json(part_meta, RecordingError)
+            header, rows = _partial_rows(part)
+            if not rows:
+                for p in (part, part_meta):
+                    p.unlink(missing_ok=True)
+                raise RecordingError(f"{part}: no complete row was recorded before the crash; removed "
+                                     f"{part.name} and {part_meta.name} (nothing to recover, the stem is free)")
+            arr = np.asarray(rows, float)
+            meta["interrupted"] = True
+            meta["interrupt_reason"] = meta.get("interrupt_reason") or "recovered from a partial file after a crash"
+            rec = Recording({c: arr[:, j] for j, c in enumerate(header)}, meta)
+            return _save(csv_path, json_path, rec, overwrite=False, writer=True)
+
+
+def _partial_rows(part: pathlib.Path) -> tuple[list[str], list[list[float]]]:
+    """Header and complete rows of a partial CSV (up to the first torn or bad line)."""
+    try:
+        lines = part.read_bytes().decode("ascii", errors="replace").split("\n")
+    except FileNotFoundError:
+        return [], []
+    header = lines[0].split(",")
+    rows = []
+    for line in lines[1:-1]:  # the last piece has no line end: torn (or empty)
+        cells = line.split(",")
+        if len(cells) != len(header) or not all(_NUMBER.fullmatch(c) for c in cells):
+            break
+        vals = [float(c) for c in cells]
+        if not all(math.isfinite(v) for v in vals):
+            break
+        rows.append(vals)
+    return header, rows
+
+
+def _adopt_orphan(csv_path: pathlib.Path, json_path: pathlib.Path, *, set_aside: bool = True) -> None:
+    """A CSV without sidecar (an older anodec killed between the two): complete it or (``set_aside``) set it aside."""
+    data = csv_path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    pattern = re.compile(re.escape(f".{json_path.name}.") + r"[a-z0-9_]{8}\.tmp")
+    for tmp in sorted(csv_path.parent.iterdir()):
+        if not pattern.fullmatch(tmp.name):
+            continue
+        try:
+            meta = read_json(tmp, RecordingError)
+        except RecordingError:
+            continue
+        if meta.get("csv_sha256") == digest:
+            atomic_write(json_path, tmp.read_bytes(), overwrite=False)
+            return
+    if not set_aside:
+        return
+    orphan = csv_path.with_name(csv_path.name + ".orphan")
+    try:
+        os.link(csv_path, orphan)
+    except FileExistsError:
+        raise RecordingExistsError(f"{csv_path}: no sidecar, and {orphan.name} (where it would be set aside) "
+                                   "exists; move one of them away") from None
+    csv_path.unlink()
+    warnings.warn(f"{csv_path}: a CSV without its sidecar (a save interrupted by an older anodec; its metadata "
+                  f"is lost); set aside as {orphan.name}, the stem is free", stacklevel=3)
+
+
+def _drop_saved_partials(csv_path: pathlib.Path, json_path: pathlib.Path) -> None:
+    """Remove the partial files of a writer that died after its recording was saved (an older anodec)."""
+    part, part_meta = _partials(csv_path)
+    try:
+        saved = read_json(json_path, RecordingError)
+        meta = read_json(part_meta, RecordingError)
+        same = meta.get("start_time") == saved.get("start_time") and (
+            not part.exists() or len(_partial_rows(part)[1]) == saved.get("n_rows"))
+    except RecordingError:
+        same = False
+    if not same:
+        raise RecordingExistsError(f"{csv_path}: a recording and the partial files {part.name}, {part_meta.name} of a "
+                                   "different one both exist; move one of them away")
+    for p in (part, part_meta):
+        p.unlink(missing_ok=True)
 
 
 # ---------------------------------------------------------------- plain CSV logs (no sidecar)
@@ -852,6 +1087,14 @@ def import_csv(
     grid = time[0] + np.arange(n) * dt
     dev = np.abs(time - grid)
     if (dev > time_tolerance).any():
+        typical = float(np.median(steps))
+        gap = np.abs(steps - typical) > max(0.25 * typical, 2 * time_tolerance)
+        if gap.any():  # a missing, extra or late sample: name its line, not where the mean grid first drifts off
+            k = int(np.argmax(gap)) + 1
+            raise RecordingError(
+                f"{_where(path, lines[k], t)}: time {values['t'][k]!r} {t_unit} comes {steps[k - 1]:.6g} s after the "
+                f"previous sample (line {lines[k - 1]}), the typical step is {typical:.6g} s: a missing or extra sample; "
+                "non-uniform sampling. Resample the log, or fill the gap")
         k = int(np.argmax(dev > time_tolerance))
         raise RecordingError(
             f"{_where(path, lines[k], t)}: time {values['t'][k]!r} {t_unit} is {dev[k]:.3g} s off the uniform grid "
