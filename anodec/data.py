@@ -520,8 +520,8 @@ def _short(value: object) -> str:
     return text if len(text) <= 80 else text[:77] + "..."
 
 
-def _parse_rows(data: bytes, start: int, header: list[str], n_rows: int, where: str) -> np.ndarray:
-    """The ``(n_rows, len(header))`` values of the data rows from byte ``start`` on.
+def _parse_rows(data: bytes, start: int, header: list[str], n_rows: int, where: str) -> list[np.ndarray]:
+    """The columns (``n_rows`` values each) of the data rows from byte ``start`` on.
 
     A clean file (only number characters, one line per row) is parsed by
     numpy's C reader block by block, without a Python float per value; any
@@ -530,23 +530,27 @@ def _parse_rows(data: bytes, start: int, header: list[str], n_rows: int, where: 
     """
     ncol = len(header)
     if n_rows and data.endswith(b"\n") and data.count(b"\n", start) == n_rows and not _ROW_BYTE.search(data, start):
-        values = np.empty((n_rows, ncol))
+        columns = [np.empty(n_rows) for _ in header]
         row, pos = 0, start
+        fh = io.BytesIO(data)  # shares the bytes, no copy
         try:
             while pos < len(data):
                 end = data.rfind(b"\n", pos, pos + _BLOCK_BYTES) + 1 if len(data) - pos > _BLOCK_BYTES else len(data)
                 if end <= pos:  # a line longer than a block
                     break
-                block = np.loadtxt(io.BytesIO(data[pos:end]), delimiter=",", comments=None, dtype=float, ndmin=2)
-                if block.shape[1] != ncol or row + block.shape[0] > n_rows:
+                rows = data.count(b"\n", pos, end)
+                fh.seek(pos)
+                block = np.loadtxt(fh, delimiter=",", comments=None, dtype=float, ndmin=2, max_rows=rows)
+                if block.shape != (rows, ncol):
                     break
-                values[row:row + block.shape[0]] = block
-                row, pos = row + block.shape[0], end
+                for j, col in enumerate(columns):
+                    col[row:row + rows] = block[:, j]
+                row, pos = row + rows, end
         except ValueError:  # a field that is not a number: the strict reader below names it
             pass
         else:
             if row == n_rows and pos == len(data):
-                return values
+                return columns
     text = data[start:].decode("ascii")
     lines = text.split("\n")
     if lines and lines[-1] == "":
@@ -563,7 +567,7 @@ def _parse_rows(data: bytes, start: int, header: list[str], n_rows: int, where: 
                 raise RecordingError(f"{where}: {_row_label(i, True)}, field {header[j]!r}: {cell!r} is not a number "
                                      "(expected a decimal like -1.25e-3)")
             values[i, j] = float(cell)
-    return values
+    return [values[:, j].copy() for j in range(ncol)]
 
 
 def load_recording(path: str | os.PathLike) -> Recording:
@@ -626,10 +630,9 @@ def load_recording(path: str | os.PathLike) -> Recording:
     if missing or extra or len(set(header)) != len(header):
         raise RecordingError(f"{where}: line 1 (header): columns {header} do not match the sidecar's {declared}"
                              f" (missing {missing}, extra {extra})")
-    values = _parse_rows(data, end + 1 if end >= 0 else len(data), header, meta["n_rows"], where)
+    parsed = _parse_rows(data, end + 1 if end >= 0 else len(data), header, meta["n_rows"], where)
     del data
-    columns = {name: values[:, j].copy() for j, name in enumerate(header)}
-    del values
+    columns = dict(zip(header, parsed))
     for key in ("columns", "n_rows", "csv_file", "csv_sha256", "format_version"):
         meta.pop(key, None)
     rec = Recording(columns, meta)

@@ -360,3 +360,112 @@ def test_recorder_sessions_go_to_new_folders(tmp_path):
     assert paths[0].parent != paths[1].parent and paths[0].name == paths[1].name == "trial_000.csv"
     assert [load_recording(p).n_samples for p in paths] == [201, 21]
     np.testing.assert_array_equal(load_recording(paths[0])["k"], np.arange(201))
+
+
+# -- issue 30: hardened loader, strict numbers, a fast parser that reads the same bits ---------------------------
+@pytest.mark.parametrize("field, value, message", [
+    ("columns", None, "sidecar field 'columns' must be a list"),
+    ("columns", "t,u,phi", "sidecar field 'columns' must be a list"),
+    ("columns", ["t", "t"], "sidecar field 'columns' must be a list of 1 to 1024 distinct"),
+    ("columns", [1, 2], "sidecar field 'columns' must be a list"),
+    ("n_rows", None, "sidecar field 'n_rows' must be a whole number"),
+    ("n_rows", "50", "sidecar field 'n_rows' must be a whole number"),
+    ("n_rows", True, "sidecar field 'n_rows' must be a whole number"),
+    ("n_rows", -1, "sidecar field 'n_rows' must be a whole number"),
+    ("csv_sha256", 5, "sidecar field 'csv_sha256' must be a SHA-256"),
+    ("format_version", [1], "sidecar field 'format_version' is \\[1\\]"),
+    ("format_version", 1.0, "sidecar field 'format_version' is 1.0"),
+    ("kind", ["trial"], "meta field 'kind' must be one of"),
+    ("kind", {"a": 1}, "meta field 'kind' must be one of"),
+    ("units", None, "meta field 'units' must map column"),
+    ("units", {"t": 1, "u": "bar", "phi": "rad", "p1": "bar"}, "meta field 'units' must map column"),
+    ("sample_rate_hz", "100", "meta field 'sample_rate_hz' must be a finite number"),
+    ("interrupted", "no", "meta field 'interrupted' must be true/false"),
+    ("phi_margin", "wide", "meta field 'phi_margin' must be a finite number >= 0"),
+    ("phi_margin", -1, "meta field 'phi_margin' must be a finite number >= 0"),
+    ("seed", "0", "meta field 'seed' must be an integer or null"),
+    ("seed", 0.5, "meta field 'seed' must be an integer or null"),
+    ("source", None, "meta field 'source' must be a string"),
+    ("start_time", 2025, "meta field 'start_time' must be a string"),
+    ("setup", "one", "meta field 'setup' must be an integer or null"),
+    ("interrupt_reason", 3, "meta field 'interrupt_reason' must be a string or null"),
+    ("param_hash", ["abc"], "meta field 'param_hash' must be a string or null"),
+])
+def test_wrong_types_anywhere_in_the_sidecar_are_recording_errors(tmp_path, field, value, message):
+    stem, csv, js = _saved(tmp_path)
+    meta = json.loads(js.read_text())
+    meta[field] = value
+    js.write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match=message) as info:
+        load_recording(stem)
+    assert str(js) in str(info.value)
+
+
+def test_deep_and_oversized_sidecars_are_recording_errors(tmp_path):
+    from anodec._io import MAX_SIDECAR_BYTES
+
+    stem, csv, js = _saved(tmp_path)
+    js.write_text('{"a": ' + "[" * 100_000 + "]" * 100_000 + "}")  # RecursionError in json.loads
+    with pytest.raises(RecordingError, match="nested too deeply"):
+        load_recording(stem)
+    js.write_bytes(b" " * (MAX_SIDECAR_BYTES + 1))
+    with pytest.raises(RecordingError, match="a sidecar is at most"):
+        load_recording(stem)
+
+
+@pytest.mark.parametrize("cell", ["1_0", " 1", "1 ", "0x1", "1e", "--1", "", "1,5"])
+def test_numbers_float_would_take_are_refused_with_line_and_field(tmp_path, cell):
+    stem, csv, js = _saved(tmp_path)
+    lines = csv.read_text().split("\n")
+    fields = lines[2].split(",")
+    fields[1] = cell
+    lines[2] = ",".join(fields)
+    _rewrite(csv, js, "\n".join(lines))
+    with pytest.raises(RecordingError, match=r"line 3 \(data row 2\)"):
+        load_recording(stem)
+    if cell != "1,5":
+        with pytest.raises(RecordingError, match=rf"line 3 \(data row 2\), field 'u': {cell!r} is not a number"):
+            load_recording(stem)
+
+
+def test_the_fast_parser_reads_the_same_bits_as_the_strict_one(tmp_path, monkeypatch):
+    from anodec import data
+
+    rng = np.random.default_rng(7)
+    n = 3000
+    t = np.arange(n) * 0.01
+    cols = {"t": t, "u": rng.uniform(-6, 6, n), "phi": rng.uniform(-1, 1, n) * 10.0 ** rng.integers(-12, 0, n)}
+    stem, csv, js = _saved(tmp_path, Recording.new(cols, source="twin", start_time="2025-01-01T00:00:00Z"))
+    text = csv.read_text().split("\n")  # every value at full precision, exponents both ways
+    body = [text[0]] + [",".join(repr(float(cols[c][i])) for c in ("t", "u", "phi")) for i in range(n)]
+    _rewrite(csv, js, "\n".join(body) + "\n")
+    calls = []
+    real = np.loadtxt
+    monkeypatch.setattr(data.np, "loadtxt", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(data, "_BLOCK_BYTES", 10_000)  # many blocks
+    fast = load_recording(stem)
+    blocks = len(calls)
+    assert blocks > 5
+    monkeypatch.setattr(data, "_ROW_BYTE", __import__("re").compile(rb"."))  # every file takes the strict path
+    strict = load_recording(stem)
+    assert len(calls) == blocks
+    for c in ("t", "u", "phi"):
+        assert fast[c].tobytes() == strict[c].tobytes() == np.asarray(cols[c]).tobytes()
+        assert fast[c].flags.c_contiguous
+
+
+def test_loading_does_not_hold_a_python_float_per_value(tmp_path):
+    """A 200k-row recording loads within a few times its own size (the strict reader needed ~8x)."""
+    import subprocess
+    import sys
+
+    n = 200_000
+    t = np.arange(n) * 0.01
+    stem, csv, js = _saved(tmp_path, Recording.new({"t": t, "u": np.sin(t), "phi": 0.5 * np.cos(t)}, source="twin",
+                                                   start_time="2025-01-01T00:00:00Z"))
+    probe = ("import resource, sys; from anodec.data import load_recording; "
+             "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; load_recording(sys.argv[1]); "
+             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)")
+    out = subprocess.run([sys.executable, "-c", probe, str(stem)], capture_output=True, text=True, check=True)
+    grown_kib = int(out.stdout.strip())
+    assert grown_kib * 1024 < 4 * csv.stat().st_size, (grown_kib, csv.stat().st_size)

@@ -111,3 +111,12 @@ def test_semicolon_delimiter_and_bom(tmp_path):
     rec = import_csv(p, units={"u": "%", "y": "deg"}, delimiter=";")
     assert rec.meta["sample_rate_hz"] == pytest.approx(2.0)
     assert rmse_in_unit(rec.phi, np.full(3, 3.0), "deg") == (pytest.approx(np.sqrt(2 / 3)), "deg")
+
+
+def test_a_missing_sample_is_named_at_its_line_not_where_the_mean_grid_drifts(tmp_path):
+    """Issue 30: the sample of line 202 is missing; the error named line 3 (the mean step is off from the start)."""
+    rows = [f"{k * 0.01:.2f},1,2" for k in range(300) if k != 200]  # sample 200 missing
+    p = write(tmp_path, "t,u,y\n" + "\n".join(rows) + "\n")
+    with pytest.raises(RecordingError, match=r"line 202, column 't': time 2.01 s comes 0.02 s after the previous "
+                                             r"sample \(line 201\), the typical step is 0.01 s: a missing or extra"):
+        import_csv(p, units={"u": "bar", "y": "mm"})
