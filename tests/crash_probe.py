@@ -32,14 +32,10 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from anodec.data import (  # noqa: E402
-    Recording,
-    RecordingError,
-    RecordingExistsError,
-    RecordingWriter,
-    load_recording,
-    save_recording,
-)
+from anodec import data  # noqa: E402
+
+Recording, RecordingError, RecordingExistsError = data.Recording, data.RecordingError, data.RecordingExistsError
+RecordingWriter, load_recording, save_recording = data.RecordingWriter, data.load_recording, data.save_recording
 
 OPS = ("link", "replace", "unlink", "fsync", "chmod", "open")
 COLUMNS = ["t", "u", "phi"]

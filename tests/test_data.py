@@ -113,14 +113,19 @@ def test_wrong_sample_rate(tmp_path):
         load_recording(stem)
 
 
+def _set_cell(csv, js, line: int, field: int, text: str) -> None:
+    """Put ``text`` at ``field`` of ``line`` (0: the header) and fix the sidecar (see :func:`_rewrite`)."""
+    lines = csv.read_text().split("\n")
+    cells = lines[line].split(",")
+    cells[field] = text
+    lines[line] = ",".join(cells)
+    _rewrite(csv, js, "\n".join(lines))
+
+
 @pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
 def test_nan_inf(tmp_path, bad):
     stem, csv, js = _saved(tmp_path)
-    lines = csv.read_text().split("\n")
-    f = lines[5].split(",")
-    f[2] = bad
-    lines[5] = ",".join(f)
-    _rewrite(csv, js, "\n".join(lines))
+    _set_cell(csv, js, 5, 2, bad)
     with pytest.raises(RecordingError, match=r"line 6 \(data row 5\), field 'phi'.*not finite"):
         load_recording(stem)
 
@@ -416,11 +421,7 @@ def test_deep_and_oversized_sidecars_are_recording_errors(tmp_path):
 @pytest.mark.parametrize("cell", ["1_0", " 1", "1 ", "0x1", "1e", "--1", "", "1,5"])
 def test_numbers_float_would_take_are_refused_with_line_and_field(tmp_path, cell):
     stem, csv, js = _saved(tmp_path)
-    lines = csv.read_text().split("\n")
-    fields = lines[2].split(",")
-    fields[1] = cell
-    lines[2] = ",".join(fields)
-    _rewrite(csv, js, "\n".join(lines))
+    _set_cell(csv, js, 2, 1, cell)
     with pytest.raises(RecordingError, match=r"line 3 \(data row 2\)"):
         load_recording(stem)
     if cell != "1,5":
