@@ -65,12 +65,11 @@ def folder_lock(folder: str | os.PathLike) -> Iterator[bool]:
         return
     fd = None
     if fcntl is not None:
+        fd = os.open(key, os.O_RDONLY)  # a missing folder is the caller's error
         try:
-            fd = os.open(key, os.O_RDONLY)
             fcntl.flock(fd, fcntl.LOCK_EX)
         except OSError:  # pragma: no cover - a file system without flock (some network mounts)
-            if fd is not None:
-                os.close(fd)
+            os.close(fd)
             fd = None
     if fd is None:  # pragma: no cover - see above
         yield False

@@ -133,6 +133,7 @@ def save(module: NeuralODEModel | NeuralODEController | PID, path: str | os.Path
     if isinstance(module, PID):
         sidecar["hyperparameters"] = {name: getattr(module, name) for name in _PID_FIELDS}
         data = json.dumps(sidecar, indent=2, default=str).encode()
+        side.parent.mkdir(parents=True, exist_ok=True)
         with folder_lock(side.parent) as locked:
             if locked:
                 settle_unit([weights, side])
@@ -162,6 +163,8 @@ def recover(path: str | os.PathLike) -> str | None:
     this itself before it writes.
     """
     base = _base(path)
+    if not base.parent.is_dir():
+        return None
     with folder_lock(base.parent):
         return settle_unit([_with(base, ".pt"), _with(base, ".json")])
 

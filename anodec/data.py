@@ -456,6 +456,7 @@ def _save(csv_path: pathlib.Path, json_path: pathlib.Path, recording: Recording,
     })
     side = (json.dumps(meta, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     partials = _partials(csv_path)
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
     with folder_lock(csv_path.parent) as locked:
         if locked:
             _settle(csv_path, json_path)
@@ -649,8 +650,11 @@ class RecordingWriter:
     Rows are kept in memory and appended (flushed, not fsynced, every
     ``flush_every`` rows) to ``<stem>.partial.csv`` so even a hard crash
     leaves data; :meth:`recover` turns that into a recording. :meth:`close`
-    (or leaving the ``with`` block) saves ``<stem>.csv/.json`` atomically and
-    removes the partial file. On an exception inside the ``with`` block, or
+    (or leaving the ``with`` block) saves ``<stem>.csv/.json`` and removes the
+    partial files in one commit (a kill in between leaves something
+    :meth:`recover` finishes). While it records, the writer holds a lock on
+    the partial file: :meth:`recover`, :func:`save_recording` and a second
+    writer of the stem refuse it. On an exception inside the ``with`` block, or
     when fewer than ``expected_rows`` rows arrived, the recording is saved
     with ``interrupted=True`` and a reason, and the exception propagates.
 
@@ -714,6 +718,9 @@ class RecordingWriter:
         self._closed = False
         self._result: pathlib.Path | None = None
         self.partial_path, self._partial_meta = _partials(self.csv_path)
+        if not self.csv_path.parent.is_dir():
+            raise RecordingError(f"{self.csv_path.parent}: folder not found (a RecordingWriter writes into an "
+                                 "existing folder)")
         with folder_lock(self.csv_path.parent) as locked:
             if locked:
                 _settle(self.csv_path, self.json_path)  # a save that died complete is finished first
@@ -851,6 +858,8 @@ class RecordingWriter:
         """
         csv_path, json_path = recording_paths(path)
         part, part_meta = _partials(csv_path)
+        if not csv_path.parent.is_dir():
+            raise RecordingError(f"{csv_path.parent}: folder not found; nothing to recover")
         with folder_lock(csv_path.parent):
             if in_use(part):
                 raise RecordingExistsError(f"{part}: a RecordingWriter is recording to this stem now; "

@@ -74,10 +74,10 @@ class Probe:
             torch.set_num_threads(1)
             # big enough that writing it takes a while (latent 400: ~1.3 MB of weights)
             self.module = NeuralODEController(latent_size=max(2, rows // 50), seed=1)
-            self.other = NeuralODEController(latent_size=3, seed=2)
-        else:
+            self.other = NeuralODEController(latent_size=max(2, rows // 50), seed=2)
+        else:  # the racers save as much, so either may win
             self.rec = _recording(rows)
-            self.other = _recording(5, scale=0.5)
+            self.other = _recording(rows, scale=0.5)
 
     # -- what a child does
     def save(self, stem: pathlib.Path, which: str = "main") -> None:
