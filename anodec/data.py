@@ -597,8 +597,8 @@ def load_recording(path: str | os.PathLike) -> Recording:
     csv_path, json_path = recording_paths(path)
     stem = str(csv_path.with_suffix(""))
     if pending_path(json_path).exists():
-        raise RecordingError(f"{json_path}: a save of this recording was interrupted before it was complete; "
-                             f"RecordingWriter.recover({stem!r}) (or the next save of the stem) finishes it")
+        raise RecordingError(f"{json_path}: a save of this recording is under way, or was interrupted before it was "
+                             f"in place; RecordingWriter.recover({stem!r}) (or the next save of the stem) finishes it")
     if not csv_path.is_file():
         raise RecordingError(f"{csv_path}: CSV file not found")
     if not json_path.is_file():

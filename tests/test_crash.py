@@ -148,7 +148,7 @@ def test_a_save_killed_before_its_sidecar_is_finished_by_the_next_save_or_recove
         save_recording(stem, _rec(40))
     monkeypatch.undo()
     assert (tmp_path / "trial.csv").exists() and not (tmp_path / "trial.json").exists()
-    with pytest.raises(RecordingError, match="interrupted before it was complete.*recover"):
+    with pytest.raises(RecordingError, match="interrupted before it was in place.*recover"):
         load_recording(stem)
     rec = load_recording(RecordingWriter.recover(stem))
     assert rec.n_samples == 40 and not rec.meta["interrupted"]

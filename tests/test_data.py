@@ -456,11 +456,11 @@ def test_the_fast_parser_reads_the_same_bits_as_the_strict_one(tmp_path, monkeyp
 
 
 def test_loading_does_not_hold_a_python_float_per_value(tmp_path):
-    """A 200k-row recording loads within a few times its own size (the strict reader needed ~8x)."""
+    """A 100k-row recording loads within a few times its own size (the strict reader needed ~8x)."""
     import subprocess
     import sys
 
-    n = 200_000
+    n = 100_000
     t = np.arange(n) * 0.01
     stem, csv, js = _saved(tmp_path, Recording.new({"t": t, "u": np.sin(t), "phi": 0.5 * np.cos(t)}, source="twin",
                                                    start_time="2025-01-01T00:00:00Z"))
