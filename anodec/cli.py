@@ -440,19 +440,10 @@ def _design(args: argparse.Namespace) -> int:
     extra = {**result.config, "plant": where, "unit": unit, "model_rmse": {"train": train_rmse, "validation": val_rmse, "unit": shown},
              "evaluation": rows, "pi": {"kp": args.pi_kp, "ki": args.pi_ki}}
     out.mkdir(parents=True, exist_ok=True)
-    from .controllers import PID
-
     for name, module in zip(DESIGN_FILES, (result.model, result.controller)):
-        if isinstance(module, PID):  # the robust recipe kept its tuned PI start: its gains, as JSON
-            from ._io import atomic_write
-
-            gains = {"type": "PID", "kp": module.kp, "ki": module.ki, "kd": module.kd, "u_min": module.u_min,
-                     "u_max": module.u_max, "anti_windup": module.anti_windup, "dt": data.dt}
-            atomic_write((out / name).with_suffix(".json"), (json.dumps({"pid": gains, "extra": extra}, indent=1,
-                                                                       default=float) + "\n").encode(),
-                         overwrite=args.overwrite)
-            continue
-        checkpoint.save(module, out / name, seed=args.seed, data_hash=data.fingerprint(), extra=extra, dt=data.dt, ranges=ranges, overwrite=args.overwrite)
+        # a PID (the PI-loop recipe kept its tuned PI start) is a JSON-only checkpoint; `anodec export` takes both
+        checkpoint.save(module, out / name, seed=args.seed, data_hash=data.fingerprint(), extra=extra, dt=data.dt, ranges=ranges,
+                        overwrite=args.overwrite)
     _log(f"design: model and controller saved under {out} ({result.config['train_time_s']:.0f} s of training); "
          f"export with: anodec export {out / 'controller.pt'} --out {out / 'export'}")
     if args.report:

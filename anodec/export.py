@@ -434,7 +434,7 @@ def export(
     controller,
     out_dir: str | Path,
     *,
-    dt: float | None,
+    dt: float | None = None,
     formats: Sequence[str] = ("json", "c"),
     ranges: Mapping[str, float | None] | None = None,
     seed: int | None = None,

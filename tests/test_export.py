@@ -326,3 +326,13 @@ def test_pid_json_export_holds_the_gains(tmp_path):
         export(pid, tmp_path / "x", dt=None)
     with pytest.raises(ExportError, match="u_min/u_max"):
         export(pid, tmp_path / "y", dt=DT, ranges={"u_min": -5.0, "u_max": 6.0})
+
+
+def test_cli_exports_a_pid_checkpoint(tmp_path):
+    """What ``anodec design`` saves when the PI-loop recipe keeps its tuned PI: a JSON-only checkpoint that exports."""
+    pid = anodec.PID(kp=22.9, ki=157.0)
+    checkpoint.save(pid, tmp_path / "d" / "controller", seed=0, data_hash="h", dt=DT, ranges={"phi_min": -1.0, "phi_max": 1.0})
+    assert not (tmp_path / "d" / "controller.pt").exists() and checkpoint.load(tmp_path / "d" / "controller") == pid
+    assert main([str(tmp_path / "d" / "controller.pt"), "--out", str(tmp_path / "out")]) == 0  # the name design prints
+    doc = json.loads((tmp_path / "out" / "anodec_controller.json").read_text())
+    assert doc["class"] == "PID" and doc["gains"]["kp"] == 22.9 and doc["dt"] == DT and doc["ranges"]["phi_max"] == 1.0

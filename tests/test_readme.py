@@ -8,10 +8,10 @@ import pytest
 from anodec.paper.report import README, stale_blocks
 
 
-def _example() -> str:
+def _example(index: int = 0) -> str:
     text = README.read_text()
     section = text.split("## Your own plant", 1)[1]
-    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    return re.findall(r"```python\n(.*?)```", section, re.S)[index]
 
 
 def test_readme_example_runs_as_written_with_fewer_steps(tmp_path, monkeypatch, capsys):
@@ -69,3 +69,21 @@ def test_every_generated_block_is_in_one_of_the_documents(tmp_path):
     doc.write_text(text[:start] + text[end:])
     with pytest.raises(ValueError, match=name):
         update_readme([doc])
+
+
+def test_readme_pi_loop_example_runs_to_the_end_when_the_tuned_pi_is_kept(tmp_path, monkeypatch, capsys):
+    """The README's PI-loop example, with a tiny recipe whose keep margin keeps the tuned PI: save and export a PID."""
+    from anodec import PID, RobustRecipe
+
+    code = _example(1)
+    call = 'anodec.design(Tank(), recipe="pi-loop", seed=0)'
+    assert call in code
+    tiny = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, controller_steps=6, retrain_steps=3, pool_size=32,
+                        tune_trials=2.0, keep_margin=0.9)  # a trained candidate must be 90 % better: the tuned PI stays
+    code = code.replace(call, "anodec.design(Tank(), recipe=_tiny, seed=0, progress=False)")
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {"_tiny": tiny}
+    exec(compile(_example(0).split("result = ")[0] + code, "README.md", "exec"), namespace)
+    assert isinstance(namespace["result"].controller, PID)
+    assert "kept" in capsys.readouterr().out
+    assert (tmp_path / "tank_pi_loop.json").exists() and (tmp_path / "tank_board" / "anodec_controller.c").exists()
