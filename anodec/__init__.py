@@ -12,7 +12,7 @@ kernels), so ``import anodec`` stays light.
 
 from typing import TYPE_CHECKING
 
-from . import checkpoint
+from . import checkpoint, errors
 from ._version import __version__
 from .controllers import PID, NeuralODEController
 from .design_report import report
@@ -32,6 +32,7 @@ if TYPE_CHECKING:  # the lazy names below, for type checkers
 __all__ = [
     "__version__",
     "checkpoint",
+    "errors",
     "Rig",
     "check_rig",
     "RigLimits",

@@ -34,6 +34,7 @@ import torch
 from ._io import folder_lock, read_json, settle_unit, write_unit
 from ._version import __version__
 from .controllers import PID, NeuralODEController
+from .errors import CheckpointError
 from .models import NeuralODEModel
 
 __all__ = ["save", "load", "recover", "read_sidecar", "config_hash", "CheckpointError", "MAX_LATENT_SIZE"]
@@ -45,10 +46,6 @@ _KINDS = sorted([*_CLASSES, "PID"])
 MAX_LATENT_SIZE = 1024
 #: the PID fields a checkpoint stores (its ``tuning`` record is not kept)
 _PID_FIELDS = tuple(f.name for f in dataclasses.fields(PID) if f.name != "tuning")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, inconsistent, damaged or of an unknown kind (every load failure)."""
 
 
 def _base(path) -> Path:

@@ -62,6 +62,7 @@ from ._io import (
     write_unit,
 )
 from ._version import __version__
+from .errors import RecordingError, RecordingExistsError
 
 __all__ = [
     "FORMAT_VERSION",
@@ -99,14 +100,6 @@ _DIGITS = {"t": 9, "reference": 6, "p1": 5, "p2": 5}
 _DEFAULT_DIGITS = 7
 #: default tolerance on |phi| beyond [phi_min, phi_max] (compliant end stops, sensor offset)
 DEFAULT_PHI_MARGIN = 0.1
-
-
-class RecordingError(ValueError):
-    """A recording is malformed; the message names the file, the row/line and the field."""
-
-
-class RecordingExistsError(RecordingError, FileExistsError):
-    """Writing would replace an existing recording or a crash leftover (``overwrite=True`` to replace)."""
 
 
 def software_version() -> str:

@@ -55,6 +55,7 @@ import numpy as np
 from ._export_pid import pid_c_sources, pid_json_dict
 from ._io import atomic_write
 from .controllers import PID, NeuralControllerRuntime, NeuralODEController
+from .errors import ExportError
 
 __all__ = ["export", "folded_controller", "FoldedController", "OutputMap", "to_statespace", "c_sources", "main", "FORMATS", "ExportError"]
 
@@ -63,10 +64,6 @@ FORMATS = ("json", "c")
 _FILES = {"json": ("anodec_controller.json",), "c": ("anodec_controller.h", "anodec_controller.c")}
 _JSON_FORMAT = "anodec-controller"
 _JSON_VERSION = 1
-
-
-class ExportError(ValueError):
-    """The controller, its ``dt`` or the requested export is invalid."""
 
 
 @dataclass(frozen=True)

@@ -32,17 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from .errors import UnstableControllerWarning
+
 __all__ = ["UnstableControllerWarning", "LinearPart", "Margins", "linear_part", "controller_poles", "check_stability",
            "plant_linearisation", "loop_gain", "frequency_response", "margins"]
 
 #: poles up to ``1 + STABILITY_TOLERANCE`` in modulus count as stable (an integrator folded by RK4 sits at 1 to rounding)
 STABILITY_TOLERANCE = 1e-9
-
-
-class UnstableControllerWarning(UserWarning):
-    """The controller's linear part has a pole outside the unit circle: on its own (loop open, output not
-    saturated) its state grows without bound. Such a controller can work in closed loop, but it winds up when
-    the loop is opened (a sensor fault, a saturated actuator)."""
 
 
 @dataclass(frozen=True)

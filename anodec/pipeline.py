@@ -17,52 +17,13 @@ from numpy.typing import ArrayLike
 
 from . import _repr
 from .data import Recording, rounded
+from .errors import DesignInterrupted, RigError
 from .metrics import rmse_deg
 from .models import NeuralODEModel
 from .protocols import Controller, ControllerRuntime, Rig, check_rig
 from .training import FitResult
 
 __all__ = ["ProbingData", "Trial", "DesignResult", "RigError", "DesignInterrupted", "probe", "run_trial", "evaluate"]
-
-
-class RigError(RuntimeError):
-    """A rig returned something that is not a finite angle in a plausible range, or a controller asked for a
-    non-finite or non-numeric command (which is never sent; a rig with ``safe_stop()`` is stopped first)."""
-
-
-class DesignInterrupted(KeyboardInterrupt):
-    """:func:`design` was interrupted (Ctrl-C or SIGTERM); what was done so far is attached.
-
-    A subclass of :class:`KeyboardInterrupt`, so it ends a script like Ctrl-C does.
-
-    Attributes
-    ----------
-    stage : {"probing", "model", "controller"}
-        Where it was interrupted.
-    signal_name : str
-        ``"SIGINT"`` or ``"SIGTERM"``.
-    trials : list of Trial
-        Every probing trial completed before the interruption.
-    recordings : list of pathlib.Path
-        Their recordings, if ``record_to`` was given (written as each trial ended).
-    dataset : ProbingData or None
-        The probing data, once probing is complete.
-    model, model_fit : NeuralODEModel, FitResult or None
-        The model (best snapshot so far) and its fit, if model learning started.
-    controller, controller_fit : NeuralODEController, FitResult or None
-        Same for the controller.
-    """
-
-    def __init__(self, stage: str, signal_name: str, *, trials=(), recordings=(), dataset=None, model=None,
-                 model_fit=None, controller=None, controller_fit=None) -> None:
-        self.stage, self.signal_name = stage, signal_name
-        self.trials, self.recordings = list(trials), list(recordings)
-        self.dataset, self.model, self.model_fit = dataset, model, model_fit
-        self.controller, self.controller_fit = controller, controller_fit
-        kept = f"{len(self.trials)} probing trial(s) kept" + (f", recorded as {len(self.recordings)} file(s)"
-                                                              if self.recordings else "")
-        super().__init__(f"design() interrupted by {signal_name} during {stage}; {kept}"
-                         + ("; no controller was trained on the interrupted model" if stage == "model" else ""))
 
 
 @dataclass

@@ -143,3 +143,18 @@ def test_the_recipes_sit_on_the_core():
            for module, targets in import_graph().items()
            if not module.startswith(("anodec.recipes", "anodec.paper", "anodec.bench")) and module not in above}
     assert not {m: t for m, t in bad.items() if t}, f"imports anodec.recipes from below it: {bad}"
+
+
+def test_the_cores_exceptions_live_in_errors():
+    """One errors module: an exception or warning class of the core is defined in ``anodec/errors.py`` only."""
+    bad = []
+    for path in PACKAGE.rglob("*.py"):
+        rel = path.relative_to(PACKAGE).as_posix()
+        if rel.startswith(("rig/", "paper/")) or rel in ("errors.py", "cli.py"):
+            continue  # the rig driver's own, the reproduction's and the command line's ArgumentError stay with them
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and any(
+                    isinstance(b, ast.Name) and (b.id.endswith(("Error", "Warning", "Exception")) or b.id == "KeyboardInterrupt")
+                    for b in node.bases):
+                bad.append(f"{rel}: {node.name}")
+    assert not bad, f"define these in anodec/errors.py (and re-export them): {bad}"
