@@ -1,5 +1,8 @@
 """The PI-started, data-in-the-loop recipe: ``design(rig, recipe="pi-loop")`` (alias ``"robust"``).
 
+(Over 500 lines: the options' documentation, one paragraph per option, is a third of it, and it belongs beside the
+steps that read them; the pieces the steps use are in :mod:`anodec.recipes._robust_parts`.)
+
 The paper's recipe (:func:`anodec.design` with ``recipe="paper"``) trains one
 model on open-loop data and a controller from a random start on constant
 references, and keeps whatever the model's own losses prefer. On plants
