@@ -73,7 +73,7 @@ def run(target: str, model_steps: int, controller_steps: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--pairs", type=int, default=2, help="host/generic pairs, alternating (default: 2)")
     ap.add_argument("--model-steps", type=int, default=300, help="timed model steps per process (default: 300)")
     ap.add_argument("--controller-steps", type=int, default=60, help="timed controller steps per process (default: 60)")

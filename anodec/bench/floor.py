@@ -106,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m anodec.bench.floor [--out PATH] FOLDER ...``: the floors and the excess ratios of the sweeps."""
     from ..plants.suite import PLANTS
 
-    ap = argparse.ArgumentParser(prog="python -m anodec.bench.floor", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m anodec.bench.floor", description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("folders", nargs="+", help="sweep folders (with control_quality.csv)")
     ap.add_argument("--seed", type=int, default=0, help="plant seed of the floor's trials (sensor noise; default: 0)")
     ap.add_argument("--out", default=None, help="also write the tables as markdown to this file")
