@@ -68,14 +68,16 @@ class Trial:
 
         The ranges and the sample rate come from ``rig``; its ``setup``, ``seed`` and
         ``param_hash`` attributes (if it has them, e.g. the twin) become metadata.
-        ``meta`` is further metadata (``controller=...``).
+        ``meta`` is further metadata (``controller=...``); ``setup``, ``seed`` or ``param_hash`` in it
+        replace the rig's.
         """
         columns = {"t": self.t, "u": self.u, "phi": self.phi}
         if self.reference is not None:
             columns["reference"] = self.reference
+        meta = {"setup": getattr(rig, "setup", None), "seed": getattr(rig, "seed", None),
+                "param_hash": getattr(rig, "param_hash", None), **meta}
         return Recording.new(
-            columns, setup=getattr(rig, "setup", None), source=source, seed=getattr(rig, "seed", None),
-            param_hash=getattr(rig, "param_hash", None), sample_rate_hz=1.0 / float(rig.dt),
+            columns, source=source, sample_rate_hz=1.0 / float(rig.dt),
             u_min=float(rig.u_min), u_max=float(rig.u_max), phi_min=float(rig.phi_min), phi_max=float(rig.phi_max),
             start_time=start_time, **meta,
         )

@@ -15,7 +15,6 @@ run)`` (:class:`Recipe`); a third recipe implements that and is passed as a valu
 
 from __future__ import annotations
 
-import math
 import numbers
 import os
 from dataclasses import replace
@@ -27,7 +26,7 @@ import torch
 from ..pipeline import DesignResult, ProbingData
 from ..protocols import Rig, check_rig
 from ._base import ON_INTERRUPT, DesignRun, Recipe
-from .paper import PAPER, PaperRecipe
+from .paper import PAPER, PaperRecipe, _positive
 from .robust import ROBUST, RobustRecipe
 
 __all__ = ["design", "Recipe", "DesignRun", "PaperRecipe", "RobustRecipe", "PAPER", "ROBUST", "RECIPES", "recipe_named"]
@@ -142,9 +141,7 @@ def design(
         raise ValueError(f"dataset= (recorded data instead of probing) applies to recipe 'paper' only, not {chosen.name!r}")
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or not 0 <= seed < 2**32:
         raise ValueError(f"seed must be an integer >= 0 and < 2**32, got {seed!r}")
-    if isinstance(trial_duration, bool) or not isinstance(trial_duration, (numbers.Real, np.floating)) \
-            or not math.isfinite(float(trial_duration)) or not float(trial_duration) > 0:
-        raise ValueError(f"trial_duration must be a finite number > 0, got {trial_duration!r}")
+    _positive("trial_duration", trial_duration)
     if on_interrupt not in ON_INTERRUPT:
         raise ValueError(f"on_interrupt must be 'raise' or 'continue', got {on_interrupt!r}")
     run = DesignRun(progress=progress, on_interrupt=on_interrupt,

@@ -123,16 +123,9 @@ class DesignRun:
 
 
 def _recording(rig, trial: Trial, seed: int | None, **meta: Any):
-    from ..data import Recording
-
-    span = float(rig.phi_max) - float(rig.phi_min)
-    columns = {"t": trial.t, "u": trial.u, "phi": trial.phi}
-    if trial.reference is not None:
-        columns["reference"] = trial.reference
-    meta = {"phi_margin": span, "written_by": "anodec.design", **meta}
-    return Recording.new(columns, setup=getattr(rig, "setup", None) or 0, source=_source(rig), seed=seed,
-                         sample_rate_hz=1.0 / float(rig.dt), u_min=float(rig.u_min), u_max=float(rig.u_max),
-                         phi_min=float(rig.phi_min), phi_max=float(rig.phi_max), **meta)
+    """``trial`` as a recording of this design (:meth:`~anodec.pipeline.Trial.to_recording`, the design's seed)."""
+    meta = {"phi_margin": float(rig.phi_max) - float(rig.phi_min), "written_by": "anodec.design", **meta}
+    return trial.to_recording(rig, source=_source(rig), setup=getattr(rig, "setup", None) or 0, seed=seed, **meta)
 
 
 def _source(rig) -> str:
