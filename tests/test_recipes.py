@@ -79,7 +79,8 @@ def test_ctrl_c_stops_the_pi_loop_recipe_and_names_the_stage():
 
 def test_ctrl_c_with_continue_returns_the_best_so_far():
     at = _steps_until_loop(TINY)
-    result = design(Tank(interrupt_at=at), seed=0, recipe=TINY, trial_duration=0.5, progress=False, on_interrupt="continue")
+    with pytest.warns(RuntimeWarning, match="never run on the rig"):  # interrupted before any candidate was scored
+        result = design(Tank(interrupt_at=at), seed=0, recipe=TINY, trial_duration=0.5, progress=False, on_interrupt="continue")
     assert result.config["interrupted"] == "loop" and result.controller is not None and "kept" in result.config
     # before there is a model there is nothing to return: it raises even with "continue"
     with pytest.raises(DesignInterrupted, match="during tuning"):

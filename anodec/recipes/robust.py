@@ -391,6 +391,12 @@ def _design(recipe: "RobustRecipe", rig: Rig, *, seed: int, trial_duration: floa
             kept = state.best_so_far(recipe, keep_margin=recipe.keep_margin, keep_rule=recipe.keep_rule)
             if kept is not None and state.dataset is not None:
                 controller, fit, label = kept
+                if not state.scored:
+                    import warnings
+
+                    warnings.warn(f"design interrupted during {run.stage}: returning {label}, a controller trained on the "
+                                  "models and never run on the rig; it may track worse than the tuned PI or than holding "
+                                  "still: evaluate it before use", RuntimeWarning, stacklevel=3)
                 config = {"recipe": "robust", "seed": int(seed), "trial_duration": float(trial_duration), **asdict(recipe),
                           "interrupted": run.stage, "kept": label}
                 return DesignResult(state.models[0], controller, state.dataset, state.model_fits[0], fit, config, ensemble=state.models)
