@@ -79,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller-steps", type=int, default=60, help="timed controller steps per process (default: 60)")
     ap.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
     a = ap.parse_args(argv)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from anodec._version import source_commit
+
     rows: dict[str, list[dict]] = {"host": [], "generic": []}
     for i in range(a.pairs):
         for target in ("host", "generic") if i % 2 == 0 else ("generic", "host"):
@@ -96,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         pass
     lines = [f"# numba CPU target: host against `generic` ({a.pairs} alternating pairs in one run)", "",
              f"`python benchmarks/cpu_target.py --pairs {a.pairs} --model-steps {a.model_steps} --controller-steps {a.controller_steps}`"
-             f" on {machine}. Each process trains from the same seed; the digest is of the trained weights.", "",
+             f" on {machine}, at commit {source_commit()}. Each process trains from the same seed; the digest is of the trained weights.", "",
              "| target | model step ms (median, min-max) | controller step ms (median, min-max) | weight digests |", "|---|---|---|---|"]
     for target, rs in rows.items():
         m, c = [r["model_ms"] for r in rs], [r["controller_ms"] for r in rs]

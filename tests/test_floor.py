@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from anodec.bench.floor import excess_ratios, transient_floor
+from anodec.bench.floor import excess_ratio_seeds, excess_ratios, transient_floor
 
 
 class Integrator:
@@ -46,3 +46,5 @@ def test_excess_ratio_is_one_for_the_baseline_and_zero_at_the_floor():
     r = excess_ratios(quality, floors)
     assert r["pi_tuned"]["p"] == 1.0 and r["better"]["p"] == pytest.approx(0.5) and r["floor"]["p"] == 0.0
     assert excess_ratios(quality, {}) == {}  # no floors: left out
+    seeds = excess_ratio_seeds(quality, floors)
+    assert seeds["better"]["p"] == {0: pytest.approx(0.5), 1: pytest.approx(0.5)} and set(seeds["pi_tuned"]["p"].values()) == {1.0}

@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["transient_floor", "plant_floors", "excess_ratios", "excess_markdown", "main"]
+__all__ = ["transient_floor", "plant_floors", "excess_ratios", "excess_ratio_seeds", "excess_markdown", "main"]
 
 #: the baseline of the ratio
 BASELINE = "pi_tuned"
@@ -80,6 +80,29 @@ def excess_ratios(quality, floors: dict[str, dict[tuple[str, int], float]]) -> d
     return out
 
 
+def excess_ratio_seeds(quality, floors: dict[str, dict[tuple[str, int], float]]) -> dict[str, dict[str, dict[int, float]]]:
+    """``method -> plant -> seed -> excess ratio``: each seed's mean RMSE against ``pi_tuned``'s mean over seeds."""
+    out: dict[str, dict[str, dict[int, float]]] = {}
+    for plant, rows in quality.groupby("plant"):
+        if plant not in floors:
+            continue
+        floor = float(np.mean(list(floors[str(plant)].values())))
+        per_seed = rows.groupby(["method", "seed"])["rmse"].mean()
+        if BASELINE not in per_seed.index.get_level_values(0):
+            continue
+        base = float(per_seed[BASELINE].mean())
+        if not base > floor:
+            continue
+        for (method, seed), value in per_seed.items():  # type: ignore[misc]
+            out.setdefault(str(method), {}).setdefault(str(plant), {})[int(seed)] = (float(value) - floor) / (base - floor)
+    return out
+
+
+def _cell(values) -> str:
+    v = np.asarray(list(values), float)
+    return f"{v.mean():.2f} ± {v.std():.2f}" if v.size > 1 else f"{v.mean():.2f}"
+
+
 def excess_markdown(folders: Sequence[str | Path], floors: dict[str, dict[tuple[str, int], float]]) -> str:
     """The floor per plant and every method's excess ratio, one table per sweep folder."""
     from ..plants.suite import PLANTS
@@ -91,19 +114,26 @@ def excess_markdown(folders: Sequence[str | Path], floors: dict[str, dict[tuple[
     for folder in folders:
         quality, _ = load_results(folder)
         ratios = excess_ratios(quality, floors)
+        seeds = excess_ratio_seeds(quality, floors)
         methods = sorted(ratios, key=lambda m: (m != BASELINE, float(np.mean(list(ratios[m].values())))))
-        lines += ["", f"Excess ratio over the floor, against `{BASELINE}` (1: `{BASELINE}`, 0: the floor), sweep `{Path(folder).as_posix()}`; "
-                  "the last column is the mean over the plants the method has (their count in brackets):", "",
+        lines += ["", f"Excess ratio over the floor, against `{BASELINE}` (1: `{BASELINE}`, 0: the floor), sweep `{Path(folder).as_posix()}`: "
+                  f"mean ± std over seeds (each seed's mean RMSE against `{BASELINE}`'s mean over seeds); the last column is the "
+                  "mean over the plants the method has (their count in brackets), ± the std over seeds of the per-seed means over "
+                  "those plants:", "",
                   "| method | " + " | ".join(plants) + " | suite |", "|---|" + "---|" * (len(plants) + 1)]
         for m in methods:
-            cells = [f"{ratios[m][p]:.2f}" if p in ratios[m] else "–" for p in plants]
+            cells = [_cell(seeds[m][p].values()) if p in ratios[m] else "–" for p in plants]
+            common = sorted(set.intersection(*(set(seeds[m][p]) for p in ratios[m])))
+            per_seed_suite = [float(np.mean([seeds[m][p][k] for p in ratios[m]])) for k in common]
+            spread = f" ± {np.std(per_seed_suite):.2f}" if len(per_seed_suite) > 1 else ""
             suite = float(np.mean(list(ratios[m].values())))
-            lines.append(f"| `{m}` | " + " | ".join(cells) + f" | {suite:.2f} ({len(ratios[m])}) |")
+            lines.append(f"| `{m}` | " + " | ".join(cells) + f" | {suite:.2f}{spread} ({len(ratios[m])}) |")
     return "\n".join(lines) + "\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m anodec.bench.floor [--out PATH] FOLDER ...``: the floors and the excess ratios of the sweeps."""
+    from .._version import source_commit
     from ..plants.suite import PLANTS
 
     ap = argparse.ArgumentParser(prog="python -m anodec.bench.floor", description=(__doc__ or "").split("\n\n")[0])
@@ -113,7 +143,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     floors = {name: plant_floors(name, a.seed) for name, spec in PLANTS.items() if spec.available()}
     cmd = "python -m anodec.bench.floor " + (f"--out {a.out} " if a.out else "") + " ".join(a.folders)
-    text = f"# The transient floor and the excess ratio\n\nWritten by `{cmd}` (`anodec.bench.floor`: definitions there).\n\n" + \
+    text = f"# The transient floor and the excess ratio\n\nWritten by `{cmd}` at commit {source_commit()} (`anodec.bench.floor`: definitions there; " \
+        "the sweeps' own commits are in their folders' `control_quality_runs.jsonl` / summaries).\n\n" + \
         excess_markdown(a.folders, floors)
     print(text)
     if a.out:
