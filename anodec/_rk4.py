@@ -1,5 +1,9 @@
 """The numba side of :mod:`anodec.kernels`: the compiled RK4 entry points and what they are built from.
 
+(Over 1,000 lines, one job: the compiled kernels. About 170 lines are the numba compiler customisation (the SLP
+vectoriser pipeline) and could move to a module of their own; the model and closed-loop backward kernels share
+structure that is not factored out (issue 26, item 3).)
+
 This module imports numpy and numba only (no torch, nothing else of
 anodec), so a separate Python process can compile the entry points into
 numba's cache quickly (:func:`compile_entries`, what the background compile

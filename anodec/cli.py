@@ -1,5 +1,9 @@
 """The command line: ``anodec`` / ``python -m anodec``.
 
+(About 800 lines, one job: the command line. Each subcommand's argument checks, run and output are here so that
+``anodec --help`` and the library stay separate; the plant and data adapters (``RecordedData``, ``_plant``) could
+move beside the subcommands that use them.)
+
 Subcommands
 -----------
 ``reproduce``

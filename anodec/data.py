@@ -1,5 +1,9 @@
 """Recording format: one CSV of samples plus a JSON sidecar, written atomically.
 
+(Over 1,100 lines and three jobs: the format and its validating loader, the crash-consistent writers
+(``save_recording``, ``RecordingWriter``, ``recover``) and ``import_csv``. A split into a loader, a writer and an
+import module is the next step (issue 26); they share only the format's constants and checks.)
+
 A recording ``<stem>`` is two files:
 
 ``<stem>.csv``

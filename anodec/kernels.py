@@ -1,5 +1,8 @@
 """Fast fused RK4 rollouts with a hand-derived reverse pass.
 
+(About 930 lines and two jobs: the ``torch.autograd.Function`` wrappers of the kernels, and (lines ~540-930) the
+compile scheduler: the background compile process, the prefetch and the waits. Issue 26, item 3 splits them.)
+
 The two training rollouts of ANODEC (the model on recorded inputs, and the
 closed loop of model and controller) are written here as single numba kernels
 with a discrete adjoint through the four RK4 stages, wrapped as

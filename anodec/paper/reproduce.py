@@ -1,5 +1,8 @@
 """The reproduction pipeline behind the notebooks: data, cached training, evaluation, Table I.
 
+(About 700 lines, one job: the functions the notebooks call, one group per notebook; splitting it per notebook
+would spread the shared training cache and the evaluation protocol over several modules.)
+
 Every notebook in ``notebooks/`` is a thin layer over these functions, so a
 second notebook (or a script) gets the same numbers. Trained weights are cached
 under ``cache/`` with a JSON sidecar, keyed by a hash of the training

@@ -1,5 +1,8 @@
 """Digital twin of the paper's pneumatic arm (Setup 1 and Setup 2).
 
+(About 740 lines, one job: the twin, from its parameters through the numba simulation to the ``Rig`` class; the
+spec it follows is ``docs/twin.md``.)
+
 An antagonistic pair of Festo DMSP-10-250 pneumatic artificial muscles (PAMs)
 drives a hinge joint through a belt on a pulley (paper Sec. II and V-A). The
 twin follows the researched twin spec (``shared/design/twin-spec.md`` beside the repository) (v0.1, sections 0-8):

@@ -1,5 +1,8 @@
 """Fault campaign: every emulator fault and every protocol attack against :class:`~anodec.rig.UdpRig`.
 
+(About 1,100 lines, one job: the campaign. Each of its 34 scenarios is a short function with its fault, its
+expectation and its check; the scenarios share the emulator, proxy and reporting helpers at the top.)
+
 Run it with::
 
     python -m anodec.rig.campaign                # the full campaign, a Markdown table on stdout

@@ -1,5 +1,8 @@
 """Binary wire protocol between the lab PC (host) and the embedded pressure controller.
 
+(About 820 lines, one job: the wire format: message types, encoding and decoding, authentication, keys and their
+checks, sessions and challenges, all documented against ``docs/protocol.md``.)
+
 Every datagram is one message::
 
     header (28 B) | payload (fixed length per type) | mac (32 B)

@@ -1,5 +1,8 @@
 """UDP driver for the real pneumatic-arm rig (or its emulator): :class:`UdpRig`.
 
+(About 1,000 lines, one job: the host driver with its safety layer. Its 30 keyword options could become one options
+value and the ``except`` ladder of ``reset()``/``step()`` be written once (issue 26, item 4).)
+
 The lab PC closes the angle loop at 100 Hz; the embedded computer runs the two
 pressure controllers and streams measurements (``docs/protocol.md``). This
 module is the host side: it implements the :class:`~anodec.rig.Rig` protocol
