@@ -348,7 +348,9 @@ def run_trial(
         Open-loop commands, one per sample (clipped to the rig's range).
     controller : object, optional
         A controller with ``runtime(dt)`` or a runtime with ``reset()`` and
-        ``step(phi, reference) -> u``.
+        ``step(phi, reference) -> u``. A runtime that also has ``plan(reference)``
+        (:class:`~anodec.protocols.PreviewRuntime`) is given the whole reference
+        after ``reset()``, before the first sample.
     reference : array_like, optional
         Reference angles (rad), one per sample, within ``[phi_min, phi_max]``; required
         with ``controller``.
@@ -397,6 +399,8 @@ def run_trial(
         if not (callable(getattr(runtime, "reset", None)) and callable(getattr(runtime, "step", None))):
             raise TypeError(f"controller {type(controller).__name__} needs runtime(dt), or reset() and step(phi, reference)")
         runtime.reset()
+        if callable(getattr(runtime, "plan", None)):  # a preview runtime (PreviewRuntime): the whole reference, ahead
+            runtime.plan(signal.copy())
     us, phis = np.empty(n), np.empty(n)
     phi = _measure(rig, rig.reset(), 0)
     for k in range(n):

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Rig", "RigLimits", "check_rig", "is_hardware_rig", "Controller", "ControllerRuntime"]
+__all__ = ["Rig", "RigLimits", "check_rig", "is_hardware_rig", "Controller", "ControllerRuntime", "PreviewRuntime"]
 
 
 @runtime_checkable
@@ -54,6 +54,20 @@ class ControllerRuntime(Protocol):
 
     def step(self, phi: float, reference: float) -> float:
         """Given the measured angle and the reference at ``t_k``, return the command ``u_k``."""
+        ...
+
+
+@runtime_checkable
+class PreviewRuntime(ControllerRuntime, Protocol):
+    """A runtime that sees the reference ahead: :func:`anodec.run_trial` calls ``plan(reference)`` after ``reset()``.
+
+    The references this package tracks are planned trajectories, known before the trial; a
+    controller with preview (:class:`anodec.feedforward.FeedforwardPI`) uses them. A runtime
+    without ``plan`` works unchanged.
+    """
+
+    def plan(self, reference: Any) -> None:
+        """Take the trial's whole reference (rad, one value per sample) before its first sample."""
         ...
 
 

@@ -37,6 +37,8 @@ __all__ = [
     "ROBUST_VARIANTS",
     "robust_recipe",
     "robust_rig_time",
+    "feedforward_recipe",
+    "feedforward_rig_time",
 ]
 
 
@@ -416,3 +418,55 @@ def _matched_pi(variant: str) -> Callable[[Task], Design]:
 #: tuned PIs given the rig time of robust variants that use more of it than the default
 for _variant in ("robust_tune_6", "robust_check_tuner", "robust_tune_6_check"):
     register_method(f"pi_tuned_{_variant}", check=_robust_check(ROBUST_VARIANTS[_variant]))(_matched_pi(_variant))
+
+
+def feedforward_recipe(task: Task, **plan_changes):
+    """The :class:`~anodec.recipes.FeedforwardRecipe` of a scoreboard task: its base is :func:`robust_recipe`'s.
+
+    ``--quick`` budgets also cut the plan's iterations (to 5).
+    """
+    from dataclasses import replace
+
+    from ..recipes import FEEDFORWARD
+
+    plan = replace(FEEDFORWARD.plan, **plan_changes)
+    if task.budget.controller_steps < PAPER_BUDGET.controller_steps // 10:
+        plan = replace(plan, iterations=min(plan.iterations, 5))
+    return replace(FEEDFORWARD, base=robust_recipe(task), plan=plan)
+
+
+def feedforward_rig_time(plant: str, budget: Budget) -> float:
+    """Nominal rig time (s) of ``anodec_ff`` on ``plant``: ``anodec_robust``'s and the feedforward's loop trials."""
+    from ..plants.suite import PLANTS
+
+    r = robust_recipe(Task(plant, 0, "anodec_ff", budget))
+    extra = r.loop_references * (1 if r.loop_rounds > 0 else 2)  # without rounds the base's pick is scored too
+    return robust_rig_time(plant, budget) + extra * PLANTS[plant].duration
+
+
+@register_method("anodec_ff", check=_robust_check({}))
+def _anodec_ff(task: Task) -> Design:
+    """The feedforward recipe (:mod:`anodec.recipes.feedforward`): ``anodec_robust``, then a planned feedforward."""
+    import torch
+
+    from .. import design
+    from ..plants.suite import PLANTS, make_plant
+
+    torch.set_num_threads(1)
+    spec = PLANTS[task.plant]
+    start = time.perf_counter()
+    result = design(make_plant(task.plant, task.seed), seed=task.seed, recipe=feedforward_recipe(task),
+                    trial_duration=spec.duration, progress=False)
+    elapsed = time.perf_counter() - start
+    c = result.config
+    ff = dict(c.get("feedforward", {}))
+    ff.pop("trials", None)
+    info = {"pi_start": c["pi_start"], "chosen": next((h["chosen"] for h in c["history"] if "chosen" in h), "round 0"),
+            "feedforward": ff, "train_time_s": c["train_time_s"], "history": c["history"]}
+    return Design(result.controller, rig_time_s=c["rig_time_s"], design_time_s=elapsed, info=info)
+
+
+@register_method("pi_tuned_anodec_ff", check=_robust_check({}))
+def _pi_tuned_ff(task: Task) -> Design:
+    """:func:`anodec.tune_pid` given the rig time of ``anodec_ff`` (its fair baseline)."""
+    return _tuned_design(task, feedforward_rig_time(task.plant, task.budget))

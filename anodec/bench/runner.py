@@ -101,7 +101,10 @@ def run_task(task: Task) -> dict:
         rig = make_plant(task.plant, task.seed)
         lo, hi = float(rig.phi_min), float(rig.phi_max)
         tol = RANGE_TOLERANCE * (hi - lo)
-        for family, index, ref in _references(task):
+        refs = _references(task)
+        if callable(getattr(d.controller, "prepare", None)):  # a preview controller: plan every reference in one batch
+            d.controller.prepare([ref for _, _, ref in refs])  # type: ignore[union-attr]
+        for family, index, ref in refs:
             trial = evaluate(rig, d.controller, ref)
             out = (trial.phi < lo - tol) | (trial.phi > hi + tol)
             if out.any():

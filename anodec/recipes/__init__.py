@@ -6,6 +6,9 @@
 ``"pi-loop"``             :class:`RobustRecipe`: a tuned PI start with integral action, a model
 (alias ``"robust"``)      ensemble, references like the tracked ones, rig trials in the loop
                           that pick the controller kept (:mod:`anodec.recipes.robust`).
+``"feedforward"``         :class:`FeedforwardRecipe`: the PI-loop recipe, then a reference
+                          feedforward planned through its models in closed loop with the tuned
+                          PI, kept if the rig says it is better (:mod:`anodec.recipes.feedforward`).
 ========================  ======================================================================
 
 A recipe is a frozen dataclass of options with one method, ``design(rig, *, seed, trial_duration,
@@ -26,13 +29,15 @@ import torch
 from ..pipeline import DesignResult, ProbingData
 from ..protocols import Rig, check_rig
 from ._base import ON_INTERRUPT, DesignRun, Recipe
+from .feedforward import FEEDFORWARD, FeedforwardRecipe
 from .paper import PAPER, PaperRecipe, _positive
 from .robust import ROBUST, RobustRecipe
 
-__all__ = ["design", "Recipe", "DesignRun", "PaperRecipe", "RobustRecipe", "PAPER", "ROBUST", "RECIPES", "recipe_named"]
+__all__ = ["design", "Recipe", "DesignRun", "PaperRecipe", "RobustRecipe", "FeedforwardRecipe", "PAPER", "ROBUST",
+           "FEEDFORWARD", "RECIPES", "recipe_named"]
 
 #: the recipes by name (``"robust"`` is the old name of ``"pi-loop"``)
-RECIPES: dict[str, Recipe] = {"paper": PAPER, "pi-loop": ROBUST, "robust": ROBUST}
+RECIPES: dict[str, Recipe] = {"paper": PAPER, "pi-loop": ROBUST, "robust": ROBUST, "feedforward": FEEDFORWARD}
 
 #: :func:`design`'s keywords that set a :class:`PaperRecipe` option
 _PAPER_OPTIONS = ("model_steps", "controller_steps", "n_trials", "model_lr", "controller_lr", "backend", "dtype", "hold")
@@ -84,7 +89,7 @@ def design(
         Seed of every draw (probing inputs, initialisations, reference draws).
     recipe : str or Recipe
         ``"paper"`` (default): :class:`PaperRecipe`, the paper's Algorithm. ``"pi-loop"`` (alias
-        ``"robust"``): :class:`RobustRecipe`. Or a recipe value with its own options, e.g.
+        ``"robust"``): :class:`RobustRecipe`. ``"feedforward"``: :class:`FeedforwardRecipe`. Or a recipe value with its own options, e.g.
         ``RobustRecipe(ensemble=5)`` or ``PaperRecipe(hold="zoh")``.
     trial_duration : float
         Length of each rig trial and the controller-training horizon (s).

@@ -320,6 +320,11 @@ class _State:
         return None
 
 
+def loop_references(recipe: "RobustRecipe", lo: float, hi: float, n: int, dt: float, seed: int) -> np.ndarray:
+    """The ``(loop_references, n)`` training references every rig candidate of a design runs on (never evaluation ones)."""
+    return reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
+
+
 def _rig_trials(rig, controller, refs: np.ndarray, data, log: list, label: str, rig_time: list, run: DesignRun | None = None):
     rmses = []
     for ref in refs:
@@ -499,7 +504,7 @@ def _steps(recipe: "RobustRecipe", rig: Rig, *, seed: int, trial_duration: float
     dtype = models[0].A1.dtype
     refs_t, val_t = torch.as_tensor(pool, dtype=dtype), torch.as_tensor(val, dtype=dtype)
     # the tuner's runners-up checked on the loop references: the best there is the start (and its trials score it)
-    loop_refs = reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
+    loop_refs = loop_references(recipe, lo, hi, n, dt, seed)
     start_scored = None
     if recipe._checks_tuner_pick and pid is not None:
         run.stage = "tuning"

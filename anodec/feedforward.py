@@ -1,0 +1,345 @@
+"""Reference feedforward planned through the learned models: a two-degree-of-freedom controller.
+
+The references this package tracks are planned trajectories, known before each trial. A
+:class:`FeedforwardPI` uses that: before a trial (:meth:`FeedforwardRuntime.plan`, which
+:func:`anodec.run_trial` calls with the whole reference) it optimises an input trajectory
+``u_ff`` through the model ensemble, *in closed loop with its PI*, and then applies
+
+``u_k = clip(u_ff,k + kp e_k + ki I_k, u_min, u_max)``,  ``e_k = r_k - phi_k``,
+
+with the PI's conditional-integration anti-windup on the total command. Where the models are
+right the PI has little left to do; where they are wrong it corrects, as it would without the
+feedforward. The plan minimises, over the ensemble (each model simulated with the command held
+over each period, as the rig applies it),
+
+``mean_m mean_k (r_k - phi_m,k)^2 + spread * mean_k var_m(phi_m,k) + smooth * mean_k (s du_ff,k)^2``
+
+with ``s = (phi_max - phi_min) / (u_max - u_min)``: the tracking error every model predicts, the
+ensemble's disagreement (a plan whose outcome the models do not agree on is not trusted), and the
+plan's roughness. ``u_ff`` is bounded to ``+-(u_max - u_min)`` by a ``tanh``, and starts at zero:
+the plain PI.
+
+Planning costs about a second per reference (one thread); :meth:`FeedforwardPI.prepare` plans
+many references in one batch and caches them, so trials on them start at once. A reference that
+was not planned is planned when its trial starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from . import _repr
+from .controllers import PID
+
+__all__ = ["FeedforwardOptions", "FeedforwardPI", "FeedforwardRuntime", "plan_feedforward", "predict_closed_loop"]
+
+
+@dataclass(frozen=True)
+class FeedforwardOptions:
+    """How :func:`plan_feedforward` optimises a plan.
+
+    Attributes
+    ----------
+    iterations : int
+        Adam steps on the plan.
+    lr : float
+        Adam's learning rate on the plan's ``tanh`` argument.
+    spread : float
+        Weight of the ensemble's variance of the predicted angle.
+    smooth : float
+        Weight of the plan's squared sample-to-sample change (scaled to angle units).
+    """
+
+    iterations: int = 150
+    lr: float = 0.05
+    spread: float = 1.0
+    smooth: float = 0.1
+
+    def __post_init__(self) -> None:
+        if isinstance(self.iterations, bool) or int(self.iterations) != self.iterations or self.iterations < 0:
+            raise ValueError(f"FeedforwardOptions.iterations must be an integer >= 0, got {self.iterations!r}")
+        for name in ("lr", "spread", "smooth"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"FeedforwardOptions.{name} must be finite and >= 0, got {value!r}")
+
+
+def _stack(models: Sequence[Any]) -> tuple[np.ndarray, ...]:
+    """The ensemble's parameters stacked along a first axis (float64): ``W (E,L,L), bu (E,L), b1 (E,L), c (E,L), d (E,)``."""
+    if not models:
+        raise ValueError("the feedforward needs at least one model")
+    n = models[0].latent_size
+    if any(m.latent_size != n for m in models):
+        raise ValueError(f"the ensemble's models must share one latent size, got {[m.latent_size for m in models]}")
+    A1 = np.stack([m.A1.detach().double().numpy() for m in models])  # (E, L, L+1)
+    return (np.ascontiguousarray(A1[:, :, :n]), np.ascontiguousarray(A1[:, :, n]),
+            np.stack([m.b1.detach().double().numpy() for m in models]),
+            np.stack([m.A2.detach().double().numpy()[0] for m in models]),
+            np.array([float(m.b2.detach()[0]) for m in models]))
+
+
+def _rollout(params: tuple[np.ndarray, ...], pid: PID, u_ff: torch.Tensor, refs: torch.Tensor, dt: float) -> torch.Tensor:
+    """Predicted angles ``(E, R, N)`` of the sampled loop ``clip(u_ff + PI)`` on every model (command held per period).
+
+    The float64 torch form of :func:`anodec._ff_kernel.rollout`, differentiable by autograd: the tests' reference.
+    """
+    W, bu, b1, c, d = (torch.as_tensor(p) for p in params)
+    At = W.transpose(1, 2)
+    E, L = bu.shape
+    R, N = refs.shape
+    xi = refs.new_zeros(E, R, L)
+    integral = refs.new_zeros(E, R)
+    bu_, b1_ = bu[:, None, :], b1[:, None, :]
+    kp, ki, lo, hi = float(pid.kp), float(pid.ki), float(pid.u_min), float(pid.u_max)
+    out = []
+    h = dt
+    for k in range(N):
+        phi = torch.einsum("erl,el->er", xi, c) + d[:, None]
+        out.append(phi)
+        e = refs[None, :, k] - phi
+        v = u_ff[None, :, k] + kp * e + ki * integral
+        u = v.clamp(lo, hi)
+        if pid.anti_windup:
+            held = (((v > hi) & (e > 0)) | ((v < lo) & (e < 0))).detach()
+            integral = integral + torch.where(held, torch.zeros_like(e), e * dt)
+        else:
+            integral = integral + e * dt
+        if k == N - 1:
+            break
+        ub = u[..., None] * bu_ + b1_
+        k1 = torch.tanh(torch.matmul(xi, At) + ub)
+        k2 = torch.tanh(torch.matmul(xi + 0.5 * h * k1, At) + ub)
+        k3 = torch.tanh(torch.matmul(xi + 0.5 * h * k2, At) + ub)
+        k4 = torch.tanh(torch.matmul(xi + h * k3, At) + ub)
+        xi = xi + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return torch.stack(out, dim=-1)
+
+
+def _fast_rollout(params: tuple[np.ndarray, ...], pid: PID, u_ff: np.ndarray, refs: np.ndarray, dt: float):
+    from . import _ff_kernel
+
+    W, bu, b1, c, d = params
+    return _ff_kernel.rollout(W, bu, b1, c, d, np.ascontiguousarray(refs, dtype=np.float64),
+                              np.ascontiguousarray(u_ff, dtype=np.float64), float(pid.kp), float(pid.ki),
+                              float(pid.u_min), float(pid.u_max), float(dt), bool(pid.anti_windup))
+
+
+def _loss_and_grad(params, pid: PID, u_ff: np.ndarray, refs: np.ndarray, dt: float, scale: float,
+                   options: "FeedforwardOptions") -> tuple[np.ndarray, np.ndarray]:
+    """The plan's loss per reference ``(R,)`` and the gradient of their sum with respect to ``u_ff`` ``(R, N)``.
+
+    Every reference's loss and gradient depend on its own row only, so plans made in one batch are the
+    plans made one at a time.
+    """
+    from . import _ff_kernel
+
+    phi, xs, us, lin, integ = _fast_rollout(params, pid, u_ff, refs, dt)
+    E, R, N = phi.shape
+    err = refs[None] - phi
+    mean = phi.mean(axis=0, keepdims=True)
+    du = scale * np.diff(u_ff, axis=1)
+    loss = ((err ** 2).mean(axis=(0, 2)) + options.spread * ((phi - mean) ** 2).mean(axis=(0, 2))
+            + options.smooth * (du ** 2).mean(axis=1))
+    g = (-2.0 * err + 2.0 * options.spread * (phi - mean)) / (E * N)
+    W, bu, b1, c, _ = params
+    gff = _ff_kernel.adjoint(W, bu, b1, c, float(pid.kp), float(pid.ki), float(dt), xs, us, lin, integ, g).sum(axis=0)
+    gd = options.smooth * 2.0 * scale * du / (N - 1)
+    gff[:, 1:] += gd
+    gff[:, :-1] -= gd
+    return loss, gff
+
+
+def _check_pid(pid: PID) -> None:
+    if not isinstance(pid, PID):
+        raise TypeError(f"the feedforward's feedback must be a PID, got {type(pid).__name__}")
+    if pid.kd != 0.0 or pid.feedforward != 0.0:
+        raise ValueError(f"the feedforward's feedback must be a PI (kd=0, feedforward=0), got kd={pid.kd!r}, "
+                         f"feedforward={pid.feedforward!r}")
+
+
+def _as_refs(references: Any) -> np.ndarray:
+    refs = np.asarray(references, float)
+    if refs.ndim == 1:
+        refs = refs[None]
+    if refs.ndim != 2 or refs.shape[1] < 2 or not np.isfinite(refs).all():
+        raise ValueError(f"references must be finite, of shape (N,) or (R, N) with N >= 2, got shape {refs.shape}")
+    return refs
+
+
+def predict_closed_loop(models: Sequence[Any], pid: PID, references: Any, dt: float,
+                        u_ff: Any | None = None) -> np.ndarray:
+    """The angles ``(E, R, N)`` each model predicts for ``clip(u_ff + PI)`` tracking ``references``.
+
+    ``u_ff`` defaults to zero: the plain PI's closed loop on the models.
+    """
+    _check_pid(pid)
+    refs = _as_refs(references)
+    ff = np.zeros_like(refs) if u_ff is None else np.broadcast_to(np.asarray(u_ff, float), refs.shape)
+    return _fast_rollout(_stack(models), pid, ff, refs, float(dt))[0]
+
+
+def plan_feedforward(models: Sequence[Any], pid: PID, references: Any, dt: float, *,
+                     phi_range: tuple[float, float], options: FeedforwardOptions = FeedforwardOptions()) -> np.ndarray:
+    """Optimise the input trajectories ``u_ff`` ``(R, N)`` for ``references`` through the ensemble (module docstring).
+
+    Deterministic: no random draw (the plan starts at zero). Each reference keeps its best iterate by its
+    own loss, and stops improving where its loss turns non-finite (the plan before that is kept).
+
+    Examples
+    --------
+    >>> from anodec.models import NeuralODEModel
+    >>> from anodec.controllers import PID
+    >>> models = [NeuralODEModel(3, seed=s) for s in range(2)]
+    >>> ff = plan_feedforward(models, PID(kp=1.0, ki=5.0), np.full(50, 0.3), 0.01, phi_range=(-1.0, 1.0),
+    ...                       options=FeedforwardOptions(iterations=5))
+    >>> ff.shape
+    (1, 50)
+    """
+    _check_pid(pid)
+    refs = _as_refs(references)
+    params = _stack(models)
+    span_u = float(pid.u_max) - float(pid.u_min)
+    scale = (float(phi_range[1]) - float(phi_range[0])) / span_u
+    w = np.zeros_like(refs)
+    m1, m2 = np.zeros_like(w), np.zeros_like(w)
+    b1, b2, eps = 0.9, 0.999, 1e-8
+    best, best_w = np.full(refs.shape[0], math.inf), w.copy()
+    for step in range(1, int(options.iterations) + 2):
+        t = np.tanh(w)
+        loss, g = _loss_and_grad(params, pid, span_u * t, refs, float(dt), scale, options)
+        better = loss < best  # each reference keeps its own best iterate (NaN never is better)
+        best[better] = loss[better]
+        best_w[better] = w[better]
+        if step > options.iterations or not np.isfinite(loss).all():
+            break
+        g = g * span_u * (1.0 - t * t)
+        m1 = b1 * m1 + (1 - b1) * g
+        m2 = b2 * m2 + (1 - b2) * g * g
+        w = w - options.lr * (m1 / (1 - b1 ** step)) / (np.sqrt(m2 / (1 - b2 ** step)) + eps)
+    return span_u * np.tanh(best_w)
+
+
+def _key(reference: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(reference, dtype=np.float64).tobytes()).hexdigest()
+
+
+@dataclass(eq=False)
+class FeedforwardPI:
+    """A PI with a reference feedforward planned through a model ensemble (module docstring).
+
+    Parameters
+    ----------
+    pid : PID
+        The feedback (a PI: ``kd = 0``).
+    models : list of NeuralODEModel
+        The ensemble the plans are optimised through (copied: later training does not change them).
+    dt : float
+        The sample period the plans are made for (s).
+    phi_range : tuple of float
+        ``(phi_min, phi_max)`` of the rig (rad): the units of the smoothness term.
+    options : FeedforwardOptions
+    """
+
+    pid: PID
+    models: list
+    dt: float
+    phi_range: tuple[float, float]
+    options: FeedforwardOptions = FeedforwardOptions()
+    _plans: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        import copy
+
+        _check_pid(self.pid)
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"FeedforwardPI.dt must be a positive number of seconds, got {self.dt!r}")
+        self.models = [copy.deepcopy(m) for m in self.models]
+        _stack(self.models)
+
+    @property
+    def u_min(self) -> float:
+        return float(self.pid.u_min)
+
+    @property
+    def u_max(self) -> float:
+        return float(self.pid.u_max)
+
+    def __repr__(self) -> str:
+        return (f"FeedforwardPI(kp={_repr.num(self.pid.kp)}, ki={_repr.num(self.pid.ki)}, {len(self.models)} models, "
+                f"dt={_repr.num(self.dt)}, {len(self._plans)} plans cached)")
+
+    def prepare(self, references: Any) -> None:
+        """Plan every reference of ``references`` (``(R, N)``, or a list of 1-D arrays) in batches, and cache the plans."""
+        by_length: dict[int, list[np.ndarray]] = {}
+        for r in (references if isinstance(references, (list, tuple)) else list(_as_refs(references))):
+            r = np.asarray(r, float)
+            if _key(r) not in self._plans:
+                by_length.setdefault(r.size, []).append(r)
+        for refs in by_length.values():
+            ff = plan_feedforward(self.models, self.pid, np.stack(refs), self.dt, phi_range=self.phi_range,
+                                  options=self.options)
+            for r, row in zip(refs, ff, strict=True):
+                self._plans[_key(r)] = row
+
+    def plan(self, reference: Any) -> np.ndarray:
+        """The plan ``u_ff`` for one reference (planned now unless cached)."""
+        r = _as_refs(reference)[0]
+        key = _key(r)
+        if key not in self._plans:
+            self.prepare([r])
+        return self._plans[key]
+
+    def predict(self, reference: Any) -> np.ndarray:
+        """The angles ``(E, N)`` the ensemble predicts for this controller on ``reference``."""
+        r = _as_refs(reference)[0]
+        return predict_closed_loop(self.models, self.pid, r[None], self.dt, self.plan(r)[None])[:, 0]
+
+    def runtime(self, dt: float) -> "FeedforwardRuntime":
+        """The sampled runtime; ``dt`` must be the period the plans are made for."""
+        if not math.isclose(float(dt), self.dt, rel_tol=1e-9):
+            raise ValueError(f"FeedforwardPI was planned for dt={self.dt!r} s, the runtime asks dt={dt!r} s")
+        return FeedforwardRuntime(self)
+
+
+class FeedforwardRuntime:
+    """The sampled :class:`FeedforwardPI`: :meth:`plan` with the whole reference before the trial, then :meth:`step`.
+
+    Without a plan (``plan`` never called, e.g. a caller that does not know the reference ahead)
+    it is the plain PI. Past the end of its plan, the plan's last value is held.
+    """
+
+    def __init__(self, controller: FeedforwardPI) -> None:
+        self.controller = controller
+        self._pi = controller.pid.runtime(controller.dt)
+        self._ff = np.zeros(1)
+        self._k = 0
+
+    def reset(self) -> None:
+        """Zero the PI's state and the sample index (the plan stays)."""
+        self._pi.reset()
+        self._k = 0
+
+    def plan(self, reference: Any) -> None:
+        """Plan (or take from the cache) the feedforward for the trial's whole ``reference``."""
+        self._ff = np.asarray(self.controller.plan(reference), float)
+        self._k = 0
+
+    def step(self, phi: float, reference: float) -> float:
+        """``u_k = clip(u_ff,k + PI)`` with the PI's anti-windup on the total; advances the sample index."""
+        p = self.controller.pid
+        ff = float(self._ff[min(self._k, self._ff.size - 1)])
+        self._k += 1
+        pi = self._pi
+        error = reference - phi
+        unclipped = ff + p.kp * error + p.ki * pi.integral
+        u = min(max(unclipped, p.u_min), p.u_max)
+        held = (unclipped > p.u_max and error > 0) or (unclipped < p.u_min and error < 0)
+        if not (p.anti_windup and held):
+            pi.integral += error * pi.dt
+        return u

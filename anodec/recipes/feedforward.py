@@ -1,0 +1,144 @@
+"""The two-degree-of-freedom recipe: ``design(rig, recipe="feedforward")``.
+
+It runs the PI-loop recipe (:class:`~anodec.recipes.robust.RobustRecipe`, its ``base``) and then
+adds a reference feedforward planned through that recipe's model ensemble, in closed loop with
+the tuned PI (:class:`~anodec.feedforward.FeedforwardPI`). The references a user tracks are
+planned trajectories, known before each trial: the controller plans each one when its trial
+starts (:class:`~anodec.protocols.PreviewRuntime`).
+
+The plant decides, as in the PI-loop recipe: the feedforward controller runs on the PI-loop
+recipe's loop references (training references, never evaluation ones), and replaces what that
+recipe kept only if it beats it by ``keep_margin`` on every loop reference (``keep_rule="every"``)
+or on their mean (``"mean"``). Each candidate's RMSE predicted by the models is logged beside the
+measured one (``config["history"]``), so the models' closed-loop fidelity can be read off every
+design.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..controllers import PID
+from ..feedforward import FeedforwardOptions, FeedforwardPI, predict_closed_loop
+from ..pipeline import DesignResult
+from ..protocols import Rig, RigLimits
+from ..signals import time_grid
+from ._base import DesignRun
+from .robust import ROBUST, RobustRecipe, _rig_trials, loop_references
+
+__all__ = ["FeedforwardRecipe", "FEEDFORWARD"]
+
+
+def _predicted_rmse_deg(models, pid: PID, refs: np.ndarray, dt: float, plans: np.ndarray | None) -> float:
+    """The models' mean (over models and references) predicted RMSE (deg) of ``clip(plan + PI)`` on ``refs``."""
+    phi = predict_closed_loop(models, pid, refs, dt, plans)
+    return float(np.degrees(np.sqrt(((phi - refs[None]) ** 2).mean(axis=2))).mean())
+
+
+@dataclass(frozen=True)
+class FeedforwardRecipe:
+    """Options of the feedforward recipe (module docstring).
+
+    Attributes
+    ----------
+    base : RobustRecipe
+        The PI-loop recipe run first: its tuned PI is the feedback, its ensemble the models.
+    plan : FeedforwardOptions
+        How each reference's feedforward is optimised.
+    keep_margin : float
+        The feedforward controller replaces the PI-loop recipe's pick only if its rig RMSE is lower by
+        more than this fraction (on each loop reference or on their mean, ``keep_rule``).
+    keep_rule : {"every", "mean"}
+    """
+
+    base: RobustRecipe = ROBUST
+    plan: FeedforwardOptions = FeedforwardOptions()
+    keep_margin: float = 0.05
+    keep_rule: str = "every"
+
+    name = "feedforward"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.base, RobustRecipe):
+            raise ValueError(f"FeedforwardRecipe.base must be a RobustRecipe, got {type(self.base).__name__}")
+        if not self.base.integral:
+            raise ValueError("FeedforwardRecipe.base must have integral=True: the feedforward's feedback is its tuned PI")
+        if not isinstance(self.plan, FeedforwardOptions):
+            raise ValueError(f"FeedforwardRecipe.plan must be a FeedforwardOptions, got {type(self.plan).__name__}")
+        if not (math.isfinite(self.keep_margin) and 0 <= self.keep_margin < 1):
+            raise ValueError(f"FeedforwardRecipe.keep_margin must be in [0, 1), got {self.keep_margin!r}")
+        if self.keep_rule not in ("every", "mean"):
+            raise ValueError(f"FeedforwardRecipe.keep_rule must be 'every' or 'mean', got {self.keep_rule!r}")
+
+    def design(self, rig: Rig, *, seed: int, trial_duration: float, run: DesignRun) -> DesignResult:
+        """Design with :attr:`base`, then plan and rig-check the feedforward (module docstring).
+
+        Returns
+        -------
+        DesignResult
+            As the PI-loop recipe's, with ``config["recipe"] = "feedforward"``, ``config["feedforward"]``
+            (the loop references' measured and predicted RMSEs of the feedforward and of what the base kept,
+            and which was kept) and the feedforward's rig time added to ``rig_time_s``. ``controller`` is a
+            :class:`~anodec.feedforward.FeedforwardPI` when it was kept.
+        """
+        from dataclasses import asdict
+
+        result = self.base.design(rig, seed=seed, trial_duration=trial_duration, run=run)
+        config = dict(result.config)
+        if "interrupted" in config:  # the base was cut short and returned its best so far
+            return result
+        limits = RigLimits.of(rig)
+        dt = limits.dt
+        gains = config["pi_start"]
+        pid = result.controller if isinstance(result.controller, PID) else \
+            PID(kp=float(gains["kp"]), ki=float(gains["ki"]), kd=0.0, u_min=limits.u_min, u_max=limits.u_max)
+        n = time_grid(trial_duration, dt).size
+        lo, hi = config["reachable_band"]
+        refs = loop_references(self.base, lo, hi, n, dt, seed)
+        try:
+            run.stage = "feedforward"
+            ff = FeedforwardPI(PID(kp=pid.kp, ki=pid.ki, kd=0.0, u_min=pid.u_min, u_max=pid.u_max), result.ensemble,
+                               dt, (limits.phi_min, limits.phi_max), self.plan)
+            ff.prepare(list(refs))
+            history: list = []
+            rig_time = [0.0]
+            kept_label = next((h["chosen"] for h in config["history"] if "chosen" in h), None)
+            kept = next((h for h in reversed(config["history"]) if h.get("candidate") == kept_label), None)
+            if kept is None:  # the base ran no loop rounds: score its controller here
+                _rig_trials(rig, result.controller, refs, None, history, "kept", rig_time, run)
+                kept = history[-1]
+            _, ff_rmses = _rig_trials(rig, ff, refs, None, history, "feedforward", rig_time, run)
+        except KeyboardInterrupt:
+            if run.on_interrupt == "continue":
+                return DesignResult(result.model, result.controller, result.dataset, result.model_fit, result.controller_fit,
+                                    {**config, "recipe": "feedforward", "interrupted": run.stage, "kept": "base"},
+                                    ensemble=result.ensemble)
+            raise run.interrupted(dataset=result.dataset, model=result.model, model_fit=result.model_fit,
+                                  controller=result.controller, controller_fit=result.controller_fit) from None
+        base_rmses = kept["rig_rmse_per_reference_deg"]
+        if self.keep_rule == "every":
+            wins = all(r < (1.0 - self.keep_margin) * r0 for r, r0 in zip(ff_rmses, base_rmses, strict=True))
+        else:
+            wins = float(np.mean(ff_rmses)) < (1.0 - self.keep_margin) * float(np.mean(base_rmses))
+        plans = np.stack([ff.plan(r) for r in refs])
+        summary = {
+            "options": asdict(self.plan), "keep_margin": self.keep_margin, "keep_rule": self.keep_rule,
+            "kept": "feedforward" if wins else f"base ({kept_label or 'its pick'})",
+            "base_rig_rmse_per_reference_deg": [float(r) for r in base_rmses],
+            "feedforward_rig_rmse_per_reference_deg": [float(r) for r in ff_rmses],
+            "pi_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, ff.pid, refs, dt, None),
+            "feedforward_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, ff.pid, refs, dt, plans),
+            "trials": history,
+        }
+        config.update(recipe="feedforward", feedforward=summary, rig_time_s=config["rig_time_s"] + rig_time[0])
+        controller = ff if wins else result.controller
+        return DesignResult(result.model, controller, result.dataset, result.model_fit, result.controller_fit, config,
+                            ensemble=result.ensemble)
+
+
+#: the recipe's defaults
+FEEDFORWARD = FeedforwardRecipe()
+
