@@ -16,6 +16,8 @@ from numba import njit
 
 from . import _rk4  # noqa: F401 - points numba's cache at a writable folder before the decorators below
 
+__all__ = ["rollout", "adjoint"]
+
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 

@@ -28,6 +28,7 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -37,11 +38,14 @@ from .controllers import PID, NeuralODEController
 from .errors import CheckpointError
 from .models import NeuralODEModel
 
+if TYPE_CHECKING:
+    from .feedforward import FeedforwardPI
+
 __all__ = ["save", "load", "recover", "read_sidecar", "config_hash", "CheckpointError", "MAX_LATENT_SIZE"]
 
 _CLASSES = {"NeuralODEModel": NeuralODEModel, "NeuralODEController": NeuralODEController}
 #: the kinds a checkpoint holds
-_KINDS = sorted([*_CLASSES, "PID"])
+_KINDS = sorted([*_CLASSES, "PID", "FeedforwardPI"])
 #: largest ``latent_size`` a checkpoint may declare (the paper's are 5 and 9)
 MAX_LATENT_SIZE = 1024
 #: the PID fields a checkpoint stores (its ``tuning`` record is not kept)
@@ -68,14 +72,18 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def save(module: NeuralODEModel | NeuralODEController | PID, path: str | os.PathLike, *, seed: int | None = None,
+def save(module: NeuralODEModel | NeuralODEController | PID | FeedforwardPI, path: str | os.PathLike, *, seed: int | None = None,
          data_hash: str | None = None, extra: dict | None = None, dt: float | None = None, ranges: dict | None = None,
          overwrite: bool = False) -> Path:
     """Save a model or controller to ``path.pt`` + ``path.json`` (a :class:`PID` to ``path.json`` alone).
 
+    A :class:`~anodec.feedforward.FeedforwardPI` keeps its PI, period, range and plan options in the
+    sidecar and its ensemble's tensors in the ``.pt`` file (its cached plans are not saved: planning is
+    deterministic, the loaded controller plans the same).
+
     Parameters
     ----------
-    module : NeuralODEModel, NeuralODEController or PID
+    module : NeuralODEModel, NeuralODEController, PID or FeedforwardPI
         What to save.
     path : str or pathlib.Path
         Target without suffix (a ``.pt`` or ``.json`` suffix is dropped; other dots are kept).
@@ -113,6 +121,10 @@ def save(module: NeuralODEModel | NeuralODEController | PID, path: str | os.Path
     kind = type(module).__name__
     if kind not in _KINDS:
         raise TypeError(f"can only save {_KINDS}, got {kind}")
+    from .feedforward import FeedforwardPI
+
+    if isinstance(module, FeedforwardPI) and dt is not None and not math.isclose(float(dt), module.dt, rel_tol=1e-9):
+        raise ValueError(f"dt={dt!r} s, but the FeedforwardPI plans for dt={module.dt!r} s")
     base = _base(path)
     weights, side = _with(base, ".pt"), _with(base, ".json")
     sidecar = {
@@ -139,9 +151,17 @@ def save(module: NeuralODEModel | NeuralODEController | PID, path: str | os.Path
             # a stale .pt of a neural checkpoint replaced by this one goes in the same commit
             write_unit([(side, data)], overwrite=overwrite, remove=[weights], exists=_exists)
         return side
-    sidecar["hyperparameters"] = module.hyperparameters()
-    sidecar["n_parameters"] = sum(p.numel() for p in module.parameters())
-    state = {k: v.detach().clone() for k, v in module.state_dict().items()}
+    if isinstance(module, FeedforwardPI):  # the PI and options in the sidecar, the ensemble's tensors in the .pt
+        sidecar["hyperparameters"] = {"pid": {name: getattr(module.pid, name) for name in _PID_FIELDS}, "dt": module.dt,
+                                      "phi_range": list(module.phi_range), "options": dataclasses.asdict(module.options),
+                                      "models": [m.hyperparameters() for m in module.models]}
+        sidecar["dt"] = module.dt if dt is None else dt
+        sidecar["n_parameters"] = sum(p.numel() for m in module.models for p in m.parameters())
+        state = {f"models.{i}.{k}": v.detach().clone() for i, m in enumerate(module.models) for k, v in m.state_dict().items()}
+    else:
+        sidecar["hyperparameters"] = module.hyperparameters()
+        sidecar["n_parameters"] = sum(p.numel() for p in module.parameters())
+        state = {k: v.detach().clone() for k, v in module.state_dict().items()}
     buf = io.BytesIO()
     torch.save(state, buf)
     blob = buf.getvalue()
@@ -214,7 +234,7 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     return meta
 
 
-def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID:
+def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID | FeedforwardPI:
     """Load a checkpoint written by :func:`save`.
 
     Everything read from the files is checked before anything is built: the
@@ -230,8 +250,8 @@ def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID:
 
     Returns
     -------
-    NeuralODEModel, NeuralODEController or PID
-        A module with ``requires_grad=False``, or the PID.
+    NeuralODEModel, NeuralODEController, PID or FeedforwardPI
+        A module with ``requires_grad=False``, the PID, or the feedforward controller.
 
     Raises
     ------
@@ -258,6 +278,20 @@ def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID:
     digest = hashlib.sha256(data).hexdigest()
     if digest != want:
         raise CheckpointError(f"{weights}: sha256 {digest[:12]}… does not match the sidecar's {want[:12]}…")
+    try:
+        state = torch.load(io.BytesIO(data), weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a damaged checkpoint
+        raise CheckpointError(f"{weights}: cannot read the weights ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{weights}: expected a state_dict of tensors, got {type(state).__name__}")
+    if kind == "FeedforwardPI":
+        return _load_feedforward(hp, state, weights, side)
+    return _module(kind, hp, state, weights, side)
+
+
+def _module(kind: str, hp: dict, state: dict, weights: Path, side: Path) -> NeuralODEModel | NeuralODEController:
+    """Build ``kind`` from its sidecar hyperparameters and check and load its tensors ``state``."""
+    hp = dict(hp)
     dtype_name = hp.pop("dtype", "float64")
     if dtype_name not in ("float32", "float64"):
         raise CheckpointError(f"{side}: hyperparameter 'dtype' must be 'float32' or 'float64', got {dtype_name!r}")
@@ -266,12 +300,6 @@ def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID:
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_LATENT_SIZE:
         raise CheckpointError(f"{side}: hyperparameter 'latent_size' must be an integer from 1 to {MAX_LATENT_SIZE}, "
                               f"got {n!r}")
-    try:
-        state = torch.load(io.BytesIO(data), weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a damaged checkpoint
-        raise CheckpointError(f"{weights}: cannot read the weights ({type(exc).__name__}: {exc})") from None
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise CheckpointError(f"{weights}: expected a state_dict of tensors, got {type(state).__name__}")
     a1 = state.get("A1")
     if a1 is None or a1.dim() != 2 or a1.shape[0] != n:
         shape = None if a1 is None else tuple(a1.shape)
@@ -313,3 +341,41 @@ def _load_pid(hp: dict, side: Path) -> PID:
         return PID(**hp)
     except ValueError as exc:
         raise CheckpointError(f"{side}: hyperparameters {hp} do not build a PID: {exc}") from None
+
+
+def _load_feedforward(hp: dict, state: dict, weights: Path, side: Path) -> "FeedforwardPI":
+    """The :class:`~anodec.feedforward.FeedforwardPI` of a checkpoint: its PI, options and every model checked."""
+    from .feedforward import FeedforwardOptions, FeedforwardPI
+
+    want = ("pid", "dt", "phi_range", "options", "models")
+    if sorted(hp) != sorted(want):
+        raise CheckpointError(f"{side}: a FeedforwardPI checkpoint's hyperparameters are {list(want)}, got {sorted(hp)}")
+    if not isinstance(hp["pid"], dict):
+        raise CheckpointError(f"{side}: hyperparameter 'pid' must be an object, got {hp['pid']!r}")
+    pid = _load_pid(dict(hp["pid"]), side)
+    models_hp, options = hp["models"], hp["options"]
+    if not (isinstance(models_hp, list) and models_hp and all(isinstance(m, dict) for m in models_hp)):
+        raise CheckpointError(f"{side}: hyperparameter 'models' must be a non-empty list of objects")
+    phi_range = hp["phi_range"]
+    if not (isinstance(phi_range, list) and len(phi_range) == 2 and all(_number(v) for v in phi_range)):
+        raise CheckpointError(f"{side}: hyperparameter 'phi_range' must be [phi_min, phi_max], got {phi_range!r}")
+    if not _number(hp["dt"], positive=True):
+        raise CheckpointError(f"{side}: hyperparameter 'dt' must be a sample period > 0 (s), got {hp['dt']!r}")
+    prefixes = {k.split(".", 2)[1] for k in state if k.startswith("models.") and k.count(".") >= 2}
+    if set(state) != {k for k in state if k.startswith("models.")} or prefixes != {str(i) for i in range(len(models_hp))}:
+        raise CheckpointError(f"{weights}: tensors must be models.<i>.<name> for i < {len(models_hp)} (the sidecar's "
+                              f"models), got {sorted(state)[:6]}")
+    models = []
+    for i, mhp in enumerate(models_hp):
+        sub = {k.split(".", 2)[2]: v for k, v in state.items() if k.startswith(f"models.{i}.")}
+        models.append(_module("NeuralODEModel", mhp, sub, weights, side))
+    try:
+        opts = FeedforwardOptions(**options) if isinstance(options, dict) else None
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{side}: hyperparameter 'options' {options!r} does not build FeedforwardOptions: {exc}") from None
+    if opts is None:
+        raise CheckpointError(f"{side}: hyperparameter 'options' must be an object, got {options!r}")
+    try:
+        return FeedforwardPI(pid, models, float(hp["dt"]), (float(phi_range[0]), float(phi_range[1])), opts)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{side}: does not build a FeedforwardPI: {exc}") from None

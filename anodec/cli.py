@@ -406,8 +406,15 @@ def _design(args: argparse.Namespace) -> int:
             result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps,
                             trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress)
         else:  # the PI-loop recipe takes its step counts from its own options (--recipe-option)
+            from dataclasses import replace
+
+            from .recipes import FEEDFORWARD
+
+            recipe: Any = RobustRecipe(**options) if options else args.recipe
+            if args.recipe == "feedforward" and options:  # --recipe-option sets its base's (the PI-loop recipe's) options
+                recipe = replace(FEEDFORWARD, base=RobustRecipe(**options))
             result = design(rig, seed=args.seed, trial_duration=args.trial_duration, progress=not args.no_progress,
-                            recipe=RobustRecipe(**options) if options else args.recipe)
+                            recipe=recipe)
         data = result.dataset
         with torch.no_grad():
             prediction = simulate_model(result.model, torch.as_tensor(data.u).to(result.model.A1.dtype), dt=data.dt).double().numpy()
@@ -419,7 +426,9 @@ def _design(args: argparse.Namespace) -> int:
         _log(f"controller: best closed-loop loss {result.controller_fit.best_val_loss:.4g} on the model (step {result.controller_fit.best_step:,})")
         if args.recipe != "paper":
             chosen = next((h["chosen"] for h in result.config["history"] if "chosen" in h), "round 0")
-            _log(f"robust recipe: kept {chosen!r} ({type(result.controller).__name__}); rig time {result.config['rig_time_s']:.0f} s")
+            if "feedforward" in result.config:
+                chosen = result.config["feedforward"]["kept"]
+            _log(f"{args.recipe} recipe: kept {chosen!r} ({type(result.controller).__name__}); rig time {result.config['rig_time_s']:.0f} s")
         rows: list[dict] = []
         trials: dict = {}
         report_trials: dict = {}
@@ -467,7 +476,7 @@ def _report_trials(args: argparse.Namespace, result: Any, rig: Any, refs: list, 
 
     data = result.dataset
     pi_name = f"PI ({args.pi_kp:g}, {args.pi_ki:g})"
-    baselines = {pi_name: _pi(args, data.u_min, data.u_max), **(default_baselines(result) if args.recipe == "robust" else {})}
+    baselines = {pi_name: _pi(args, data.u_min, data.u_max), **(default_baselines(result) if args.recipe != "paper" else {})}
     baselines = {name: c for name, c in baselines.items() if c is not result.controller}
     done = {kept_label(result): trials.get("anodec"), pi_name: trials.get("pi")}
     for name, controller in {kept_label(result): result.controller, **baselines}.items():
@@ -726,10 +735,12 @@ def build_parser() -> argparse.ArgumentParser:
                                      "a short evaluation against a PI; save both checkpoints (with dt and ranges).")
     _plant_options(des, data=True)
     des.add_argument("--seed", type=int, default=0, help="seed of the probing inputs, initialisations, reference draws (and the twin's noise)")
-    des.add_argument("--recipe", choices=("paper", "pi-loop", "robust"), default="paper",
+    des.add_argument("--recipe", choices=("paper", "pi-loop", "robust", "feedforward"), default="paper",
                      help="paper: the paper's Algorithm (default); pi-loop (alias robust): anodec.recipes.robust (PI start with integral action, "
                           "feedthrough and anti-windup, ensemble, data in the loop; needs a plant to run, not --data; its step counts are "
-                          "--recipe-option values, --model-steps etc. apply to paper only)")
+                          "--recipe-option values, --model-steps etc. apply to paper only); feedforward: anodec.recipes.feedforward (the "
+                          "pi-loop recipe, then a reference feedforward planned through its models, kept if the rig says it is "
+                          "better; --recipe-option sets its pi-loop options)")
     des.add_argument("--recipe-option", action="append", metavar="KEY=VALUE", default=None,
                      help="with --recipe robust: one option of anodec.robust.RobustRecipe (repeatable), e.g. ensemble=5, "
                           "keep_rule=mean, tuner_data=false, rig_snapshots=0.1,0.33 (default: none, the recipe's defaults)")

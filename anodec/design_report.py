@@ -100,9 +100,13 @@ def default_baselines(result) -> dict[str, Any]:
 
 
 def kept_label(result) -> str:
-    """The kept controller's name in the report: ``"ANODEC (kept)"``, or ``"kept: tuned PI"`` for a PID."""
+    """The kept controller's name in the report: ``"ANODEC (kept)"``, ``"kept: tuned PI"`` for a PID, or
+    ``"kept: PI + feedforward"`` for a :class:`~anodec.feedforward.FeedforwardPI`."""
     from .controllers import PID
+    from .feedforward import FeedforwardPI
 
+    if isinstance(result.controller, FeedforwardPI):
+        return "kept: PI + feedforward"
     return "kept: tuned PI" if isinstance(result.controller, PID) else "ANODEC (kept)"
 
 

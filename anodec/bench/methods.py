@@ -447,6 +447,12 @@ def feedforward_rig_time(plant: str, budget: Budget) -> float:
 @register_method("anodec_ff", check=_robust_check({}))
 def _anodec_ff(task: Task) -> Design:
     """The feedforward recipe (:mod:`anodec.recipes.feedforward`): ``anodec_robust``, then a planned feedforward."""
+    return _ff_design(task)
+
+
+def _ff_design(task: Task, **recipe_changes) -> Design:
+    from dataclasses import replace
+
     import torch
 
     from .. import design
@@ -455,8 +461,8 @@ def _anodec_ff(task: Task) -> Design:
     torch.set_num_threads(1)
     spec = PLANTS[task.plant]
     start = time.perf_counter()
-    result = design(make_plant(task.plant, task.seed), seed=task.seed, recipe=feedforward_recipe(task),
-                    trial_duration=spec.duration, progress=False)
+    result = design(make_plant(task.plant, task.seed), seed=task.seed,
+                    recipe=replace(feedforward_recipe(task), **recipe_changes), trial_duration=spec.duration, progress=False)
     elapsed = time.perf_counter() - start
     c = result.config
     ff = dict(c.get("feedforward", {}))
@@ -464,6 +470,12 @@ def _anodec_ff(task: Task) -> Design:
     info = {"pi_start": c["pi_start"], "chosen": next((h["chosen"] for h in c["history"] if "chosen" in h), "round 0"),
             "feedforward": ff, "train_time_s": c["train_time_s"], "history": c["history"]}
     return Design(result.controller, rig_time_s=c["rig_time_s"], design_time_s=elapsed, info=info)
+
+
+@register_method("anodec_ff_always", check=_robust_check({}))
+def _anodec_ff_always(task: Task) -> Design:
+    """``anodec_ff`` with ``keep_rule="always"``: the feedforward controller whatever its loop trials say (ablation)."""
+    return _ff_design(task, keep_rule="always")
 
 
 @register_method("pi_tuned_anodec_ff", check=_robust_check({}))

@@ -8,8 +8,9 @@ starts (:class:`~anodec.protocols.PreviewRuntime`).
 
 The plant decides, as in the PI-loop recipe: the feedforward controller runs on the PI-loop
 recipe's loop references (training references, never evaluation ones), and replaces what that
-recipe kept only if it beats it by ``keep_margin`` on every loop reference (``keep_rule="every"``)
-or on their mean (``"mean"``). Each candidate's RMSE predicted by the models is logged beside the
+recipe kept only if it beats it by ``keep_margin`` on their mean (``keep_rule="mean"``, the default:
+the PI stays in the loop, so the feedforward is not the all-or-nothing bet a trained controller is),
+or on every loop reference (``"every"``, the PI-loop recipe's own rule for its trained candidates). Each candidate's RMSE predicted by the models is logged beside the
 measured one (``config["history"]``), so the models' closed-loop fidelity can be read off every
 design.
 """
@@ -51,13 +52,15 @@ class FeedforwardRecipe:
     keep_margin : float
         The feedforward controller replaces the PI-loop recipe's pick only if its rig RMSE is lower by
         more than this fraction (on each loop reference or on their mean, ``keep_rule``).
-    keep_rule : {"every", "mean"}
+    keep_rule : {"every", "mean", "always"}
+        ``"always"``: the feedforward controller is returned whatever the rig says (its loop trials still
+        run and are logged): the ablation that shows what the rig check buys.
     """
 
     base: RobustRecipe = ROBUST
     plan: FeedforwardOptions = FeedforwardOptions()
     keep_margin: float = 0.05
-    keep_rule: str = "every"
+    keep_rule: str = "mean"
 
     name = "feedforward"
 
@@ -70,8 +73,8 @@ class FeedforwardRecipe:
             raise ValueError(f"FeedforwardRecipe.plan must be a FeedforwardOptions, got {type(self.plan).__name__}")
         if not (math.isfinite(self.keep_margin) and 0 <= self.keep_margin < 1):
             raise ValueError(f"FeedforwardRecipe.keep_margin must be in [0, 1), got {self.keep_margin!r}")
-        if self.keep_rule not in ("every", "mean"):
-            raise ValueError(f"FeedforwardRecipe.keep_rule must be 'every' or 'mean', got {self.keep_rule!r}")
+        if self.keep_rule not in ("every", "mean", "always"):
+            raise ValueError(f"FeedforwardRecipe.keep_rule must be 'every', 'mean' or 'always', got {self.keep_rule!r}")
 
     def design(self, rig: Rig, *, seed: int, trial_duration: float, run: DesignRun) -> DesignResult:
         """Design with :attr:`base`, then plan and rig-check the feedforward (module docstring).
@@ -119,7 +122,9 @@ class FeedforwardRecipe:
             raise run.interrupted(dataset=result.dataset, model=result.model, model_fit=result.model_fit,
                                   controller=result.controller, controller_fit=result.controller_fit) from None
         base_rmses = kept["rig_rmse_per_reference_deg"]
-        if self.keep_rule == "every":
+        if self.keep_rule == "always":
+            wins = True
+        elif self.keep_rule == "every":
             wins = all(r < (1.0 - self.keep_margin) * r0 for r, r0 in zip(ff_rmses, base_rmses, strict=True))
         else:
             wins = float(np.mean(ff_rmses)) < (1.0 - self.keep_margin) * float(np.mean(base_rmses))

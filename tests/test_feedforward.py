@@ -1,0 +1,196 @@
+"""The reference feedforward (anodec.feedforward), its compiled adjoint, the preview interface of run_trial,
+and the feedforward recipe."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import anodec
+from anodec import feedforward as F
+from anodec.controllers import PID
+from anodec.models import NeuralODEModel
+from anodec.plants.model_rig import ModelRig
+from anodec.recipes import FEEDFORWARD, RECIPES, FeedforwardRecipe, RobustRecipe, design, recipe_named
+
+from .test_recipes import TINY, Tank
+
+
+def _models(count: int = 3, latent: int = 5) -> list[NeuralODEModel]:
+    models = [NeuralODEModel(latent, seed=s) for s in range(count)]
+    with torch.no_grad():  # livelier than the initialisation: the loop saturates and the anti-windup acts
+        for m in models:
+            m.A1.mul_(3.0)
+            m.A2.mul_(2.0)
+    return models
+
+
+def _refs(n: int = 120) -> np.ndarray:
+    t = np.arange(n) * 0.01
+    return np.stack([np.where(t < 0.5, 0.4, -0.3), 0.3 * np.sin(4 * t), np.full(n, -0.5)])
+
+
+PI = PID(kp=3.0, ki=20.0, u_min=-1.0, u_max=1.0)
+
+
+@pytest.mark.parametrize("anti_windup", [True, False])
+def test_compiled_adjoint_matches_autograd(anti_windup):
+    models, refs = _models(), _refs()
+    pid = PID(kp=PI.kp, ki=PI.ki, u_min=PI.u_min, u_max=PI.u_max, anti_windup=anti_windup)
+    params = F._stack(models)
+    ff = np.random.default_rng(0).normal(0.0, 0.4, refs.shape)
+    opts = F.FeedforwardOptions(spread=0.7, smooth=0.3)
+    loss, grad = F._loss_and_grad(params, pid, ff, refs, 0.01, 0.5, opts)
+    ff_t = torch.tensor(ff, requires_grad=True)
+    phi = F._rollout(params, pid, ff_t, torch.tensor(refs), 0.01)
+    lin = F._fast_rollout(params, pid, ff, refs, 0.01)[3]
+    assert 0.05 < lin.mean() < 0.95  # the test covers both clipped and linear samples
+    ref_t = torch.tensor(refs)
+    expect = (((ref_t[None] - phi) ** 2).mean(dim=(0, 2)) + opts.spread * phi.var(dim=0, unbiased=False).mean(-1)
+              + opts.smooth * ((0.5 * (ff_t[:, 1:] - ff_t[:, :-1])) ** 2).mean(-1))
+    expect.sum().backward()
+    assert np.allclose(loss, expect.detach().numpy(), rtol=1e-12, atol=0)
+    assert ff_t.grad is not None
+    assert np.abs(grad - ff_t.grad.numpy()).max() <= 1e-10 * np.abs(grad).max()
+
+
+def test_plan_lowers_the_predicted_error_and_is_bounded():
+    models, refs = _models(), _refs()
+    opts = F.FeedforwardOptions(iterations=60, spread=0.0, smooth=0.0)
+    ff = F.plan_feedforward(models, PI, refs, 0.01, phi_range=(-1.0, 1.0), options=opts)
+    assert ff.shape == refs.shape and np.abs(ff).max() <= PI.u_max - PI.u_min
+    before = ((F.predict_closed_loop(models, PI, refs, 0.01) - refs) ** 2).mean()
+    after = ((F.predict_closed_loop(models, PI, refs, 0.01, ff) - refs) ** 2).mean()
+    assert after < 0.8 * before
+    # zero iterations: the plain PI
+    assert not F.plan_feedforward(models, PI, refs, 0.01, phi_range=(-1, 1), options=F.FeedforwardOptions(iterations=0)).any()
+
+
+def test_plans_in_a_batch_are_the_plans_made_one_at_a_time():
+    models, refs = _models(2), _refs()
+    opts = F.FeedforwardOptions(iterations=15)
+    batch = F.plan_feedforward(models, PI, refs, 0.01, phi_range=(-1.0, 1.0), options=opts)
+    for row, ref in zip(batch, refs):
+        assert np.array_equal(row, F.plan_feedforward(models, PI, ref, 0.01, phi_range=(-1.0, 1.0), options=opts)[0])
+
+
+def test_the_runtime_on_the_model_is_what_the_planner_predicts():
+    """run_trial hands the whole reference to plan(); on a rig that is the model, the trial is the prediction."""
+    model = _models(1)[0]
+    ff = F.FeedforwardPI(PI, [model], 0.01, (-1.0, 1.0), F.FeedforwardOptions(iterations=10))
+    rig = ModelRig(model, 0.01, PI.u_min, PI.u_max, -2.0, 2.0)
+    for ref in _refs():
+        trial = anodec.run_trial(rig, controller=ff, reference=ref)
+        assert np.abs(trial.phi - ff.predict(ref)[0]).max() < 1e-9  # rounding (torch vs compiled tanh), grown by the loop
+    assert "3 plans cached" in repr(ff)
+
+
+def test_without_a_plan_the_runtime_is_the_pi_and_past_its_plan_holds_the_last_value():
+    ff = F.FeedforwardPI(PI, _models(1), 0.01, (-1.0, 1.0))
+    rt, pi = ff.runtime(0.01), PI.runtime(0.01)
+    rt.reset()
+    pi.reset()
+    phis = np.linspace(-0.5, 0.5, 40)
+    assert [rt.step(p, 0.2) for p in phis] == [pi.step(p, 0.2) for p in phis]
+    rt.reset()
+    rt.plan(np.full(5, 0.1))
+    rt._ff = np.array([0.0, 0.0, 0.0, 0.0, 0.25])  # a plan shorter than the trial: its last value is held
+    out = [rt.step(0.1, 0.1) for _ in range(8)]
+    assert out[4:] == [0.25] * 4
+    with pytest.raises(ValueError, match="planned for dt=0.01 s, the runtime asks dt=0.02 s"):
+        ff.runtime(0.02)
+
+
+def test_a_runtime_without_plan_is_not_handed_the_reference():
+    class Recorder:
+        planned: list = []
+
+        def reset(self):
+            pass
+
+        def step(self, phi, reference):
+            return 0.0
+
+    class Previewing(Recorder):
+        def plan(self, reference):
+            self.planned.append(np.array(reference))
+
+    ref = np.linspace(0.0, 0.5, 30)
+    anodec.run_trial(Tank(), controller=Recorder(), reference=ref)
+    assert Recorder.planned == []
+    p = Previewing()
+    assert isinstance(p, anodec.protocols.PreviewRuntime)
+    anodec.run_trial(Tank(), controller=p, reference=ref)
+    assert len(p.planned) == 1 and np.array_equal(p.planned[0], ref)
+
+
+def test_bad_options_and_feedback_are_named():
+    with pytest.raises(ValueError, match="FeedforwardOptions.iterations must be an integer >= 0, got -1"):
+        F.FeedforwardOptions(iterations=-1)
+    with pytest.raises(ValueError, match="FeedforwardOptions.smooth must be finite and >= 0, got nan"):
+        F.FeedforwardOptions(smooth=math.nan)
+    with pytest.raises(ValueError, match="must be a PI \\(kd=0"):
+        F.FeedforwardPI(PID(kp=1.0, ki=1.0, kd=0.1), _models(1), 0.01, (-1.0, 1.0))
+    with pytest.raises(TypeError, match="must be a PID, got str"):
+        F.predict_closed_loop(_models(1), "pi", _refs(), 0.01)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="references must be finite, of shape \\(N,\\) or \\(R, N\\)"):
+        F.predict_closed_loop(_models(1), PI, np.zeros((2, 2, 2)), 0.01)
+    with pytest.raises(ValueError, match="share one latent size"):
+        F.FeedforwardPI(PI, [NeuralODEModel(3), NeuralODEModel(4)], 0.01, (-1.0, 1.0))
+    with pytest.raises(ValueError, match="FeedforwardRecipe.keep_rule must be 'every', 'mean' or 'always', got 'all'"):
+        FeedforwardRecipe(keep_rule="all")
+    with pytest.raises(ValueError, match="integral=True"):
+        FeedforwardRecipe(base=RobustRecipe(integral=False))
+
+
+def test_the_feedforward_recipe_designs_checks_on_the_rig_and_logs_the_prediction():
+    assert recipe_named("feedforward") is RECIPES["feedforward"] is FEEDFORWARD
+    recipe = FeedforwardRecipe(base=TINY, plan=F.FeedforwardOptions(iterations=5))
+    rig = Tank()
+    result = design(rig, seed=0, recipe=recipe, trial_duration=0.5, progress=False)
+    c = result.config
+    assert c["recipe"] == "feedforward"
+    ff = c["feedforward"]
+    assert len(ff["feedforward_rig_rmse_per_reference_deg"]) == TINY.loop_references
+    assert all(math.isfinite(v) for v in (ff["pi_predicted_rmse_deg"], ff["feedforward_predicted_rmse_deg"]))
+    kept_ff = isinstance(result.controller, F.FeedforwardPI)
+    assert ff["kept"].startswith("feedforward" if kept_ff else "base")
+    ff_mean, base_mean = np.mean(ff["feedforward_rig_rmse_per_reference_deg"]), np.mean(ff["base_rig_rmse_per_reference_deg"])
+    assert kept_ff == (ff_mean < 0.95 * base_mean)  # the default rule: the margin on the mean of the loop references
+    always = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, plan=recipe.plan, keep_rule="always"),
+                    trial_duration=0.5, progress=False)
+    assert isinstance(always.controller, F.FeedforwardPI) and always.config["feedforward"]["kept"] == "feedforward"
+    base = design(Tank(), seed=0, recipe=TINY, trial_duration=0.5, progress=False)
+    extra = TINY.loop_references * 0.5  # the feedforward's loop trials
+    assert c["rig_time_s"] == pytest.approx(base.config["rig_time_s"] + extra)
+    with pytest.raises(ValueError, match="sets an option of the paper recipe"):
+        design(Tank(), recipe="feedforward", model_steps=5)
+
+
+def test_checkpoint_round_trip_and_damaged_files(tmp_path):
+    import json
+
+    from anodec import checkpoint
+
+    ff = F.FeedforwardPI(PI, _models(2), 0.01, (-1.0, 1.0), F.FeedforwardOptions(iterations=7, smooth=0.2))
+    path = checkpoint.save(ff, tmp_path / "ff", seed=3)
+    back = checkpoint.load(path)
+    assert isinstance(back, F.FeedforwardPI) and back.pid == ff.pid and back.options == ff.options and back.dt == ff.dt
+    ref = _refs()[0]
+    assert np.array_equal(back.plan(ref), ff.plan(ref))  # planning is deterministic: the same plan after loading
+    with pytest.raises(ValueError, match="plans for dt=0.01 s"):
+        checkpoint.save(ff, tmp_path / "other", dt=0.02)
+    side = tmp_path / "ff.json"
+    meta = json.loads(side.read_text())
+    meta["hyperparameters"]["phi_range"] = [0.0]
+    side.write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="ff.json: hyperparameter 'phi_range' must be \\[phi_min, phi_max\\]"):
+        checkpoint.load(path)
+    meta["hyperparameters"]["phi_range"] = [-1.0, 1.0]
+    meta["hyperparameters"]["models"] = meta["hyperparameters"]["models"][:1]
+    side.write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="tensors must be models.<i>.<name> for i < 1"):
+        checkpoint.load(path)
