@@ -26,7 +26,9 @@
 A :class:`~anodec.controllers.PID` (the tuned PI start a recipe may keep) is exported too: its gains
 in the JSON, and a C99 PID behind the same two functions (its state struct holds the integral, the
 filtered derivative and the last angle), with the semantics of
-:class:`~anodec.controllers.PIDRuntime` (``anodec._export_pid``).
+:class:`~anodec.controllers.PIDRuntime` (``anodec._export_pid``). A
+:class:`~anodec.feedforward.FeedforwardPI` is exported as its PI plus the feedforward plans made here for
+the references the board will track (``references=``), with ``anodec_controller_set_plan``.
 
 :func:`to_statespace` gives the controller's linear part as a discrete
 ``control.StateSpace`` (optional dependency ``python-control``, extra
@@ -427,6 +429,23 @@ def _ranges(controller: NeuralODEController | PID, ranges: Mapping | None) -> di
     return out
 
 
+def _plans(controller, references: Mapping[str, Any] | None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{name: (reference, u_ff)}`` of a FeedforwardPI's export (every reference checked, then planned in one batch)."""
+    if not references:
+        raise ExportError("a FeedforwardPI's feedforward is planned per reference: pass references={name: reference} "
+                          "(the trajectories the board will track, rad, one value per sample at its dt)")
+    refs: dict[str, np.ndarray] = {}
+    for name, ref in references.items():
+        if not isinstance(name, str) or not name:
+            raise ExportError(f"reference names must be non-empty strings, got {name!r}")
+        r = np.asarray(ref, dtype=float)
+        if r.ndim != 1 or r.size < 2 or not np.isfinite(r).all():
+            raise ExportError(f"reference {name!r} must be a finite 1-D array of at least 2 samples, got shape {r.shape}")
+        refs[name] = r
+    controller.prepare(list(refs.values()))
+    return {name: (r, np.asarray(controller.plan(r), dtype=float)) for name, r in refs.items()}
+
+
 def export(
     controller,
     out_dir: str | Path,
@@ -438,12 +457,13 @@ def export(
     data_hash: str | None = None,
     meta: Mapping | None = None,
     overwrite: bool = False,
+    references: Mapping[str, Any] | None = None,
 ) -> dict[str, Path]:
     """Export a trained controller as JSON and/or dependency-free C99.
 
     Parameters
     ----------
-    controller : NeuralODEController, PID or DesignResult
+    controller : NeuralODEController, PID, FeedforwardPI or DesignResult
         What to export. A :class:`~anodec.controllers.PID` (the tuned PI a recipe may keep) is
         written as its gains and a C99 PID with the same entry points and the semantics of
         :class:`~anodec.controllers.PIDRuntime`. A :class:`~anodec.DesignResult` also supplies
@@ -467,6 +487,11 @@ def export(
     overwrite : bool
         Replace existing files; otherwise an existing file raises
         :class:`FileExistsError` before anything is written.
+    references : mapping of str to array, optional
+        Required for a :class:`~anodec.feedforward.FeedforwardPI`, refused otherwise: the trajectories
+        the board will track (rad, one value per sample at ``dt``), by name. Their plans are made here,
+        through the controller's models (the board has no models), and written with the PI: the JSON's
+        ``plans``, and ``anodec_plan_<i>`` arrays in the C with ``anodec_controller_set_plan``.
 
     Returns
     -------
@@ -506,7 +531,20 @@ def export(
         raise ExportError(f"unknown export format(s) {unknown}; choose from {list(FORMATS)}")
     out_dir = Path(out_dir)
     files: dict[str, tuple[Path, bytes]] = {}
-    if isinstance(controller, PID):  # e.g. the tuned PI start the robust recipe kept
+    from .feedforward import FeedforwardPI
+
+    if references is not None and not isinstance(controller, FeedforwardPI):
+        raise ExportError(f"references= applies to a FeedforwardPI (its plans are made per reference), not a {type(controller).__name__}")
+    if isinstance(controller, FeedforwardPI):
+        dt = controller.dt if dt is None else _check_dt(dt)
+        if not math.isclose(dt, controller.dt, rel_tol=1e-9):
+            raise ExportError(f"dt={dt!r} s, but the FeedforwardPI plans for dt={controller.dt!r} s")
+        plans = _plans(controller, references)
+        rng = _ranges(controller.pid, ranges)
+        prov = _provenance(seed, data_hash, meta)
+        doc = pid_json_dict(controller.pid, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, plans=plans)
+        header, source = pid_c_sources(controller.pid, dt, rng, prov, _g, plans=plans)
+    elif isinstance(controller, PID):  # e.g. the tuned PI start the robust recipe kept
         dt = _check_dt(dt)
         rng = _ranges(controller, ranges)
         prov = _provenance(seed, data_hash, meta)
@@ -565,7 +603,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         meta = checkpoint.read_sidecar(args.checkpoint)
         module = checkpoint.load(args.checkpoint)
         if not isinstance(module, (NeuralODEController, PID)):
-            raise ExportError(f"{args.checkpoint}: holds a {type(module).__name__}; export needs a NeuralODEController or PID checkpoint")
+            raise ExportError(f"{args.checkpoint}: holds a {type(module).__name__}; the command exports a NeuralODEController "
+                              "or PID checkpoint (a FeedforwardPI's plans are made per reference: use anodec.export(controller, "
+                              "out, references={name: reference}) from Python)")
         ranges = None
         if args.phi_min is not None or args.phi_max is not None:
             ranges = {k: v for k, v in (meta.get("ranges") or {}).items() if k in ("phi_min", "phi_max")}

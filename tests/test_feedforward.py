@@ -194,3 +194,61 @@ def test_checkpoint_round_trip_and_damaged_files(tmp_path):
     side.write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="tensors must be models.<i>.<name> for i < 1"):
         checkpoint.load(path)
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no system C compiler (cc)")
+def test_c_export_of_the_plans_matches_the_python_runtime(tmp_path):
+    import json
+    import subprocess
+
+    from anodec.export import ExportError, export
+
+    from .test_export import CC
+
+    ff = F.FeedforwardPI(PI, _models(2), 0.01, (-1.0, 1.0), F.FeedforwardOptions(iterations=10))
+    refs = {"step": _refs()[0], "sine": _refs()[1]}
+    with pytest.raises(ExportError, match="pass references="):
+        export(ff, tmp_path / "x")
+    with pytest.raises(ExportError, match="references= applies to a FeedforwardPI"):
+        export(PI, tmp_path / "x", dt=0.01, references=refs)
+    paths = export(ff, tmp_path / "out", references=refs, ranges={"phi_min": -1.0, "phi_max": 1.0})
+    doc = json.loads(paths["json"].read_text())
+    assert doc["class"] == "FeedforwardPI" and list(doc["plans"]) == ["step", "sine"]
+    assert np.array_equal(doc["plans"]["sine"]["u_ff"], ff.plan(refs["sine"]))  # JSON floats round-trip exactly
+    driver = r"""
+#include <stdio.h>
+#include "anodec_controller.h"
+int main(int argc, char **argv) {
+    anodec_controller_state s;
+    double phi, ref;
+    const double *plans[2] = {anodec_plan_0, anodec_plan_1};
+    int lengths[2] = {ANODEC_PLAN_0_LENGTH, ANODEC_PLAN_1_LENGTH};
+    int which = argv[1][0] - '0';
+    (void)argc;
+    anodec_controller_reset(&s);
+    anodec_controller_set_plan(&s, plans[which], lengths[which]);
+    while (scanf("%lf %lf", &phi, &ref) == 2) {
+        printf("%.17g\n", anodec_controller_step(&s, phi, ref));
+    }
+    return 0;
+}
+"""
+    out = tmp_path / "out"
+    (out / "driver.c").write_text(driver)
+    exe = str(tmp_path / "driver")
+    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", exe, "driver.c", "anodec_controller.c", "-lm"],
+                   cwd=out, check=True, capture_output=True, text=True)
+    rng = np.random.default_rng(4)
+    for which, ref in enumerate(refs.values()):
+        n = ref.size + 20  # past the plan's end: its last value is held
+        r = np.concatenate([ref, np.full(20, ref[-1])])
+        phi = 0.5 * np.sin(np.arange(n) * 0.05) + 0.05 * rng.standard_normal(n)
+        lines = "".join(f"{p:.17g} {q:.17g}\n" for p, q in zip(phi, r))
+        u_c = np.array([float(v) for v in subprocess.run([exe, str(which)], input=lines, capture_output=True, text=True,
+                                                         check=True).stdout.split()])
+        rt = ff.runtime(0.01)
+        rt.reset()
+        rt.plan(ref)
+        u_py = np.array([rt.step(float(p), float(q)) for p, q in zip(phi, r)])
+        assert np.abs(u_c - u_py).max() <= 1e-9
+        assert (np.abs(u_py) >= 1.0).any() and (np.abs(u_py) < 0.9).any()  # both clipped and linear samples
