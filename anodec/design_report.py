@@ -103,10 +103,12 @@ def kept_label(result) -> str:
     """The kept controller's name in the report: ``"ANODEC (kept)"``, ``"kept: tuned PI"`` for a PID, or
     ``"kept: PI + feedforward"`` for a :class:`~anodec.feedforward.FeedforwardPI`."""
     from .controllers import PID
-    from .feedforward import FeedforwardPI
+    from .feedforward import FeedforwardPI, PreviewPI
 
     if isinstance(result.controller, FeedforwardPI):
         return "kept: PI + feedforward"
+    if isinstance(result.controller, PreviewPI):
+        return "kept: PI + preview"
     return "kept: tuned PI" if isinstance(result.controller, PID) else "ANODEC (kept)"
 
 

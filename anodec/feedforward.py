@@ -37,7 +37,8 @@ import torch
 from . import _repr
 from .controllers import PID
 
-__all__ = ["FeedforwardOptions", "FeedforwardPI", "FeedforwardRuntime", "plan_feedforward", "predict_closed_loop"]
+__all__ = ["FeedforwardOptions", "FeedforwardPI", "FeedforwardRuntime", "plan_feedforward", "predict_closed_loop",
+           "PreviewOptions", "PreviewPI", "PreviewPIRuntime", "fit_preview", "preview_horizon"]
 
 
 @dataclass(frozen=True)
@@ -332,7 +333,9 @@ class FeedforwardRuntime:
 
     def step(self, phi: float, reference: float) -> float:
         """``u_k = clip(u_ff,k + PI)`` with the PI's anti-windup on the total; advances the sample index."""
-        p = self.controller.pid
+        return self._step(phi, reference, self.controller.pid)
+
+    def _step(self, phi: float, reference: float, p: PID) -> float:
         ff = float(self._ff[min(self._k, self._ff.size - 1)])
         self._k += 1
         pi = self._pi
@@ -343,3 +346,212 @@ class FeedforwardRuntime:
         if not (p.anti_windup and held):
             pi.integral += error * pi.dt
         return u
+
+
+# ---------------------------------------------------------------------------
+# the preview controller: a feedforward learned as a function of the reference window
+
+
+@dataclass(frozen=True)
+class PreviewOptions:
+    """How :func:`fit_preview` trains a :class:`PreviewPI`.
+
+    Attributes
+    ----------
+    iterations : int
+        Adam steps.
+    batch_size : int
+        Training references per step.
+    lr : float
+        Adam's learning rate (the weights are in units of the command span).
+    spread, smooth : float
+        As :class:`FeedforwardOptions`.
+    """
+
+    iterations: int = 300
+    batch_size: int = 16
+    lr: float = 0.01
+    spread: float = 1.0
+    smooth: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "batch_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < (0 if name == "iterations" else 1):
+                raise ValueError(f"PreviewOptions.{name} must be an integer >= {0 if name == 'iterations' else 1}, got {value!r}")
+        for name in ("lr", "spread", "smooth"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"PreviewOptions.{name} must be finite and >= 0, got {value!r}")
+
+
+def _windows(refs: np.ndarray, horizon: int) -> np.ndarray:
+    """``(R, N, horizon)``: the reference over ``[k, k + horizon)`` at every sample, its last value held past the end."""
+    R, N = refs.shape
+    idx = np.minimum(np.arange(N)[:, None] + np.arange(horizon)[None, :], N - 1)
+    return refs[:, idx]
+
+
+def _features(refs: np.ndarray, horizon: int, band: tuple[float, float]) -> np.ndarray:
+    """``(R, N, 4 + horizon)``: ``1, s, s^2, s^3`` of the scaled reference now, then the scaled window."""
+    mid, half = 0.5 * (band[0] + band[1]), 0.5 * (band[1] - band[0])
+    s = (_windows(refs, horizon) - mid) / half
+    now = s[..., :1]
+    return np.concatenate([np.ones_like(now), now, now ** 2, now ** 3, s], axis=-1)
+
+
+def preview_horizon(models: Sequence[Any], pid: PID, band: tuple[float, float], dt: float, n: int) -> int:
+    """The preview horizon ``H`` (samples) from the models: twice the time the PI loop on the ensemble takes
+    to reach 63 % of a step across the band's middle half, within ``[4, n // 5]``.
+
+    It measures how far ahead a command must act for the loop to follow (the plant's lag and dead time
+    under the feedback), from the data's models, not from the references to be tracked.
+    """
+    lo, hi = band[0] + 0.25 * (band[1] - band[0]), band[1] - 0.25 * (band[1] - band[0])
+    settle = n // 2
+    ref = np.concatenate([np.full(settle, lo), np.full(n - settle, hi)])[None]
+    phi = predict_closed_loop(models, pid, ref, dt).mean(axis=0)[0]
+    start = float(phi[settle - 1])
+    target = start + 0.63 * (hi - start)
+    reached = np.nonzero(phi[settle:] >= target)[0] if hi >= start else np.nonzero(phi[settle:] <= target)[0]
+    t63 = int(reached[0]) if reached.size else n - settle
+    return int(min(max(2 * t63, 4), max(4, n // 5)))
+
+
+def fit_preview(models: Sequence[Any], pid: PID, references: np.ndarray, dt: float, *, horizon: int,
+                band: tuple[float, float], phi_range: tuple[float, float], options: PreviewOptions = PreviewOptions(),
+                seed: int = 0) -> np.ndarray:
+    """Train the preview weights ``(4 + horizon,)`` on ``references`` ``(R, N)`` through the ensemble (closed loop).
+
+    Each step draws ``batch_size`` references (seeded), plans with ``u_ff = span * features @ w`` and
+    descends the planner's loss (:func:`plan_feedforward`'s) in ``w``. Returns the weights of the lowest
+    loss on the whole pool, checked every 25 steps and at the end (the zero start included).
+    """
+    _check_pid(pid)
+    refs = _as_refs(references)
+    params = _stack(models)
+    span_u = float(pid.u_max) - float(pid.u_min)
+    scale = (float(phi_range[1]) - float(phi_range[0])) / span_u
+    plan = FeedforwardOptions(spread=options.spread, smooth=options.smooth)
+    feats = _features(refs, horizon, band)
+    w = np.zeros(feats.shape[-1])
+    m1, m2 = np.zeros_like(w), np.zeros_like(w)
+    b1, b2, eps = 0.9, 0.999, 1e-8
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x9E37]))
+
+    def pool_loss(weights: np.ndarray) -> float:
+        loss, _ = _loss_and_grad(params, pid, span_u * feats @ weights, refs, float(dt), scale, plan)
+        return float(loss.mean())
+
+    best, best_w = pool_loss(w), w.copy()
+    for step in range(1, int(options.iterations) + 1):
+        pick = rng.choice(refs.shape[0], size=min(options.batch_size, refs.shape[0]), replace=False)
+        f = feats[pick]
+        loss, g = _loss_and_grad(params, pid, span_u * f @ w, refs[pick], float(dt), scale, plan)
+        if not np.isfinite(loss).all():
+            break
+        grad = span_u * np.einsum("rn,rnp->p", g, f) / len(pick)
+        m1 = b1 * m1 + (1 - b1) * grad
+        m2 = b2 * m2 + (1 - b2) * grad * grad
+        w = w - options.lr * (m1 / (1 - b1 ** step)) / (np.sqrt(m2 / (1 - b2 ** step)) + eps)
+        if step % 25 == 0 or step == options.iterations:
+            value = pool_loss(w)
+            if value < best:
+                best, best_w = value, w.copy()
+    return best_w
+
+
+@dataclass(eq=False)
+class PreviewPI:
+    """A PI with a feedforward learned as a function of the reference over ``[t, t + H)``.
+
+    ``u_k = clip(u_ff,k + kp e_k + ki I_k)`` with ``u_ff,k = (u_max - u_min) f(r_k .. r_{k+H-1}) . w``:
+    a cubic in the (band-scaled) reference now and a linear filter on the window ahead
+    (:func:`fit_preview` trains ``w`` in closed loop on the models). Unlike :class:`FeedforwardPI`
+    it needs no model at run time: the board only needs the window.
+
+    Parameters
+    ----------
+    pid : PID
+        The feedback (a PI).
+    weights : array_like
+        ``(4 + horizon,)``.
+    horizon : int
+        ``H``, samples of preview.
+    band : tuple of float
+        The reference band the features are scaled to (rad).
+    dt : float
+        Sample period (s).
+    """
+
+    pid: PID
+    weights: np.ndarray
+    horizon: int
+    band: tuple[float, float]
+    dt: float
+
+    def __post_init__(self) -> None:
+        _check_pid(self.pid)
+        self.weights = np.array(self.weights, dtype=float)
+        if isinstance(self.horizon, bool) or int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"PreviewPI.horizon must be an integer >= 1, got {self.horizon!r}")
+        self.horizon = int(self.horizon)
+        if self.weights.shape != (4 + self.horizon,) or not np.isfinite(self.weights).all():
+            raise ValueError(f"PreviewPI.weights must be {4 + self.horizon} finite numbers (4 + horizon), got shape "
+                             f"{self.weights.shape}")
+        if not (self.band[0] < self.band[1]):
+            raise ValueError(f"PreviewPI.band must be (low, high) with low < high, got {self.band!r}")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"PreviewPI.dt must be a positive number of seconds, got {self.dt!r}")
+
+    @property
+    def u_min(self) -> float:
+        return float(self.pid.u_min)
+
+    @property
+    def u_max(self) -> float:
+        return float(self.pid.u_max)
+
+    def __repr__(self) -> str:
+        return (f"PreviewPI(kp={_repr.num(self.pid.kp)}, ki={_repr.num(self.pid.ki)}, horizon={self.horizon} "
+                f"({_repr.num(self.horizon * self.dt)} s), dt={_repr.num(self.dt)})")
+
+    def feedforward(self, reference: Any) -> np.ndarray:
+        """``u_ff`` ``(N,)`` for a whole reference."""
+        r = _as_refs(reference)
+        span = self.u_max - self.u_min
+        return span * (_features(r, self.horizon, self.band) @ self.weights)[0]
+
+    def runtime(self, dt: float) -> "PreviewPIRuntime":
+        """The sampled runtime; ``dt`` must be the period the weights were trained for."""
+        if not math.isclose(float(dt), self.dt, rel_tol=1e-9):
+            raise ValueError(f"PreviewPI was trained for dt={self.dt!r} s, the runtime asks dt={dt!r} s")
+        return PreviewPIRuntime(self)
+
+
+class PreviewPIRuntime(FeedforwardRuntime):
+    """The sampled :class:`PreviewPI`: the reference window from :meth:`plan`'s trajectory (held past its end);
+    without one, the current reference held over the window."""
+
+    def __init__(self, controller: PreviewPI) -> None:
+        self.preview = controller
+        self._pi = controller.pid.runtime(controller.dt)
+        self._ff = np.zeros(1)
+        self._k = 0
+        self._planned = False
+
+    def reset(self) -> None:
+        super().reset()
+        self._planned = False
+
+    def plan(self, reference: Any) -> None:
+        """The feedforward over the whole trial from its reference (the same as sample by sample from the window)."""
+        self._ff = self.preview.feedforward(reference)
+        self._k = 0
+        self._planned = True
+
+    def step(self, phi: float, reference: float) -> float:
+        if not self._planned:  # no preview: the window is the present reference
+            self._ff = self.preview.feedforward(np.full(self.preview.horizon + 1, float(reference)))[:1]
+            self._k = 0
+        return self._step(phi, reference, self.preview.pid)

@@ -252,3 +252,39 @@ int main(int argc, char **argv) {
         u_py = np.array([rt.step(float(p), float(q)) for p, q in zip(phi, r)])
         assert np.abs(u_c - u_py).max() <= 1e-9
         assert (np.abs(u_py) >= 1.0).any() and (np.abs(u_py) < 0.9).any()  # both clipped and linear samples
+
+
+def test_the_preview_controller_sees_the_window_and_the_recipe_trains_it():
+    models, refs = _models(2), _refs()
+    band = (-0.6, 0.6)
+    H = F.preview_horizon(models, PI, band, 0.01, refs.shape[1])
+    assert 4 <= H <= refs.shape[1] // 5
+    w = F.fit_preview(models, PI, refs, 0.01, horizon=H, band=band, phi_range=(-1.0, 1.0),
+                      options=F.PreviewOptions(iterations=30, batch_size=2), seed=1)
+    pv = F.PreviewPI(PI, w, H, band, 0.01)
+    before = ((F.predict_closed_loop(models, PI, refs, 0.01) - refs) ** 2).mean()
+    after = ((F.predict_closed_loop(models, PI, refs, 0.01, np.stack([pv.feedforward(r) for r in refs])) - refs) ** 2).mean()
+    assert after <= before  # the best snapshot, the zero start included
+    # the feedforward at sample k depends on the reference over [k, k + H) only
+    r = refs[1].copy()
+    changed = r.copy()
+    changed[60:] += 0.1
+    a, b = pv.feedforward(r), pv.feedforward(changed)
+    assert np.array_equal(a[:60 - H + 1], b[:60 - H + 1]) and not np.array_equal(a[:61], b[:61])
+    # run_trial hands it the reference; without a plan it holds the present reference over the window
+    rig = ModelRig(models[0], 0.01, PI.u_min, PI.u_max, -2.0, 2.0)
+    trial = anodec.run_trial(rig, controller=pv, reference=r)
+    assert np.abs(trial.phi - F.predict_closed_loop([models[0]], PI, r, 0.01, pv.feedforward(r))[0, 0]).max() < 1e-9
+    rt = pv.runtime(0.01)
+    rt.reset()
+    const = pv.feedforward(np.full(H + 1, 0.3))[0]
+    assert rt.step(0.1, 0.3) == min(max(const + PI.kp * 0.2, PI.u_min), PI.u_max)
+    with pytest.raises(ValueError, match="PreviewPI.weights must be 9 finite numbers"):
+        F.PreviewPI(PI, np.zeros(3), 5, band, 0.01)
+    recipe = FeedforwardRecipe(base=TINY, kind="preview", preview=F.PreviewOptions(iterations=5, batch_size=2), pool_size=4)
+    result = design(Tank(), seed=0, recipe=recipe, trial_duration=0.5, progress=False)
+    summary = result.config["feedforward"]
+    assert summary["kind"] == "preview" and summary["horizon"] >= 4
+    assert isinstance(result.controller, F.PreviewPI) == (summary["kept"] == "feedforward")
+    with pytest.raises(ValueError, match="FeedforwardRecipe.kind must be 'plan' or 'preview', got 'mpc'"):
+        FeedforwardRecipe(kind="mpc")

@@ -423,16 +423,17 @@ for _variant in ("robust_tune_6", "robust_check_tuner", "robust_tune_6_check"):
 def feedforward_recipe(task: Task, **plan_changes):
     """The :class:`~anodec.recipes.FeedforwardRecipe` of a scoreboard task: its base is :func:`robust_recipe`'s.
 
-    ``--quick`` budgets also cut the plan's iterations (to 5).
+    ``--quick`` budgets also cut the plan's and the preview's iterations (to 5) and the preview's pool (to 8).
     """
     from dataclasses import replace
 
     from ..recipes import FEEDFORWARD
 
-    plan = replace(FEEDFORWARD.plan, **plan_changes)
+    plan, preview, pool = replace(FEEDFORWARD.plan, **plan_changes), FEEDFORWARD.preview, FEEDFORWARD.pool_size
     if task.budget.controller_steps < PAPER_BUDGET.controller_steps // 10:
         plan = replace(plan, iterations=min(plan.iterations, 5))
-    return replace(FEEDFORWARD, base=robust_recipe(task), plan=plan)
+        preview, pool = replace(preview, iterations=min(preview.iterations, 5)), min(pool, 8)
+    return replace(FEEDFORWARD, base=robust_recipe(task), plan=plan, preview=preview, pool_size=pool)
 
 
 def feedforward_rig_time(plant: str, budget: Budget) -> float:
@@ -470,6 +471,12 @@ def _ff_design(task: Task, **recipe_changes) -> Design:
     info = {"pi_start": c["pi_start"], "chosen": next((h["chosen"] for h in c["history"] if "chosen" in h), "round 0"),
             "feedforward": ff, "train_time_s": c["train_time_s"], "history": c["history"]}
     return Design(result.controller, rig_time_s=c["rig_time_s"], design_time_s=elapsed, info=info)
+
+
+@register_method("anodec_preview", check=_robust_check({}))
+def _anodec_preview(task: Task) -> Design:
+    """The feedforward recipe with ``kind="preview"``: a feedforward of the reference window trained on the models."""
+    return _ff_design(task, kind="preview")
 
 
 @register_method("anodec_ff_always", check=_robust_check({}))

@@ -19,15 +19,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ..controllers import PID
-from ..feedforward import FeedforwardOptions, FeedforwardPI, predict_closed_loop
+from ..feedforward import FeedforwardOptions, FeedforwardPI, PreviewOptions, PreviewPI, fit_preview, predict_closed_loop, preview_horizon
 from ..pipeline import DesignResult
 from ..protocols import Rig, RigLimits
 from ..signals import time_grid
 from ._base import DesignRun
+from ._robust_parts import reference_pool
 from .robust import ROBUST, RobustRecipe, _rig_trials, loop_references
 
 __all__ = ["FeedforwardRecipe", "FEEDFORWARD"]
@@ -47,8 +49,18 @@ class FeedforwardRecipe:
     ----------
     base : RobustRecipe
         The PI-loop recipe run first: its tuned PI is the feedback, its ensemble the models.
+    kind : {"plan", "preview"}
+        ``"plan"``: a :class:`~anodec.feedforward.FeedforwardPI`, which optimises each reference's feedforward
+        through the models before its trial (the host needs the models at run time). ``"preview"``: a
+        :class:`~anodec.feedforward.PreviewPI`, a feedforward of the reference window ``[t, t + H)``
+        trained here in closed loop on the models on references like the tracked ones (``H`` from the
+        models, :func:`~anodec.feedforward.preview_horizon`); the board needs only the window.
     plan : FeedforwardOptions
-        How each reference's feedforward is optimised.
+        How each reference's feedforward is optimised (``kind="plan"``).
+    preview : PreviewOptions
+        How the preview weights are trained (``kind="preview"``).
+    pool_size : int
+        Training references of the preview (drawn like the PI-loop recipe's, from another seed).
     keep_margin : float
         The feedforward controller replaces the PI-loop recipe's pick only if its rig RMSE is lower by
         more than this fraction (on each loop reference or on their mean, ``keep_rule``).
@@ -58,7 +70,10 @@ class FeedforwardRecipe:
     """
 
     base: RobustRecipe = ROBUST
+    kind: str = "plan"
     plan: FeedforwardOptions = FeedforwardOptions()
+    preview: PreviewOptions = PreviewOptions()
+    pool_size: int = 128
     keep_margin: float = 0.05
     keep_rule: str = "mean"
 
@@ -69,6 +84,12 @@ class FeedforwardRecipe:
             raise ValueError(f"FeedforwardRecipe.base must be a RobustRecipe, got {type(self.base).__name__}")
         if not self.base.integral:
             raise ValueError("FeedforwardRecipe.base must have integral=True: the feedforward's feedback is its tuned PI")
+        if self.kind not in ("plan", "preview"):
+            raise ValueError(f"FeedforwardRecipe.kind must be 'plan' or 'preview', got {self.kind!r}")
+        if not isinstance(self.preview, PreviewOptions):
+            raise ValueError(f"FeedforwardRecipe.preview must be a PreviewOptions, got {type(self.preview).__name__}")
+        if isinstance(self.pool_size, bool) or int(self.pool_size) != self.pool_size or self.pool_size < 1:
+            raise ValueError(f"FeedforwardRecipe.pool_size must be an integer >= 1, got {self.pool_size!r}")
         if not isinstance(self.plan, FeedforwardOptions):
             raise ValueError(f"FeedforwardRecipe.plan must be a FeedforwardOptions, got {type(self.plan).__name__}")
         if not (math.isfinite(self.keep_margin) and 0 <= self.keep_margin < 1):
@@ -103,9 +124,18 @@ class FeedforwardRecipe:
         refs = loop_references(self.base, lo, hi, n, dt, seed)
         try:
             run.stage = "feedforward"
-            ff = FeedforwardPI(PID(kp=pid.kp, ki=pid.ki, kd=0.0, u_min=pid.u_min, u_max=pid.u_max), result.ensemble,
-                               dt, (limits.phi_min, limits.phi_max), self.plan)
-            ff.prepare(list(refs))
+            feedback = PID(kp=pid.kp, ki=pid.ki, kd=0.0, u_min=pid.u_min, u_max=pid.u_max)
+            phi_range = (limits.phi_min, limits.phi_max)
+            ff: Any
+            if self.kind == "plan":
+                ff = FeedforwardPI(feedback, result.ensemble, dt, phi_range, self.plan)
+                ff.prepare(list(refs))
+            else:
+                horizon = preview_horizon(result.ensemble, feedback, (lo, hi), dt, n)
+                pool = reference_pool(lo, hi, n, self.pool_size, dt=dt, seed=seed + 7919)
+                weights = fit_preview(result.ensemble, feedback, pool, dt, horizon=horizon, band=(lo, hi),
+                                      phi_range=phi_range, options=self.preview, seed=seed)
+                ff = PreviewPI(feedback, weights, horizon, (lo, hi), dt)
             history: list = []
             rig_time = [0.0]
             kept_label = next((h["chosen"] for h in config["history"] if "chosen" in h), None)
@@ -128,14 +158,16 @@ class FeedforwardRecipe:
             wins = all(r < (1.0 - self.keep_margin) * r0 for r, r0 in zip(ff_rmses, base_rmses, strict=True))
         else:
             wins = float(np.mean(ff_rmses)) < (1.0 - self.keep_margin) * float(np.mean(base_rmses))
-        plans = np.stack([ff.plan(r) for r in refs])
+        plans = np.stack([ff.plan(r) if isinstance(ff, FeedforwardPI) else ff.feedforward(r) for r in refs])
         summary = {
-            "options": asdict(self.plan), "keep_margin": self.keep_margin, "keep_rule": self.keep_rule,
+            "kind": self.kind, "options": asdict(self.plan if self.kind == "plan" else self.preview),
+            **({"horizon": ff.horizon, "horizon_s": ff.horizon * dt} if isinstance(ff, PreviewPI) else {}),
+            "keep_margin": self.keep_margin, "keep_rule": self.keep_rule,
             "kept": "feedforward" if wins else f"base ({kept_label or 'its pick'})",
             "base_rig_rmse_per_reference_deg": [float(r) for r in base_rmses],
             "feedforward_rig_rmse_per_reference_deg": [float(r) for r in ff_rmses],
-            "pi_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, ff.pid, refs, dt, None),
-            "feedforward_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, ff.pid, refs, dt, plans),
+            "pi_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, feedback, refs, dt, None),
+            "feedforward_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, feedback, refs, dt, plans),
             "trials": history,
         }
         config.update(recipe="feedforward", feedforward=summary, rig_time_s=config["rig_time_s"] + rig_time[0])
