@@ -11,6 +11,8 @@ is treated as a constant (as ``torch.where`` on a detached mask does).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit
 
@@ -18,7 +20,7 @@ from . import _rk4  # noqa: F401 - points numba's cache at a writable folder bef
 
 __all__ = ["rollout", "adjoint"]
 
-_JIT = dict(cache=True, nogil=True, error_model="numpy")
+_JIT: dict[str, Any] = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_JIT)

@@ -1,0 +1,135 @@
+"""The feedforward recipes' scoreboard: merge sweep folders, then tables against the tuned PI, the PI-loop recipe and the floor.
+
+    python benchmarks/feedforward_report.py --inputs build/ff_a build/ff_b --out benchmarks/feedforward
+
+Each input folder is the ``--out`` of one ``python -m anodec.bench --methods anodec_ff anodec_preview
+pi_tuned_anodec_ff`` invocation (split by plants across processes); their CSVs are merged into
+``OUT/control_quality.csv`` / ``OUT/control_quality_designs.csv`` (and the run logs into
+``OUT/control_quality_runs.jsonl``), and the summary goes to ``OUT/summary.md``. The rows of
+``pi_tuned``, ``pi_tuned_robust``, ``anodec_robust`` and ``pi_oracle`` come from ``--robust``
+(default ``benchmarks/robust``: the PI-loop recipe's sweep, same plants, seeds and references).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from anodec._io import atomic_write
+from anodec._version import source_commit
+from anodec.bench.floor import excess_ratio_seeds, plant_floors
+
+BASELINE = "pi_tuned_anodec_ff"
+FROM_ROBUST = ["pi_tuned", "pi_tuned_robust", "anodec_robust", "pi_oracle"]
+ORDER = ["pi_tuned", "pi_tuned_robust", BASELINE, "pi_oracle", "anodec_robust", "anodec_ff", "anodec_preview", "anodec_ff_always"]
+
+
+def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    qs = [pd.read_csv(f / "control_quality.csv") for f in inputs]
+    ds = [pd.read_csv(f / "control_quality_designs.csv") for f in inputs]
+    q, d = pd.concat(qs, ignore_index=True), pd.concat(ds, ignore_index=True)
+    if inputs != [out]:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write(out / "control_quality.csv", q.to_csv(index=False).encode(), overwrite=True)
+        atomic_write(out / "control_quality_designs.csv", d.to_csv(index=False).encode(), overwrite=True)
+        logs = b"".join((f / "control_quality_runs.jsonl").read_bytes() for f in inputs if (f / "control_quality_runs.jsonl").exists())
+        atomic_write(out / "control_quality_runs.jsonl", logs, overwrite=True)
+    return q, d
+
+
+def _cell(values) -> str:
+    v = np.asarray(list(values), float)
+    return f"{v.mean():.2f} ± {v.std():.2f}" if v.size > 1 else f"{v.mean():.2f}"
+
+
+def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
+    rq = pd.read_csv(robust / "control_quality.csv")
+    quality = pd.concat([rq[rq.method.isin(FROM_ROBUST)], q], ignore_index=True)
+    per_seed = quality.groupby(["plant", "method", "seed"])["rmse"].mean().reset_index()
+    plants = list(dict.fromkeys(q.plant))
+    methods = [m for m in ORDER if m in set(per_seed.method)]
+
+    def seeds_of(p: str, m: str) -> pd.Series:
+        return per_seed[(per_seed.plant == p) & (per_seed.method == m)].set_index("seed").rmse
+
+    lines = [f"# The feedforward recipes' scoreboard\n\nWritten by `python benchmarks/feedforward_report.py` at commit {commit}, "
+             "from the sweeps' rows (their commits: `control_quality_runs.jsonl` here, and `benchmarks/robust`'s for "
+             f"{', '.join(f'`{m}`' for m in FROM_ROBUST)}). Mean tracking RMSE (deg) over each plant's 16 evaluation "
+             "references, mean ± std over seeds 0, 1, 2:", "",
+             "| method | " + " | ".join(plants) + " |", "|---|" + "---|" * len(plants)]
+    for m in methods:
+        lines.append(f"| `{m}` | " + " | ".join(_cell(seeds_of(p, m).values) if len(seeds_of(p, m)) else "–" for p in plants) + " |")
+
+    lines += ["", f"Ratio to `{BASELINE}` (the tuned PI given the same rig time as `anodec_ff`; per seed, the method's mean "
+              "RMSE over that seed's mean of the baseline), mean ± std over seeds; `suite`: the mean over the plants ± the std "
+              "over seeds of the per-seed means; `better`: plants where the mean ratio is below 1:", "",
+              "| method | " + " | ".join(plants) + " | suite | better |", "|---|" + "---|" * (len(plants) + 2)]
+    for m in methods:
+        if m == BASELINE:
+            continue
+        per_plant, by_seed = {}, {}
+        for p in plants:
+            a, b = seeds_of(p, m), seeds_of(p, BASELINE)
+            common = sorted(set(a.index) & set(b.index))
+            if common:
+                per_plant[p] = [a[s] / b[s] for s in common]
+                for s, r in zip(common, per_plant[p]):
+                    by_seed.setdefault(s, []).append(r)
+        if not per_plant:
+            continue
+        suite = np.mean([np.mean(v) for v in per_plant.values()])
+        spread = np.std([np.mean(v) for v in by_seed.values() if len(v) == len(per_plant)]) if len(by_seed) > 1 else 0.0
+        better = sum(np.mean(v) < 1 for v in per_plant.values())
+        lines.append(f"| `{m}` | " + " | ".join(_cell(per_plant[p]) if p in per_plant else "–" for p in plants)
+                     + f" | {suite:.2f} ± {spread:.2f} | {better} of {len(per_plant)} |")
+
+    floors = {p: plant_floors(p) for p in plants}
+    ex = excess_ratio_seeds(quality, floors)
+    lines += ["", "Excess ratio over the transient floor (`anodec.bench.floor`: 1 is `pi_tuned`, 0 the floor; the floor is the "
+              "RMSE a trial cannot avoid from the saturated start at the input limits), mean ± std over seeds; `suite`: mean over "
+              "the plants:", "",
+              "| method | " + " | ".join(plants) + " | suite |", "|---|" + "---|" * (len(plants) + 1)]
+    for m in methods:
+        if m not in ex:
+            continue
+        cells = [_cell(ex[m][p].values()) if p in ex[m] else "–" for p in plants]
+        suite = np.mean([np.mean(list(ex[m][p].values())) for p in ex[m]])
+        lines.append(f"| `{m}` | " + " | ".join(cells) + f" | {suite:.2f} |")
+
+    lines += ["", "What each feedforward design kept (the rig check on the two loop references: the feedforward replaces the "
+              "PI-loop recipe's pick only when 5 % better on their mean), and the preview horizon:", "",
+              "| method | plant | kept the feedforward | loop references: feedforward / base pick (mean RMSE ratio, per seed) "
+              "| preview horizon (s) |", "|---|---|---|---|---|"]
+    for m in ("anodec_ff", "anodec_preview", "anodec_ff_always"):
+        rows = d[(d.method == m) & (d.status == "ok")]
+        for p in plants:
+            infos = [json.loads(i)["feedforward"] for i in rows[rows.plant == p].sort_values("seed")["info"]]
+            if not infos:
+                continue
+            kept = sum(i["kept"] == "feedforward" for i in infos)
+            ratios = ", ".join(f"{np.mean(i['feedforward_rig_rmse_per_reference_deg']) / np.mean(i['base_rig_rmse_per_reference_deg']):.2f}"
+                               for i in infos)
+            horizon = ", ".join(f"{i['horizon_s']:.2f}" for i in infos) if "horizon_s" in infos[0] else "–"
+            lines.append(f"| `{m}` | {p} | {kept} of {len(infos)} | {ratios} | {horizon} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--inputs", nargs="+", type=Path, default=[Path("benchmarks/feedforward")])
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/feedforward"))
+    ap.add_argument("--robust", type=Path, default=Path("benchmarks/robust"))
+    args = ap.parse_args(argv)
+    q, d = _merge(list(args.inputs), args.out)
+    text = summary(q, d, args.robust, source_commit())
+    atomic_write(args.out / "summary.md", text.encode(), overwrite=True)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
