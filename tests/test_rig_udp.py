@@ -24,6 +24,7 @@ import pytest
 from anodec.data import RecordingWriter, load_recording
 from anodec.rig import RigNotArmed, SafeStop, StopNotAcknowledged, StopReason, UdpRig, check_rig, query_status
 from anodec.rig import protocol as P
+from anodec.rig import udp as udp_module
 
 ROOT = Path(__file__).resolve().parents[1]
 # Subprocesses import anodec.rig without running anodec/__init__.py (which imports torch, ~1.5 s per process):
@@ -376,6 +377,78 @@ def test_exception_in_user_code_context_manager(emu, tmp_path):
     rec = only_recording(tmp_path)
     assert rec.meta["interrupted"] and "ZeroDivisionError" in rec.meta["interrupt_reason"]
     assert rec.n_samples == 21
+
+
+def _failing_wait(exc: BaseException, before=None):
+    """A stand-in for ``anodec.rig.udp.wait_until`` that raises ``exc`` (after calling ``before``)."""
+    def wait_until(*args, **kw):
+        if before is not None:
+            before()
+        raise exc
+    return wait_until
+
+
+@pytest.mark.rig
+@pytest.mark.parametrize("where", ["reset", "step"])
+@pytest.mark.parametrize("exc, reason, detail", [
+    (KeyboardInterrupt(), StopReason.KEYBOARD_INTERRUPT, "Ctrl-C during {}()"),
+    (KeyboardInterrupt("SIGTERM"), StopReason.KEYBOARD_INTERRUPT, "SIGTERM during {}()"),
+    (OSError("link down"), StopReason.EXCEPTION, "exception during {}(): OSError('link down')"),
+])
+def test_interrupt_or_exception_inside_reset_or_step_stops_the_plant(emu, tmp_path, monkeypatch, where, exc, reason,
+                                                                     detail):
+    e = emu()
+    with UdpRig("127.0.0.1", e.port, recorder=tmp_path / "rec", **FAST) as rig:
+        rig.arm()
+        if where == "step":
+            rig.reset()
+        monkeypatch.setattr(udp_module, "wait_until", _failing_wait(exc))  # while waiting for the next deadline
+        with pytest.raises(type(exc)) as info:
+            rig.reset() if where == "reset" else rig.step(1.0)
+        monkeypatch.undo()
+        assert info.value is exc  # propagates unchanged, after the stop
+        assert not rig.armed and rig.counters["safe_stops"] == 1
+        assert rig.last_stop is not None and (rig.last_stop.reason, rig.last_stop.detail) == (reason, detail.format(where))
+    st = e.status()
+    assert st.safe_stops == 1 and st.last_stop_reason == reason and st.state == P.State.SAFE_STOP
+    if where == "reset":  # stopped during saturation: the trial had no row yet, nothing is saved
+        assert not list((tmp_path / "rec").rglob("*.csv"))
+        return
+    rec = only_recording(tmp_path)
+    assert rec.meta["interrupted"] and rec.meta["interrupt_reason"] == f"{reason.name.lower()}: {detail.format(where)}"
+
+
+@pytest.mark.rig
+@pytest.mark.parametrize("where, stops", [("reset", 0), ("step", 1)])
+def test_exception_once_disarmed_stops_again_only_in_step(emu, monkeypatch, where, stops):
+    """An exception raised after the driver disarmed itself (a stop that failed half way): reset() sends no second
+    stop, step() does."""
+    e = emu()
+    with UdpRig("127.0.0.1", e.port, **FAST) as rig:
+        rig.arm()
+        if where == "step":
+            rig.reset()
+        monkeypatch.setattr(udp_module, "wait_until", _failing_wait(OSError("x"), lambda: setattr(rig, "_armed", False)))
+        with pytest.raises(OSError):
+            rig.reset() if where == "reset" else rig.step(1.0)
+        monkeypatch.undo()
+        assert rig.counters["safe_stops"] == stops
+
+
+@pytest.mark.rig
+@pytest.mark.parametrize("where", ["reset", "step"])
+def test_unacknowledged_stop_on_ctrl_c_warns_at_the_callers_line(emu, monkeypatch, where):
+    e = emu()
+    with UdpRig("127.0.0.1", e.port, **FAST) as rig:
+        rig.arm()
+        if where == "step":
+            rig.reset()
+        monkeypatch.setattr(udp_module, "wait_until", _failing_wait(KeyboardInterrupt()))
+        monkeypatch.setattr(rig, "_send_stop", lambda reason: False)  # nobody ACKs the stop
+        with pytest.warns(StopNotAcknowledged, match="Ctrl-C during") as warned, pytest.raises(KeyboardInterrupt):
+            rig.reset() if where == "reset" else rig.step(1.0)
+        monkeypatch.undo()  # close() then sends a real stop
+    assert [w.filename for w in warned] == [__file__]
 
 
 DRIVER_SCRIPT = """
