@@ -1,7 +1,7 @@
 """UDP driver for the real pneumatic-arm rig (or its emulator): :class:`UdpRig`.
 
 (About 1,000 lines, one job: the host driver with its safety layer. Its 30 keyword options could become one options
-value and the ``except`` ladder of ``reset()``/``step()`` be written once (issue 26, item 4).)
+value (issue 26, item 4).)
 
 The lab PC closes the angle loop at 100 Hz; the embedded computer runs the two
 pressure controllers and streams measurements (``docs/protocol.md``). This
@@ -24,7 +24,7 @@ import time
 import warnings
 import weakref
 from pathlib import Path
-from typing import Mapping, TypeVar
+from typing import Iterator, Mapping, TypeVar
 
 from . import protocol as P
 from .realtime import JitterStats, TrialRecorder, jitter_stats, wait_until
@@ -471,9 +471,9 @@ class UdpRig:
     def _stop_name(self) -> str:
         return "VENT" if self.stop_action == "vent" else "SAFE_STOP"
 
-    def _warn_unacked(self, message: str) -> None:
+    def _warn_unacked(self, message: str, stacklevel: int = 4) -> None:
         self._unacked_warned = True
-        warnings.warn(StopNotAcknowledged(f"{self.host}:{self.port}: {message}"), stacklevel=4)
+        warnings.warn(StopNotAcknowledged(f"{self.host}:{self.port}: {message}"), stacklevel=stacklevel)
 
     def _release_sigterm(self) -> None:
         if not getattr(self, "_sigterm", False):
@@ -593,8 +593,12 @@ class UdpRig:
         finally:
             self.ack_timeout = saved
 
-    def _stop(self, reason: P.StopReason, detail: str) -> SafeStop:
-        """Stop the plant, end the trial as interrupted, disarm; returns the exception to raise."""
+    def _stop(self, reason: P.StopReason, detail: str, *, extra_frames: int = 0) -> SafeStop:
+        """Stop the plant, end the trial as interrupted, disarm; returns the exception to raise.
+
+        A warning that the stop was not acknowledged points at the caller of the public method that called this,
+        ``extra_frames`` frames further out (the frames of :meth:`_safety_ladder`).
+        """
         err = SafeStop(reason, detail)
         if self._stopping:
             return err
@@ -612,7 +616,7 @@ class UdpRig:
             self._stopping = False
         self.last_stop = err
         if err.acknowledged is False:
-            self._warn_unacked(str(err))
+            self._warn_unacked(str(err), 4 + extra_frames)
         return err
 
     # -- public control ---------------------------------------------------------------------------
@@ -782,6 +786,26 @@ class UdpRig:
             self._cmd_sent.pop(next(iter(self._cmd_sent)))
         return sent
 
+    @contextlib.contextmanager
+    def _safety_ladder(self, what: str, *, only_if_armed: bool = False) -> Iterator[None]:
+        """What ``reset()`` / ``step()`` (``what``) do when they end by an exception; it always propagates.
+
+        A :class:`SafeStop` (or its :class:`StopNotAcknowledged`, where warnings are errors) has stopped the plant
+        already. Ctrl-C or SIGTERM stops it (KEYBOARD_INTERRUPT); any other exception stops it (EXCEPTION), in
+        ``reset()`` only while still armed (``only_if_armed``: not again after a stop that failed half way).
+        """
+        try:
+            yield
+        except (SafeStop, StopNotAcknowledged):
+            raise
+        except KeyboardInterrupt as exc:
+            self._stop(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} during {what}()", extra_frames=2)
+            raise
+        except BaseException as exc:
+            if self._armed or not only_if_armed:
+                self._stop(P.StopReason.EXCEPTION, f"exception during {what}(): {exc!r}", extra_frames=2)
+            raise
+
     # -- Rig protocol --------------------------------------------------------------------------------
     def reset(self) -> float:
         """Drive the arm to saturation (``saturation_u`` for ``saturation_time`` s); return phi_0.
@@ -804,7 +828,7 @@ class UdpRig:
             On a stale, non-finite or out-of-range measurement during saturation.
         """
         self._require_armed("reset")
-        try:
+        with self._safety_ladder("reset", only_if_armed=True):
             if self._trial:
                 self._finish_trial(False, None)
             self._arm_remote()
@@ -830,15 +854,6 @@ class UdpRig:
             self._begin_trial()
             self._take_sample(m, now, deadline)
             return float(m.phi)
-        except (SafeStop, StopNotAcknowledged):  # (the warning, where warnings are errors)
-            raise
-        except KeyboardInterrupt as exc:
-            self._stop(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} during reset()")
-            raise
-        except BaseException as exc:
-            if self._armed:
-                self._stop(P.StopReason.EXCEPTION, f"exception during reset(): {exc!r}")
-            raise
 
     def step(self, u: float) -> float:
         """Send ``u`` for ``[t_k, t_{k+1})``, wait for the deadline ``t_0 + (k+1) dt``, return phi_{k+1}.
@@ -866,7 +881,7 @@ class UdpRig:
         self._require_armed("step")
         if not self._trial:
             raise RigNotArmed("UdpRig.step() before reset(); every trial starts with reset()")
-        try:
+        with self._safety_ladder("step"):
             k = self._k
             try:
                 u_req = float(u)
@@ -895,14 +910,6 @@ class UdpRig:
                                      f"last one {(now - deadline) / 1e6:.1f} ms late at sample {k + 1}")
             m = self._check_sample(now, in_trial=True)
             return float(m.phi)
-        except (SafeStop, StopNotAcknowledged):  # (the warning, where warnings are errors)
-            raise
-        except KeyboardInterrupt as exc:
-            self._stop(P.StopReason.KEYBOARD_INTERRUPT, f"{_interrupt_name(exc)} during step()")
-            raise
-        except BaseException as exc:
-            self._stop(P.StopReason.EXCEPTION, f"exception during step(): {exc!r}")
-            raise
 
     # -- trial bookkeeping -----------------------------------------------------------------------------
     def _config_meta(self) -> dict:
