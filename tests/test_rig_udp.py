@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from anodec.data import RecordingWriter, load_recording
-from anodec.rig import RigNotArmed, SafeStop, StopNotAcknowledged, StopReason, UdpRig, check_rig, query_status
+from anodec.rig import RigNotArmed, SafeStop, StopNotAcknowledged, StopReason, UdpRig, UdpRigOptions, check_rig, query_status
 from anodec.rig import protocol as P
 from anodec.rig import udp as udp_module
 
@@ -197,6 +197,24 @@ def test_bad_parameters():
         UdpRig(watchdog=0xFFFFFFFF / 1000, key=KEY)
     with pytest.raises(ValueError, match="hardware limits"):
         UdpRig(u_min=-1e6, u_max=1e6, key=KEY)
+
+
+@pytest.mark.rig
+def test_options_value_and_keywords_configure_the_driver_alike(emu, tmp_path):
+    e = emu()
+    kw = dict(setup=2, dt=0.02, limits={"u_max": 5.0}, stale_timeout=0.05, max_missed_deadlines=20, rate_limit=50.0,
+              angle_limits=(-1.2, 1.2), stop_action="vent", command_mode="pressures", meta={"lab": "B"},
+              recorder=tmp_path / "rec", **FAST)
+    seen = []
+    for how in ({**kw}, {"options": UdpRigOptions(**kw)}):
+        with UdpRig("127.0.0.1", e.port, **how) as rig:
+            seen.append((rig.options, rig._config_meta(), rig.miss_tolerance, rig.saturation_u, rig.spin_ns,
+                         rig.ack_timeout, rig.recorder.directory.parent if rig.recorder else None))
+    assert seen[0] == seen[1]
+    options, meta, miss_tolerance, saturation_u, *_ = seen[0]
+    assert options == UdpRigOptions(**kw)
+    assert (meta["dt"], meta["u_max"], meta["max_echo_age"], meta["lab"]) == (0.02, 5.0, 0.05 + 5 * 0.02, "B")
+    assert (miss_tolerance, saturation_u) == (0.01, 5.0)
 
 
 @pytest.mark.rig

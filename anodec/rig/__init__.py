@@ -1,7 +1,7 @@
 """Plants for ANODEC: the :class:`Rig` protocol, the UDP driver for the real rig, its emulator.
 
 ``anodec.protocols``: the :class:`Rig` protocol (re-exported here); ``protocol``: the wire format (``docs/protocol.md``);
-``udp``: :class:`UdpRig`, the host-side driver with its safety layer;
+``udp``: :class:`UdpRig`, the host-side driver with its safety layer, and its options :class:`UdpRigOptions`;
 ``realtime``: deadline loop, jitter statistics, trial recorder;
 ``emulator``: the embedded side in software (``python -m anodec.rig.emulator``);
 ``campaign``: every emulator fault and protocol attack against the driver (``python -m anodec.rig.campaign``);
@@ -11,12 +11,13 @@
 from ..protocols import Rig, check_rig
 from .protocol import ProtocolError, StopReason
 from .realtime import JitterStats, TrialRecorder, jitter_stats
-from .udp import DEFAULT_LIMITS, RigNotArmed, SafeStop, StopNotAcknowledged, UdpRig, query_status
+from .udp import DEFAULT_LIMITS, RigNotArmed, SafeStop, StopNotAcknowledged, UdpRig, UdpRigOptions, query_status
 
 __all__ = [
     "Rig",
     "check_rig",
     "UdpRig",
+    "UdpRigOptions",
     "SafeStop",
     "StopNotAcknowledged",
     "RigNotArmed",

@@ -1,7 +1,7 @@
 """UDP driver for the real pneumatic-arm rig (or its emulator): :class:`UdpRig`.
 
-(About 1,000 lines, one job: the host driver with its safety layer. Its 30 keyword options could become one options
-value (issue 26, item 4).)
+(About 900 lines, one job: the host driver with its safety layer. Its options are one value,
+:class:`~anodec.rig.UdpRigOptions`, defined and checked in ``_udp_options.py``.)
 
 The lab PC closes the angle loop at 100 Hz; the embedded computer runs the two
 pressure controllers and streams measurements (``docs/protocol.md``). This
@@ -24,18 +24,18 @@ import time
 import warnings
 import weakref
 from pathlib import Path
-from typing import Iterator, Mapping, TypeVar
+from typing import TYPE_CHECKING, Iterator, TypeVar
 
 from . import protocol as P
+from ._udp_options import DEFAULT_LIMITS, UdpRigKeywords, UdpRigOptions, options_of
 from .realtime import JitterStats, TrialRecorder, jitter_stats, wait_until
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack  # typing.Unpack from Python 3.11 on
 
 _M = TypeVar("_M", bound=P.Message)
 
-__all__ = ["DEFAULT_LIMITS", "SafeStop", "StopNotAcknowledged", "RigNotArmed", "UdpRig", "query_status"]
-
-DEFAULT_LIMITS: dict[str, float] = dict(dt=0.01, u_min=-6.0, u_max=6.0, phi_min=-1.0, phi_max=1.0)
-"""Rig attributes used where none are given: 100 Hz, u in [-6, 6] bar, phi in [-1, 1] rad (the paper's arm;
-per-setup values live in :data:`anodec.paper.setups.RIG_LIMITS`)."""
+__all__ = ["DEFAULT_LIMITS", "SafeStop", "StopNotAcknowledged", "RigNotArmed", "UdpRig", "UdpRigOptions", "query_status"]
 
 
 class SafeStop(RuntimeError):
@@ -149,71 +149,36 @@ class UdpRig:
     ----------
     host, port : str, int
         Address of the embedded side (or the emulator).
-    setup : int, optional
-        A label of the hardware setup, written into every recording's metadata (the
-        paper's 1 or 2); it does not change the limits.
-    dt, u_min, u_max, phi_min, phi_max : float, optional
-        Rig attributes (s, bar, rad); each one not given comes from ``limits``.
-    limits : mapping, optional
-        Defaults for ``dt, u_min, u_max, phi_min, phi_max`` (default :data:`DEFAULT_LIMITS`),
-        e.g. ``anodec.paper.setups.RIG_LIMITS[2]``.
-    stale_timeout : float
-        A sample is stale if no new measurement arrived within this many seconds (0.030).
-    max_missed_deadlines : int
-        Safe stop when more samples than this in one trial are later than their
-        deadline by more than ``miss_tolerance`` (10).
-    miss_tolerance : float, optional
-        Lateness counted as a missed deadline (default ``dt / 2``).
-    rate_limit : float, optional
-        Maximum command slew in bar/s (None: no limit).
-    angle_limits : (float, float), optional
-        Allowed measured angle range (rad); outside it -> safe stop. Default
-        ``(phi_min - 0.15, phi_max + 0.15)`` (end-stop compliance plus sensor offset).
-    frozen_timeout : float or None
-        Safe stop if the angle value has not changed at all (bit for bit) for this
-        many seconds during a trial (0.5; a live sensor has noise). None disables.
-    saturation_time : float
-        Seconds of ``u = saturation_u`` in :meth:`reset` (3.0, as the paper).
-    saturation_u : float, optional
-        Saturation command (default ``u_max``).
-    stop_action : {"zero", "vent"}
-        Safe stop sends SAFE_STOP (u = 0, bellows at p_m) or VENT (both to 0 bar).
-    command_mode : {"difference", "pressures"}
-        Send ``u`` (embedded side splits it) or the desired pressures
-        ``p_m +- u/2`` computed here.
-    p_mean : float
-        Mean pressure p_m in bar (3.0), sent with ARM.
-    watchdog : float
-        Embedded-side command watchdog in s, sent with ARM (0.1): armed and no
-        command for this long -> the embedded side latches u = 0 by itself.
-    recorder : str, Path, TrialRecorder or None
-        Where trials are recorded (a directory becomes a :class:`TrialRecorder`).
-    spin : float
-        Busy-wait this long before each deadline (s, 0.001).
-    connect_timeout : float
-        Seconds to wait for the first measurement on construction (2.0).
-    ack_timeout : float
-        Seconds to wait for each ACK before resending (0.1; 5 tries).
-    max_echo_age : float, optional
-        Safe stop (LATENCY) when the newest measurement echoes (``cmd_seq``) a command
-        sent more than this many seconds ago: an upper bound on the measurement's age
-        that a constant delay of the stream cannot hide (arrival time does not show it).
-        Default ``stale_timeout + 5 dt`` (0.08 s; nominal echo ages are 10-20 ms);
-        ``False`` disables.
-    key, key_file : bytes or str, path-like, optional
-        The pre-shared lab key (see :func:`anodec.rig.protocol.load_key`: otherwise
-        ``$ANODEC_RIG_KEY_FILE`` or ``$ANODEC_RIG_KEY``).
-    insecure : bool
-        Allow running without a key, on a loopback ``host`` only (a local emulator).
-    handle_sigterm : bool
-        While a driver is open (constructed in the main thread, SIGTERM at its default
-        action), SIGTERM raises ``KeyboardInterrupt("SIGTERM")``, so ``kill`` or a batch
-        system ending the job stops the plant and saves the trial as on Ctrl-C (True).
-        If that interrupt ends the process uncaught, it exits as killed by SIGTERM
-        (status 143 in a shell), not with Ctrl-C's status.
+    options : UdpRigOptions, optional
+        The driver's options: limits, timeouts and deadlines, safety checks, recording, lab key
+        (each one, its default and its check: :class:`~anodec.rig.UdpRigOptions`).
+    **keywords
+        The same options one by one, e.g. ``UdpRig(host, port, stale_timeout=0.06)``; not together with
+        ``options``.
+
+    Raises
+    ------
+    ValueError
+        A bad option, naming it (see :class:`~anodec.rig.UdpRigOptions`).
+    TypeError
+        An unknown keyword, or ``options`` together with keywords.
+    RigKeyError
+        No usable lab key (:func:`anodec.rig.protocol.load_key`).
+    ConnectionError
+        No measurement within ``connect_timeout``.
 
     Attributes
     ----------
+    options : UdpRigOptions
+        The options as given.
+    dt, u_min, u_max, phi_min, phi_max : float
+        The rig attributes (from ``options``, else its ``limits``, else :data:`DEFAULT_LIMITS`).
+    stale_timeout, miss_tolerance, angle_limits, saturation_u, max_echo_age, ... : float, ...
+        The options the driver works with (each field of ``options`` but ``limits``, ``spin``, ``connect_timeout``,
+        ``key``, ``key_file``, ``insecure`` and ``handle_sigterm``), their derived defaults filled in
+        (:meth:`UdpRigOptions.resolved`; ``max_echo_age`` None when off).
+    recorder : TrialRecorder or None
+        Where trials are recorded.
     counters : dict
         Datagrams received and dropped: ``measurements``, ``bad`` (malformed),
         ``duplicates``, ``reordered``, ``unreachable``, ``errors``, ``acks``,
@@ -237,119 +202,35 @@ class UdpRig:
     as interrupted, and the ``KeyboardInterrupt`` propagates unchanged.
     """
 
-    def __init__(
-        self,
-        host: str = "127.0.0.1",
-        port: int = 9870,
-        *,
-        setup: int | None = None,
-        dt: float | None = None,
-        u_min: float | None = None,
-        u_max: float | None = None,
-        phi_min: float | None = None,
-        phi_max: float | None = None,
-        limits: Mapping[str, float] | None = None,
-        stale_timeout: float = 0.030,
-        max_missed_deadlines: int = 10,
-        miss_tolerance: float | None = None,
-        rate_limit: float | None = None,
-        angle_limits: tuple[float, float] | None = None,
-        frozen_timeout: float | None = 0.5,
-        saturation_time: float = 3.0,
-        saturation_u: float | None = None,
-        stop_action: str = "zero",
-        command_mode: str = "difference",
-        p_mean: float = 3.0,
-        watchdog: float = 0.1,
-        recorder: str | os.PathLike | TrialRecorder | None = None,
-        spin: float = 0.001,
-        connect_timeout: float = 2.0,
-        ack_timeout: float = 0.1,
-        meta: Mapping | None = None,
-        max_echo_age: float | bool | None = None,
-        key: bytes | str | None = None,
-        key_file: str | os.PathLike | None = None,
-        insecure: bool = False,
-        handle_sigterm: bool = True,
-    ) -> None:
-        if setup is not None and (isinstance(setup, bool) or int(setup) != setup):
-            raise ValueError(f"setup must be an integer label or None, got {setup!r}")
-        base = {**DEFAULT_LIMITS, **(limits or {})}
-        unknown = sorted(set(base) - set(DEFAULT_LIMITS))
-        if unknown:
-            raise ValueError(f"limits has unknown keys {unknown}; expected some of {sorted(DEFAULT_LIMITS)}")
-        given = dict(dt=dt, u_min=u_min, u_max=u_max, phi_min=phi_min, phi_max=phi_max)
-        for name, value in given.items():
-            value = base[name] if value is None else float(value)
-            if not math.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value!r}")
-            setattr(self, name, value)
-        self.dt: float
-        self.u_min: float
-        self.u_max: float
-        self.phi_min: float
-        self.phi_max: float
-        if not self.dt > 0:
-            raise ValueError(f"dt must be > 0 s, got {self.dt!r}")
-        if not self.u_min < self.u_max:
-            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}")
-        if not self.phi_min < self.phi_max:
-            raise ValueError(f"phi_min must be < phi_max, got phi_min={self.phi_min!r}, phi_max={self.phi_max!r}")
-        if not stale_timeout > 0:
-            raise ValueError(f"stale_timeout must be > 0 s, got {stale_timeout!r}")
-        if int(max_missed_deadlines) != max_missed_deadlines or max_missed_deadlines < 0:
-            raise ValueError(f"max_missed_deadlines must be an integer >= 0, got {max_missed_deadlines!r}")
-        if rate_limit is not None and not rate_limit > 0:
-            raise ValueError(f"rate_limit must be > 0 bar/s or None, got {rate_limit!r}")
-        if stop_action not in ("zero", "vent"):
-            raise ValueError(f"stop_action must be 'zero' or 'vent', got {stop_action!r}")
-        if command_mode not in ("difference", "pressures"):
-            raise ValueError(f"command_mode must be 'difference' or 'pressures', got {command_mode!r}")
-        if saturation_time < 0:
-            raise ValueError(f"saturation_time must be >= 0 s, got {saturation_time!r}")
-        if not (isinstance(watchdog, (int, float)) and
-                P.WATCHDOG_MS_MIN <= round(watchdog * 1000) <= P.WATCHDOG_MS_MAX):
-            raise ValueError(f"watchdog must be in [{P.WATCHDOG_MS_MIN / 1000}, {P.WATCHDOG_MS_MAX / 1000}] s, "
-                             f"got {watchdog!r}")
-        why = P.check_arm_limits(self.u_min, self.u_max, float(p_mean), int(round(watchdog * 1000)))
-        if why is not None:
-            raise ValueError(f"unsafe ARM parameters: {why}")
-        if max_echo_age is None:
-            max_echo_age = stale_timeout + 5 * self.dt
-        elif max_echo_age is not False and not max_echo_age > 0:
-            raise ValueError(f"max_echo_age must be > 0 s or None, got {max_echo_age!r}")
-        if frozen_timeout is not None and not frozen_timeout > 0:
-            raise ValueError(f"frozen_timeout must be > 0 s or None, got {frozen_timeout!r}")
-        if angle_limits is None:
-            angle_limits = (self.phi_min - 0.15, self.phi_max + 0.15)
-        lo, hi = (float(a) for a in angle_limits)
-        if not lo < hi:
-            raise ValueError(f"angle_limits must be (low, high) with low < high, got {angle_limits!r}")
+    def __init__(self, host: str = "127.0.0.1", port: int = 9870, *, options: UdpRigOptions | None = None,
+                 **keywords: Unpack[UdpRigKeywords]) -> None:
+        self.options = opts = options_of(options, keywords)
+        derived = opts.resolved()
         self.host, self.port = host, int(port)
-        self.setup = setup
-        self.stale_timeout = float(stale_timeout)
-        self.max_missed_deadlines = int(max_missed_deadlines)
-        self.miss_tolerance = float(self.dt / 2 if miss_tolerance is None else miss_tolerance)
-        self.rate_limit = None if rate_limit is None else float(rate_limit)
-        self.angle_limits = (lo, hi)
-        self.frozen_timeout = frozen_timeout
-        self.saturation_time = float(saturation_time)
-        self.saturation_u = float(self.u_max if saturation_u is None else saturation_u)
-        if not self.u_min <= self.saturation_u <= self.u_max:
-            raise ValueError(f"saturation_u={self.saturation_u} must lie in [u_min, u_max]=[{self.u_min}, {self.u_max}]")
-        self.stop_action = stop_action
-        self.command_mode = command_mode
-        self.p_mean = float(p_mean)
-        self.watchdog = float(watchdog)
-        self.max_echo_age = float(max_echo_age) if max_echo_age is not False else None
-        self._key = P.load_key(key, key_file, host=host, insecure=insecure)
-        self.spin_ns = int(spin * 1e9)
-        self.ack_timeout = float(ack_timeout)
+        self.setup = opts.setup
+        self.dt, self.u_min, self.u_max = derived.dt, derived.u_min, derived.u_max
+        self.phi_min, self.phi_max = derived.phi_min, derived.phi_max
+        self.stale_timeout = float(opts.stale_timeout)
+        self.max_missed_deadlines = int(opts.max_missed_deadlines)
+        self.miss_tolerance = derived.miss_tolerance
+        self.rate_limit = None if opts.rate_limit is None else float(opts.rate_limit)
+        self.angle_limits = derived.angle_limits
+        self.frozen_timeout = opts.frozen_timeout
+        self.saturation_time = float(opts.saturation_time)
+        self.saturation_u = derived.saturation_u
+        self.stop_action = opts.stop_action
+        self.command_mode = opts.command_mode
+        self.p_mean = float(opts.p_mean)
+        self.watchdog = float(opts.watchdog)
+        self.max_echo_age = derived.max_echo_age
+        self._key = P.load_key(opts.key, opts.key_file, host=host, insecure=opts.insecure)
+        self.spin_ns = int(opts.spin * 1e9)
+        self.ack_timeout = float(opts.ack_timeout)
         self.period_ns = int(round(self.dt * 1e9))
-        if isinstance(recorder, (str, os.PathLike)):
-            recorder = TrialRecorder(recorder)
-        self.recorder: TrialRecorder | None = recorder
-        self.meta = dict(meta or {})
+        recorder = opts.recorder
+        self.recorder: TrialRecorder | None = TrialRecorder(recorder) if isinstance(recorder, (str, os.PathLike)) \
+            else recorder
+        self.meta = dict(opts.meta or {})
 
         self.counters = dict(measurements=0, bad=0, duplicates=0, reordered=0, unreachable=0, errors=0,
                              acks=0, commands=0, safe_stops=0, foreign=0)
@@ -386,10 +267,10 @@ class UdpRig:
         try:
             self.sock.setblocking(False)
             self.sock.connect((host, self.port))
-            self._subscribe(time.monotonic_ns() + int(connect_timeout * 1e9))
+            self._subscribe(time.monotonic_ns() + int(opts.connect_timeout * 1e9))
             if self._meas is None:
                 raise ConnectionError(f"no measurement from {host}:{self.port} within connect_timeout="
-                                      f"{connect_timeout} s; is the embedded side (or emulator) running, with "
+                                      f"{opts.connect_timeout} s; is the embedded side (or emulator) running, with "
                                       "the same lab key?")
         except BaseException:
             self.sock.close()
@@ -397,7 +278,7 @@ class UdpRig:
             raise
         _OPEN_RIGS.add(self)
         self._sigterm = False
-        if handle_sigterm and threading.current_thread() is threading.main_thread():
+        if opts.handle_sigterm and threading.current_thread() is threading.main_thread():
             current = signal.getsignal(signal.SIGTERM)
             if current is _sigterm_as_interrupt or current in (signal.SIG_DFL, None):
                 if _SIGTERM["users"] == 0:
