@@ -22,7 +22,7 @@ from .metrics import FamilyMetrics, StepMetrics, TrialMetrics, family_metrics, m
 from .models import NeuralODEModel
 from .pipeline import DesignInterrupted, DesignResult, ProbingData, RigError, Trial, evaluate, probe, run_trial
 from .protocols import Controller, ControllerRuntime, Rig, RigLimits, check_rig
-from .recipes import PaperRecipe, RobustRecipe, design
+from .recipes import FeedforwardRecipe, PaperRecipe, RobustRecipe, design
 from .training import FitResult, fit_controller, fit_model
 from .tuning import tune_pid
 
@@ -44,13 +44,13 @@ __all__ = [
     "ProbingData",
     "Trial",
     "DesignResult",
-    "ModelRig",
     "RigError",
     "DesignInterrupted",
     "FitResult",
     "design",
     "PaperRecipe",
     "RobustRecipe",
+    "FeedforwardRecipe",
     "export",
     "evaluate",
     "probe",
@@ -67,15 +67,15 @@ __all__ = [
     "family_metrics",
     "UnstableControllerWarning",
     "report",
-    "PneumaticArmTwin",
-    "TwinParams",
-    "Disturbance",
-    "BendingActuatorTwin",
-    "PlantBParams",
     "tune_pid",
 ]
 
+#: loaded on first use (they compile numba kernels); not in ``__all__``, so ``from anodec import *`` stays light
 _LAZY_PLANTS = ("ModelRig", "PneumaticArmTwin", "TwinParams", "Disturbance", "BendingActuatorTwin", "PlantBParams")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY_PLANTS))
 
 
 def __getattr__(name: str):

@@ -158,3 +158,13 @@ def test_the_cores_exceptions_live_in_errors():
                     for b in node.bases):
                 bad.append(f"{rel}: {node.name}")
     assert not bad, f"define these in anodec/errors.py (and re-export them): {bad}"
+
+
+def test_star_import_stays_light():
+    """``from anodec import *`` does not load the plants (numba kernels): their lazy names are not in ``__all__``."""
+    import subprocess
+    import sys
+
+    code = ("from anodec import *; import sys; assert 'anodec.plants' not in sys.modules, 'plants loaded'; "
+            "import anodec; assert 'PneumaticArmTwin' in dir(anodec) and anodec.PneumaticArmTwin is not None")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
