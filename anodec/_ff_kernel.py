@@ -1,7 +1,7 @@
 """Compiled forward and adjoint of the feedforward planner's loop (:mod:`anodec.feedforward`).
 
 One lane is one model of the ensemble tracking one reference with ``clip(u_ff + PI)``, the
-command held over each period and the model integrated by one RK4 step per period (the same
+command held over each period and the model integrated by one RK4 step (the 3/8 rule) per period (the same
 loop as :func:`anodec.feedforward._rollout`, the float64 torch reference the tests compare
 with). :func:`rollout` returns the angles and what the adjoint needs; :func:`adjoint` turns
 the loss's gradient with respect to the angles into its gradient with respect to ``u_ff``,
@@ -31,6 +31,22 @@ def _f(W, bu, b1, z, u, out):  # pragma: no cover - compiled
         for j in range(L):
             acc += W[i, j] * z[j]
         out[i] = np.tanh(acc)
+
+
+@njit(**_JIT)
+def _stages(W, bu, b1, x, u, h, z, k1, k2, k3, k4):  # pragma: no cover - compiled
+    """The four slopes of one 3/8-rule RK4 step (the package's RK4, :func:`anodec.integration.rk4_step`)."""
+    L = x.size
+    _f(W, bu, b1, x, u, k1)
+    for i in range(L):
+        z[i] = x[i] + h * k1[i] / 3.0
+    _f(W, bu, b1, z, u, k2)
+    for i in range(L):
+        z[i] = x[i] + h * (k2[i] - k1[i] / 3.0)
+    _f(W, bu, b1, z, u, k3)
+    for i in range(L):
+        z[i] = x[i] + h * (k1[i] - k2[i] + k3[i])
+    _f(W, bu, b1, z, u, k4)
 
 
 @njit(**_JIT)
@@ -75,18 +91,9 @@ def rollout(W, bu, b1, c, d, refs, ff, kp, ki, lo, hi, dt, anti_windup):  # prag
                     integral += e * dt
                 if k == N - 1:
                     break
-                _f(W[m], bu[m], b1[m], x, u, k1)
+                _stages(W[m], bu[m], b1[m], x, u, h, z, k1, k2, k3, k4)
                 for i in range(L):
-                    z[i] = x[i] + 0.5 * h * k1[i]
-                _f(W[m], bu[m], b1[m], z, u, k2)
-                for i in range(L):
-                    z[i] = x[i] + 0.5 * h * k2[i]
-                _f(W[m], bu[m], b1[m], z, u, k3)
-                for i in range(L):
-                    z[i] = x[i] + h * k3[i]
-                _f(W[m], bu[m], b1[m], z, u, k4)
-                for i in range(L):
-                    x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+                    x[i] += h * (k1[i] + 3.0 * (k2[i] + k3[i]) + k4[i]) / 8.0
     return phi, xs, us, lin, integ
 
 
@@ -131,36 +138,30 @@ def adjoint(W, bu, b1, c, kp, ki, dt, xs, us, lin, integ, g):  # pragma: no cove
                 new_lam_x[:] = lam_x
                 if k < N - 1:
                     u = us[m, r, k]  # the RK4 stages of step k, recomputed from the stored state
-                    _f(Wm, bum, b1m, x, u, a1)
+                    _stages(Wm, bum, b1m, x, u, h, z, a1, a2, a3, a4)
                     for i in range(L):
-                        z[i] = x[i] + 0.5 * h * a1[i]
-                    _f(Wm, bum, b1m, z, u, a2)
-                    for i in range(L):
-                        z[i] = x[i] + 0.5 * h * a2[i]
-                    _f(Wm, bum, b1m, z, u, a3)
-                    for i in range(L):
-                        z[i] = x[i] + h * a3[i]
-                    _f(Wm, bum, b1m, z, u, a4)
-                    for i in range(L):
-                        lk4[i] = (h / 6.0) * lam_x[i]
-                        lk3[i] = (h / 3.0) * lam_x[i]
-                        lk2[i] = (h / 3.0) * lam_x[i]
-                        lk1[i] = (h / 6.0) * lam_x[i]
-                    lz[:] = 0.0
+                        lk1[i] = (h / 8.0) * lam_x[i]
+                        lk2[i] = (3.0 * h / 8.0) * lam_x[i]
+                        lk3[i] = (3.0 * h / 8.0) * lam_x[i]
+                        lk4[i] = (h / 8.0) * lam_x[i]
+                    lz[:] = 0.0  # stage 4 at x + h (k1 - k2 + k3)
                     lam_u = _stage_vjp(Wm, bum, a4, lk4, lz, lam_u)
                     for i in range(L):
                         new_lam_x[i] += lz[i]
+                        lk1[i] += h * lz[i]
+                        lk2[i] -= h * lz[i]
                         lk3[i] += h * lz[i]
-                    lz[:] = 0.0
+                    lz[:] = 0.0  # stage 3 at x + h (k2 - k1 / 3)
                     lam_u = _stage_vjp(Wm, bum, a3, lk3, lz, lam_u)
                     for i in range(L):
                         new_lam_x[i] += lz[i]
-                        lk2[i] += 0.5 * h * lz[i]
-                    lz[:] = 0.0
+                        lk2[i] += h * lz[i]
+                        lk1[i] -= (h / 3.0) * lz[i]
+                    lz[:] = 0.0  # stage 2 at x + h k1 / 3
                     lam_u = _stage_vjp(Wm, bum, a2, lk2, lz, lam_u)
                     for i in range(L):
                         new_lam_x[i] += lz[i]
-                        lk1[i] += 0.5 * h * lz[i]
+                        lk1[i] += (h / 3.0) * lz[i]
                     lz[:] = 0.0
                     lam_u = _stage_vjp(Wm, bum, a1, lk1, lz, lam_u)
                     for i in range(L):

@@ -10,7 +10,7 @@ The references this package tracks are planned trajectories, known before each t
 with the PI's conditional-integration anti-windup on the total command. Where the models are
 right the PI has little left to do; where they are wrong it corrects, as it would without the
 feedforward. The plan minimises, over the ensemble (each model simulated with the command held
-over each period, as the rig applies it),
+over each period, as the rig applies it, one 3/8-rule RK4 step per period as the models were fitted),
 
 ``mean_m mean_k (r_k - phi_m,k)^2 + spread * mean_k var_m(phi_m,k) + smooth * mean_k (s du_ff,k)^2``
 
@@ -113,12 +113,12 @@ def _rollout(params: tuple[np.ndarray, ...], pid: PID, u_ff: torch.Tensor, refs:
             integral = integral + e * dt
         if k == N - 1:
             break
-        ub = u[..., None] * bu_ + b1_
+        ub = u[..., None] * bu_ + b1_  # one 3/8-rule RK4 step with u held (anodec.integration.rk4_step)
         k1 = torch.tanh(torch.matmul(xi, At) + ub)
-        k2 = torch.tanh(torch.matmul(xi + 0.5 * h * k1, At) + ub)
-        k3 = torch.tanh(torch.matmul(xi + 0.5 * h * k2, At) + ub)
-        k4 = torch.tanh(torch.matmul(xi + h * k3, At) + ub)
-        xi = xi + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        k2 = torch.tanh(torch.matmul(xi + h * k1 / 3.0, At) + ub)
+        k3 = torch.tanh(torch.matmul(xi + h * (k2 - k1 / 3.0), At) + ub)
+        k4 = torch.tanh(torch.matmul(xi + h * (k1 - k2 + k3), At) + ub)
+        xi = xi + h * (k1 + 3.0 * (k2 + k3) + k4) / 8.0
     return torch.stack(out, dim=-1)
 
 

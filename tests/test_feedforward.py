@@ -84,7 +84,7 @@ def test_the_runtime_on_the_model_is_what_the_planner_predicts():
     rig = ModelRig(model, 0.01, PI.u_min, PI.u_max, -2.0, 2.0)
     for ref in _refs():
         trial = anodec.run_trial(rig, controller=ff, reference=ref)
-        assert np.abs(trial.phi - ff.predict(ref)[0]).max() < 1e-9  # rounding (torch vs compiled tanh), grown by the loop
+        assert np.abs(trial.phi - ff.predict(ref)[0]).max() < 1e-12  # the same RK4 (3/8 rule), rounding only
     assert "3 plans cached" in repr(ff)
 
 
