@@ -27,7 +27,12 @@ from .training import FitResult, fit_controller, fit_model
 from .tuning import tune_pid
 
 if TYPE_CHECKING:  # the lazy names below, for type checkers
-    from .plants import BendingActuatorTwin, Disturbance, ModelRig, PlantBParams, PneumaticArmTwin, TwinParams
+    from .plants import BendingActuatorTwin as BendingActuatorTwin
+    from .plants import Disturbance as Disturbance
+    from .plants import ModelRig as ModelRig
+    from .plants import PlantBParams as PlantBParams
+    from .plants import PneumaticArmTwin as PneumaticArmTwin
+    from .plants import TwinParams as TwinParams
 
 __all__ = [
     "__version__",

@@ -226,12 +226,26 @@ def plan_feedforward(models: Sequence[Any], pid: PID, references: Any, dt: float
     return span_u * np.tanh(best_w)
 
 
+class _PIRange:
+    """The command range of a controller built on a PI (``self.pid``): what evaluators and exports read."""
+
+    pid: PID
+
+    @property
+    def u_min(self) -> float:
+        return float(self.pid.u_min)
+
+    @property
+    def u_max(self) -> float:
+        return float(self.pid.u_max)
+
+
 def _key(reference: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(reference, dtype=np.float64).tobytes()).hexdigest()
 
 
 @dataclass(eq=False)
-class FeedforwardPI:
+class FeedforwardPI(_PIRange):
     """A PI with a reference feedforward planned through a model ensemble (module docstring).
 
     Parameters
@@ -262,14 +276,6 @@ class FeedforwardPI:
             raise ValueError(f"FeedforwardPI.dt must be a positive number of seconds, got {self.dt!r}")
         self.models = [copy.deepcopy(m) for m in self.models]
         _stack(self.models)
-
-    @property
-    def u_min(self) -> float:
-        return float(self.pid.u_min)
-
-    @property
-    def u_max(self) -> float:
-        return float(self.pid.u_max)
 
     def __repr__(self) -> str:
         return (f"FeedforwardPI(kp={_repr.num(self.pid.kp)}, ki={_repr.num(self.pid.ki)}, {len(self.models)} models, "
@@ -462,7 +468,7 @@ def fit_preview(models: Sequence[Any], pid: PID, references: np.ndarray, dt: flo
 
 
 @dataclass(eq=False)
-class PreviewPI:
+class PreviewPI(_PIRange):
     """A PI with a feedforward learned as a function of the reference over ``[t, t + H)``.
 
     ``u_k = clip(u_ff,k + kp e_k + ki I_k)`` with ``u_ff,k = (u_max - u_min) f(r_k .. r_{k+H-1}) . w``:
@@ -503,14 +509,6 @@ class PreviewPI:
             raise ValueError(f"PreviewPI.band must be (low, high) with low < high, got {self.band!r}")
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"PreviewPI.dt must be a positive number of seconds, got {self.dt!r}")
-
-    @property
-    def u_min(self) -> float:
-        return float(self.pid.u_min)
-
-    @property
-    def u_max(self) -> float:
-        return float(self.pid.u_max)
 
     def __repr__(self) -> str:
         return (f"PreviewPI(kp={_repr.num(self.pid.kp)}, ki={_repr.num(self.pid.ki)}, horizon={self.horizon} "
