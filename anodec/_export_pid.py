@@ -24,6 +24,10 @@ from .controllers import PID
 
 __all__ = ["pid_json_dict", "pid_c_sources"]
 
+_PREVIEW_STEP = ("v = u_ff + kp * e + ki * integral with u_ff = (u_max - u_min) * (w[0] + w[1] s_0 + w[2] s_0^2 + w[3] s_0^3 "
+                 "+ sum_j w[4 + j] s_j), s_j = (window[j] - (band[0] + band[1]) / 2) / ((band[1] - band[0]) / 2), window: the "
+                 "reference at this sample and the next horizon - 1 (the last value held past the trajectory's end; "
+                 "anodec_controller_step holds the present reference over the window), then as for the PID")
 _PLAN_STEP = ("with a plan u_ff of n samples set after reset: v = u_ff[min(k, n - 1)] + kp * e + ki * integral at sample k "
               "(k from 0 at reset; no plan: the PI alone), then as for the PID; the plans are made on the host, per reference, "
               "through the design's model ensemble (anodec.feedforward)")
@@ -40,7 +44,7 @@ def _gains(pid: PID) -> dict[str, Any]:
 
 
 def pid_json_dict(pid: PID, dt: float, ranges: Mapping, provenance: Mapping, *, fmt: str, version: int,
-                  plans: Mapping[str, tuple[Any, Any]] | None = None) -> dict:
+                  plans: Mapping[str, tuple[Any, Any]] | None = None, preview: Any = None) -> dict:
     """The JSON export of ``pid`` (the neural controller's layout, with ``gains`` for the weights).
 
     ``plans`` (a :class:`~anodec.feedforward.FeedforwardPI`'s): ``{name: (reference, u_ff)}``, written as
@@ -49,13 +53,16 @@ def pid_json_dict(pid: PID, dt: float, ranges: Mapping, provenance: Mapping, *, 
     doc = {
         "format": fmt,
         "format_version": version,
-        "class": "PID" if plans is None else "FeedforwardPI",
+        "class": "FeedforwardPI" if plans is not None else "PreviewPI" if preview is not None else "PID",
         "dt": float(dt),
         "ranges": dict(ranges),
         "gains": _gains(pid),
-        "step": _STEP if plans is None else _STEP + "; " + _PLAN_STEP,
+        "step": _STEP + ("; " + _PLAN_STEP if plans is not None else "; " + _PREVIEW_STEP if preview is not None else ""),
         "provenance": dict(provenance),
     }
+    if preview is not None:
+        doc["preview"] = {"weights": [float(w) for w in preview.weights], "horizon": int(preview.horizon),
+                          "band": [float(b) for b in preview.band]}
     if plans is not None:
         doc["plans"] = {name: {"reference": [float(v) for v in ref], "u_ff": [float(v) for v in u_ff], "c_array": f"anodec_plan_{i}"}
                         for i, (name, (ref, u_ff)) in enumerate(plans.items())}
@@ -63,11 +70,15 @@ def pid_json_dict(pid: PID, dt: float, ranges: Mapping, provenance: Mapping, *, 
 
 
 def pid_c_sources(pid: PID, dt: float, ranges: Mapping, provenance: Mapping, g,
-                  plans: Mapping[str, tuple[Any, Any]] | None = None) -> tuple[str, str]:
+                  plans: Mapping[str, tuple[Any, Any]] | None = None, preview: Any = None) -> tuple[str, str]:
     """Header and source of the C99 PID; ``g`` prints a double literal (``%.17g``); ``plans`` as :func:`pid_json_dict`'s."""
     prov = "; ".join(f"{k}={v}" for k, v in provenance.items() if v is not None) or "none recorded"
     range_macros = "".join(f"#define ANODEC_{key.upper()} {g(ranges[key])}\n" for key in ("phi_min", "phi_max") if ranges.get(key) is not None)
-    if plans is None:
+    if preview is not None:
+        state = ("typedef struct { double integral; double derivative; double last_phi; int has_last;\n"
+                 "                 const double *window; int held; } anodec_controller_state;\n")
+        plan_decls = ""
+    elif plans is None:
         state = "typedef struct { double integral; double derivative; double last_phi; int has_last; } anodec_controller_state;\n"
         plan_decls = ""
     else:
@@ -78,7 +89,13 @@ def pid_c_sources(pid: PID, dt: float, ranges: Mapping, provenance: Mapping, g,
                       + "".join(f"/* plan {i}: {name} */\n#define ANODEC_PLAN_{i}_LENGTH {len(u_ff)}\n"
                                 f"extern const double anodec_plan_{i}[ANODEC_PLAN_{i}_LENGTH];\n"
                                 for i, (name, (_, u_ff)) in enumerate(plans.items())))
-    kind = "PID controller" if plans is None else "PI controller with a reference feedforward plan"
+    if preview is not None:
+        plan_decls = (f"\n#define ANODEC_PREVIEW_H {int(preview.horizon)}\n"
+                      "/* window[0 .. ANODEC_PREVIEW_H - 1]: the reference now and at the next samples (hold the last value\n"
+                      " * past the trajectory's end); anodec_controller_step holds the present reference over the window. */\n"
+                      "double anodec_controller_step_preview(anodec_controller_state *s, double phi, const double *window);\n")
+    kind = ("PI controller with a reference feedforward plan" if plans is not None
+            else "PI controller with a reference preview" if preview is not None else "PID controller")
     header = f"""/* ANODEC {kind}, generated by anodec.export. C99, no dependencies.
  * Provenance: {prov}.
  *
@@ -137,6 +154,37 @@ void anodec_controller_set_plan(anodec_controller_state *s, const double *u_ff, 
     s->k = 0;
 }}
 """
+    if preview is not None:
+        w = [float(v) for v in preview.weights]
+        mid, half = 0.5 * (preview.band[0] + preview.band[1]), 0.5 * (preview.band[1] - preview.band[0])
+        span = float(pid.u_max) - float(pid.u_min)
+        body = ("    v = anodec_preview_ff(s->window, s->held, reference) + ANODEC_KP * error + ANODEC_KI * s->integral;\n")
+        plan_defs = f"""
+static const double anodec_w[{len(w)}] = {{{", ".join(g(v) for v in w)}}};
+
+/* u_ff from the window (held: the present reference over it) */
+static double anodec_preview_ff(const double *window, int held, double reference)
+{{
+    double s0 = ((held ? reference : window[0]) - {g(mid)}) / {g(half)};
+    double acc = anodec_w[0] + anodec_w[1] * s0 + anodec_w[2] * (s0 * s0) + anodec_w[3] * (s0 * s0 * s0);
+    int j;
+    for (j = 0; j < ANODEC_PREVIEW_H; j++) {{
+        acc += anodec_w[4 + j] * (held ? s0 : (window[j] - {g(mid)}) / {g(half)});
+    }}
+    return {g(span)} * acc;
+}}
+
+double anodec_controller_step_preview(anodec_controller_state *s, double phi, const double *window)
+{{
+    double u;
+    s->window = window;
+    s->held = 0;
+    u = anodec_controller_step(s, phi, window[0]);
+    s->held = 1;
+    return u;
+}}
+"""
+        plan_reset = "    s->window = 0;\n    s->held = 1;\n"
     source = f"""/* ANODEC {kind}, generated by anodec.export (see anodec_controller.h). */
 #include "anodec_controller.h"
 

@@ -39,13 +39,13 @@ from .errors import CheckpointError
 from .models import NeuralODEModel
 
 if TYPE_CHECKING:
-    from .feedforward import FeedforwardPI
+    from .feedforward import FeedforwardPI, PreviewPI
 
 __all__ = ["save", "load", "recover", "read_sidecar", "config_hash", "CheckpointError", "MAX_LATENT_SIZE"]
 
 _CLASSES = {"NeuralODEModel": NeuralODEModel, "NeuralODEController": NeuralODEController}
 #: the kinds a checkpoint holds
-_KINDS = sorted([*_CLASSES, "PID", "FeedforwardPI"])
+_KINDS = sorted([*_CLASSES, "PID", "FeedforwardPI", "PreviewPI"])
 #: largest ``latent_size`` a checkpoint may declare (the paper's are 5 and 9)
 MAX_LATENT_SIZE = 1024
 #: the PID fields a checkpoint stores (its ``tuning`` record is not kept)
@@ -72,14 +72,15 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def save(module: NeuralODEModel | NeuralODEController | PID | FeedforwardPI, path: str | os.PathLike, *, seed: int | None = None,
+def save(module: NeuralODEModel | NeuralODEController | PID | FeedforwardPI | PreviewPI, path: str | os.PathLike, *, seed: int | None = None,
          data_hash: str | None = None, extra: dict | None = None, dt: float | None = None, ranges: dict | None = None,
          overwrite: bool = False) -> Path:
     """Save a model or controller to ``path.pt`` + ``path.json`` (a :class:`PID` to ``path.json`` alone).
 
     A :class:`~anodec.feedforward.FeedforwardPI` keeps its PI, period, range and plan options in the
     sidecar and its ensemble's tensors in the ``.pt`` file (its cached plans are not saved: planning is
-    deterministic, the loaded controller plans the same).
+    deterministic, the loaded controller plans the same). A :class:`~anodec.feedforward.PreviewPI` is the
+    JSON alone, like a PID (its PI, window weights, horizon and band).
 
     Parameters
     ----------
@@ -121,10 +122,10 @@ def save(module: NeuralODEModel | NeuralODEController | PID | FeedforwardPI, pat
     kind = type(module).__name__
     if kind not in _KINDS:
         raise TypeError(f"can only save {_KINDS}, got {kind}")
-    from .feedforward import FeedforwardPI
+    from .feedforward import FeedforwardPI, PreviewPI
 
-    if isinstance(module, FeedforwardPI) and dt is not None and not math.isclose(float(dt), module.dt, rel_tol=1e-9):
-        raise ValueError(f"dt={dt!r} s, but the FeedforwardPI plans for dt={module.dt!r} s")
+    if isinstance(module, (FeedforwardPI, PreviewPI)) and dt is not None and not math.isclose(float(dt), module.dt, rel_tol=1e-9):
+        raise ValueError(f"dt={dt!r} s, but the {kind} is made for dt={module.dt!r} s")
     base = _base(path)
     weights, side = _with(base, ".pt"), _with(base, ".json")
     sidecar = {
@@ -139,8 +140,15 @@ def save(module: NeuralODEModel | NeuralODEController | PID | FeedforwardPI, pat
         "n_parameters": 0,
         "extra": extra or {},
     }
-    if isinstance(module, PID):
-        sidecar["hyperparameters"] = {name: getattr(module, name) for name in _PID_FIELDS}
+    if isinstance(module, (PID, PreviewPI)):
+        if isinstance(module, PreviewPI):  # JSON only too: the PI, the window's weights, its horizon and band
+            sidecar["hyperparameters"] = {"pid": {name: getattr(module.pid, name) for name in _PID_FIELDS},
+                                          "weights": [float(w) for w in module.weights], "horizon": module.horizon,
+                                          "band": [float(b) for b in module.band], "dt": module.dt}
+            sidecar["dt"] = module.dt if dt is None else dt
+            sidecar["n_parameters"] = int(module.weights.size)
+        else:
+            sidecar["hyperparameters"] = {name: getattr(module, name) for name in _PID_FIELDS}
         data = json.dumps(sidecar, indent=2, default=str).encode()
         side.parent.mkdir(parents=True, exist_ok=True)
         with folder_lock(side.parent) as locked:
@@ -234,7 +242,7 @@ def read_sidecar(path: str | os.PathLike) -> dict:
     return meta
 
 
-def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID | FeedforwardPI:
+def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID | FeedforwardPI | PreviewPI:
     """Load a checkpoint written by :func:`save`.
 
     Everything read from the files is checked before anything is built: the
@@ -268,6 +276,8 @@ def load(path: str | os.PathLike) -> NeuralODEModel | NeuralODEController | PID 
     hp = dict(meta.get("hyperparameters", {}))
     if kind == "PID":
         return _load_pid(hp, side)
+    if kind == "PreviewPI":
+        return _load_preview(hp, side)
     if not weights.exists():
         raise CheckpointError(f"{weights}: weights file missing")
     want = meta.get("weights_sha256")
@@ -379,3 +389,28 @@ def _load_feedforward(hp: dict, state: dict, weights: Path, side: Path) -> "Feed
         return FeedforwardPI(pid, models, float(hp["dt"]), (float(phi_range[0]), float(phi_range[1])), opts)
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{side}: does not build a FeedforwardPI: {exc}") from None
+
+
+def _load_preview(hp: dict, side: Path) -> "PreviewPI":
+    """The :class:`~anodec.feedforward.PreviewPI` of a JSON-only checkpoint (every field checked)."""
+    from .feedforward import PreviewPI
+
+    want = ("pid", "weights", "horizon", "band", "dt")
+    if sorted(hp) != sorted(want):
+        raise CheckpointError(f"{side}: a PreviewPI checkpoint's hyperparameters are {list(want)}, got {sorted(hp)}")
+    if not isinstance(hp["pid"], dict):
+        raise CheckpointError(f"{side}: hyperparameter 'pid' must be an object, got {hp['pid']!r}")
+    pid = _load_pid(dict(hp["pid"]), side)
+    weights, band, horizon = hp["weights"], hp["band"], hp["horizon"]
+    if not (isinstance(weights, list) and all(_number(w) for w in weights)):
+        raise CheckpointError(f"{side}: hyperparameter 'weights' must be a list of finite numbers")
+    if not (isinstance(band, list) and len(band) == 2 and all(_number(b) for b in band)):
+        raise CheckpointError(f"{side}: hyperparameter 'band' must be [low, high], got {band!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or not 1 <= horizon <= 100_000:
+        raise CheckpointError(f"{side}: hyperparameter 'horizon' must be an integer from 1 to 100000, got {horizon!r}")
+    if not _number(hp["dt"], positive=True):
+        raise CheckpointError(f"{side}: hyperparameter 'dt' must be a sample period > 0 (s), got {hp['dt']!r}")
+    try:
+        return PreviewPI(pid, weights, horizon, (float(band[0]), float(band[1])), float(hp["dt"]))
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{side}: does not build a PreviewPI: {exc}") from None

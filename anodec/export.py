@@ -28,7 +28,8 @@ in the JSON, and a C99 PID behind the same two functions (its state struct holds
 filtered derivative and the last angle), with the semantics of
 :class:`~anodec.controllers.PIDRuntime` (``anodec._export_pid``). A
 :class:`~anodec.feedforward.FeedforwardPI` is exported as its PI plus the feedforward plans made here for
-the references the board will track (``references=``), with ``anodec_controller_set_plan``.
+the references the board will track (``references=``), with ``anodec_controller_set_plan``; a
+:class:`~anodec.feedforward.PreviewPI` as its PI and window weights, with ``anodec_controller_step_preview``.
 
 :func:`to_statespace` gives the controller's linear part as a discrete
 ``control.StateSpace`` (optional dependency ``python-control``, extra
@@ -463,8 +464,9 @@ def export(
 
     Parameters
     ----------
-    controller : NeuralODEController, PID, FeedforwardPI or DesignResult
-        What to export. A :class:`~anodec.controllers.PID` (the tuned PI a recipe may keep) is
+    controller : NeuralODEController, PID, FeedforwardPI, PreviewPI or DesignResult
+        What to export. A :class:`~anodec.feedforward.PreviewPI` is written as its PI and window weights,
+        with ``anodec_controller_step_preview(&s, phi, window)`` in the C. A :class:`~anodec.controllers.PID` (the tuned PI a recipe may keep) is
         written as its gains and a C99 PID with the same entry points and the semantics of
         :class:`~anodec.controllers.PIDRuntime`. A :class:`~anodec.DesignResult` also supplies
         ``dt``, the ranges, the seed and the data hash (explicit arguments win).
@@ -531,7 +533,7 @@ def export(
         raise ExportError(f"unknown export format(s) {unknown}; choose from {list(FORMATS)}")
     out_dir = Path(out_dir)
     files: dict[str, tuple[Path, bytes]] = {}
-    from .feedforward import FeedforwardPI
+    from .feedforward import FeedforwardPI, PreviewPI
 
     if references is not None and not isinstance(controller, FeedforwardPI):
         raise ExportError(f"references= applies to a FeedforwardPI (its plans are made per reference), not a {type(controller).__name__}")
@@ -544,6 +546,14 @@ def export(
         prov = _provenance(seed, data_hash, meta)
         doc = pid_json_dict(controller.pid, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, plans=plans)
         header, source = pid_c_sources(controller.pid, dt, rng, prov, _g, plans=plans)
+    elif isinstance(controller, PreviewPI):
+        dt = controller.dt if dt is None else _check_dt(dt)
+        if not math.isclose(dt, controller.dt, rel_tol=1e-9):
+            raise ExportError(f"dt={dt!r} s, but the PreviewPI was trained for dt={controller.dt!r} s")
+        rng = _ranges(controller.pid, ranges)
+        prov = _provenance(seed, data_hash, meta)
+        doc = pid_json_dict(controller.pid, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, preview=controller)
+        header, source = pid_c_sources(controller.pid, dt, rng, prov, _g, preview=controller)
     elif isinstance(controller, PID):  # e.g. the tuned PI start the robust recipe kept
         dt = _check_dt(dt)
         rng = _ranges(controller, ranges)
@@ -602,7 +612,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         meta = checkpoint.read_sidecar(args.checkpoint)
         module = checkpoint.load(args.checkpoint)
-        if not isinstance(module, (NeuralODEController, PID)):
+        from .feedforward import PreviewPI
+
+        if not isinstance(module, (NeuralODEController, PID, PreviewPI)):
             raise ExportError(f"{args.checkpoint}: holds a {type(module).__name__}; the command exports a NeuralODEController "
                               "or PID checkpoint (a FeedforwardPI's plans are made per reference: use anodec.export(controller, "
                               "out, references={name: reference}) from Python)")

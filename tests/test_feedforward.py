@@ -181,7 +181,7 @@ def test_checkpoint_round_trip_and_damaged_files(tmp_path):
     assert isinstance(back, F.FeedforwardPI) and back.pid == ff.pid and back.options == ff.options and back.dt == ff.dt
     ref = _refs()[0]
     assert np.array_equal(back.plan(ref), ff.plan(ref))  # planning is deterministic: the same plan after loading
-    with pytest.raises(ValueError, match="plans for dt=0.01 s"):
+    with pytest.raises(ValueError, match="dt=0.02 s, but the FeedforwardPI is made for dt=0.01 s"):
         checkpoint.save(ff, tmp_path / "other", dt=0.02)
     side = tmp_path / "ff.json"
     meta = json.loads(side.read_text())
@@ -288,3 +288,64 @@ def test_the_preview_controller_sees_the_window_and_the_recipe_trains_it():
     assert isinstance(result.controller, F.PreviewPI) == (summary["kept"] == "feedforward")
     with pytest.raises(ValueError, match="FeedforwardRecipe.kind must be 'plan' or 'preview', got 'mpc'"):
         FeedforwardRecipe(kind="mpc")
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no system C compiler (cc)")
+def test_preview_checkpoint_and_c_export_match_the_python_runtime(tmp_path):
+    import json
+    import subprocess
+
+    from anodec import checkpoint
+    from anodec.export import export
+
+    from .test_export import CC
+
+    rng = np.random.default_rng(2)
+    H = 7
+    pv = F.PreviewPI(PI, rng.normal(0.0, 0.3, 4 + H), H, (-0.6, 0.6), 0.01)
+    back = checkpoint.load(checkpoint.save(pv, tmp_path / "pv"))
+    assert isinstance(back, F.PreviewPI) and np.array_equal(back.weights, pv.weights) and back.horizon == H
+    doc = json.loads((tmp_path / "pv.json").read_text())
+    doc["hyperparameters"]["horizon"] = 0
+    (tmp_path / "pv.json").write_text(json.dumps(doc))
+    with pytest.raises(checkpoint.CheckpointError, match="'horizon' must be an integer from 1"):
+        checkpoint.load(tmp_path / "pv")
+    paths = export(pv, tmp_path / "out")
+    assert json.loads(paths["json"].read_text())["preview"]["horizon"] == H
+    driver = r"""
+#include <stdio.h>
+#include "anodec_controller.h"
+int main(int argc, char **argv) {
+    anodec_controller_state s;
+    double phi, w[ANODEC_PREVIEW_H];
+    int j, preview = argv[1][0] == 'p';
+    (void)argc;
+    anodec_controller_reset(&s);
+    while (scanf("%lf", &phi) == 1) {
+        for (j = 0; j < ANODEC_PREVIEW_H; j++) {
+            if (scanf("%lf", &w[j]) != 1) return 1;
+        }
+        printf("%.17g\n", preview ? anodec_controller_step_preview(&s, phi, w) : anodec_controller_step(&s, phi, w[0]));
+    }
+    return 0;
+}
+"""
+    out = tmp_path / "out"
+    (out / "driver.c").write_text(driver)
+    exe = str(tmp_path / "driver")
+    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", exe, "driver.c", "anodec_controller.c", "-lm"],
+                   cwd=out, check=True, capture_output=True, text=True)
+    ref = _refs(300)[1] * 2.5
+    phi = 0.4 * np.sin(np.arange(300) * 0.03)
+    windows = F._windows(ref[None], H)[0]
+    lines = "".join(f"{p:.17g} " + " ".join(f"{v:.17g}" for v in win) + "\n" for p, win in zip(phi, windows))
+    for mode, planned in (("p", True), ("n", False)):
+        u_c = np.array([float(v) for v in subprocess.run([exe, mode], input=lines, capture_output=True, text=True,
+                                                         check=True).stdout.split()])
+        rt = pv.runtime(0.01)
+        rt.reset()
+        if planned:
+            rt.plan(ref)
+        u_py = np.array([rt.step(float(p), float(r)) for p, r in zip(phi, ref)])
+        assert np.abs(u_c - u_py).max() <= 1e-9
+        assert (np.abs(u_py) >= 1.0).any() and (np.abs(u_py) < 0.9).any()
