@@ -46,6 +46,35 @@ def _cell(values) -> str:
     return f"{v.mean():.2f} ± {v.std():.2f}" if v.size > 1 else f"{v.mean():.2f}"
 
 
+def _ratio_table(plants, methods, seeds_of, baseline: str) -> list[str]:
+    what = ("the tuned PI given the same rig time as `anodec_ff`" if baseline == BASELINE
+            else "the tuned PI given the rig time of `anodec_robust`, 10 s less than the feedforward recipes'")
+    lines = ["", f"Ratio to `{baseline}` ({what}; per seed, the method's mean RMSE over that seed's mean of the baseline), "
+             "mean ± std over seeds; `suite`: the mean over the plants ± the std over seeds of the per-seed means; `better`: "
+             "plants where the mean ratio is below 1:", "",
+             "| method | " + " | ".join(plants) + " | suite | better |", "|---|" + "---|" * (len(plants) + 2)]
+    for m in methods:
+        if m == baseline:
+            continue
+        per_plant, by_seed = {}, {}
+        for p in plants:
+            a, b = seeds_of(p, m), seeds_of(p, baseline)
+            common = sorted(set(a.index) & set(b.index))
+            if common:
+                per_plant[p] = [a[s] / b[s] for s in common]
+                for s, r in zip(common, per_plant[p]):
+                    by_seed.setdefault(s, []).append(r)
+        if not per_plant:
+            continue
+        suite = np.mean([np.mean(v) for v in per_plant.values()])
+        full = [np.mean(v) for v in by_seed.values() if len(v) == len(per_plant)]
+        spread = np.std(full) if len(full) > 1 else 0.0
+        better = sum(np.mean(v) < 1 for v in per_plant.values())
+        lines.append(f"| `{m}` | " + " | ".join(_cell(per_plant[p]) if p in per_plant else "–" for p in plants)
+                     + f" | {suite:.2f} ± {spread:.2f} | {better} of {len(per_plant)} |")
+    return lines
+
+
 def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
     rq = pd.read_csv(robust / "control_quality.csv")
     quality = pd.concat([rq[rq.method.isin(FROM_ROBUST)], q], ignore_index=True)
@@ -64,28 +93,9 @@ def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
     for m in methods:
         lines.append(f"| `{m}` | " + " | ".join(_cell(seeds_of(p, m).values) if len(seeds_of(p, m)) else "–" for p in plants) + " |")
 
-    lines += ["", f"Ratio to `{BASELINE}` (the tuned PI given the same rig time as `anodec_ff`; per seed, the method's mean "
-              "RMSE over that seed's mean of the baseline), mean ± std over seeds; `suite`: the mean over the plants ± the std "
-              "over seeds of the per-seed means; `better`: plants where the mean ratio is below 1:", "",
-              "| method | " + " | ".join(plants) + " | suite | better |", "|---|" + "---|" * (len(plants) + 2)]
-    for m in methods:
-        if m == BASELINE:
-            continue
-        per_plant, by_seed = {}, {}
-        for p in plants:
-            a, b = seeds_of(p, m), seeds_of(p, BASELINE)
-            common = sorted(set(a.index) & set(b.index))
-            if common:
-                per_plant[p] = [a[s] / b[s] for s in common]
-                for s, r in zip(common, per_plant[p]):
-                    by_seed.setdefault(s, []).append(r)
-        if not per_plant:
-            continue
-        suite = np.mean([np.mean(v) for v in per_plant.values()])
-        spread = np.std([np.mean(v) for v in by_seed.values() if len(v) == len(per_plant)]) if len(by_seed) > 1 else 0.0
-        better = sum(np.mean(v) < 1 for v in per_plant.values())
-        lines.append(f"| `{m}` | " + " | ".join(_cell(per_plant[p]) if p in per_plant else "–" for p in plants)
-                     + f" | {suite:.2f} ± {spread:.2f} | {better} of {len(per_plant)} |")
+    for baseline in (BASELINE, "pi_tuned_robust"):
+        if baseline in methods:
+            lines += _ratio_table(plants, methods, seeds_of, baseline)
 
     floors = {p: plant_floors(p) for p in plants}
     ex = excess_ratio_seeds(quality, floors)
