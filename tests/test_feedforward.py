@@ -349,3 +349,27 @@ int main(int argc, char **argv) {
         u_py = np.array([rt.step(float(p), float(r)) for p, r in zip(phi, ref)])
         assert np.abs(u_c - u_py).max() <= 1e-9
         assert (np.abs(u_py) >= 1.0).any() and (np.abs(u_py) < 0.9).any()
+
+
+def test_the_scoreboard_shares_one_base_design_and_gets_the_same_bits():
+    """The feedforward methods of one (plant, seed) design the base once, on a copy of the rig after it: the result
+    is what one ``design()`` gives."""
+    from dataclasses import replace
+
+    from anodec.bench import methods as M
+    from anodec.plants.suite import PLANTS, make_plant
+
+    M._BASE_DESIGNS.clear()
+    task = M.Task("dead_time", 0, "anodec_ff", M.QUICK_BUDGET)
+    M.METHODS["anodec_ff"](task)
+    assert len(M._BASE_DESIGNS) == 1
+    shared = M.METHODS["anodec_preview"](replace(task, method="anodec_preview"))
+    direct = design(make_plant("dead_time", 0), seed=0, recipe=replace(M.feedforward_recipe(task), kind="preview"),
+                    trial_duration=PLANTS["dead_time"].duration, progress=False)
+    assert shared.info["feedforward"] == {k: v for k, v in direct.config["feedforward"].items() if k != "trials"}
+    assert shared.rig_time_s == direct.config["rig_time_s"]
+    a, b = shared.controller, direct.controller
+    assert type(a) is type(b)
+    if isinstance(a, F.PreviewPI):
+        assert np.array_equal(a.weights, b.weights)
+    M._BASE_DESIGNS.clear()

@@ -451,20 +451,46 @@ def _anodec_ff(task: Task) -> Design:
     return _ff_design(task)
 
 
+#: the latest base design of the feedforward methods, ``key -> (result, rig after it, wall time)``: the methods of
+#: one (plant, seed) run one after the other in a sweep, and share it (a copy; rigs that cannot be copied are not kept)
+_BASE_DESIGNS: dict[tuple, tuple] = {}
+
+
 def _ff_design(task: Task, **recipe_changes) -> Design:
+    """``design(rig, recipe=FeedforwardRecipe(...))``, its base design shared by the feedforward methods of a task.
+
+    What the recipe's two halves compute on a deep copy of the rig as it was after the base design is what one
+    ``design()`` computes (``tests/test_feedforward.py`` checks the bits).
+    """
+    import copy
     from dataclasses import replace
 
     import torch
 
-    from .. import design
     from ..plants.suite import PLANTS, make_plant
+    from ..recipes import DesignRun
 
     torch.set_num_threads(1)
     spec = PLANTS[task.plant]
-    start = time.perf_counter()
-    result = design(make_plant(task.plant, task.seed), seed=task.seed,
-                    recipe=replace(feedforward_recipe(task), **recipe_changes), trial_duration=spec.duration, progress=False)
-    elapsed = time.perf_counter() - start
+    recipe = replace(feedforward_recipe(task), **recipe_changes)
+    key = (task.plant, task.seed, task.budget, repr(recipe.base))
+    run = DesignRun(progress=False)
+    with run.signals():
+        t0 = time.perf_counter()
+        if key in _BASE_DESIGNS:
+            base, rig, base_time = copy.deepcopy(_BASE_DESIGNS[key])
+        else:
+            rig = make_plant(task.plant, task.seed)
+            base = recipe.base.design(rig, seed=task.seed, trial_duration=spec.duration, run=run)
+            base_time = time.perf_counter() - t0
+            _BASE_DESIGNS.clear()
+            try:
+                _BASE_DESIGNS[key] = copy.deepcopy((base, rig, base_time))
+            except TypeError:  # e.g. a MuJoCo rig: designed again by the next method
+                pass
+        t1 = time.perf_counter()
+        result = recipe.after_base(rig, base, seed=task.seed, trial_duration=spec.duration, run=run)
+    elapsed = base_time + time.perf_counter() - t1  # the base design's own wall time counts for each method using it
     c = result.config
     ff = dict(c.get("feedforward", {}))
     ff.pop("trials", None)

@@ -108,9 +108,17 @@ class FeedforwardRecipe:
             and which was kept) and the feedforward's rig time added to ``rig_time_s``. ``controller`` is a
             :class:`~anodec.feedforward.FeedforwardPI` when it was kept.
         """
+        result = self.base.design(rig, seed=seed, trial_duration=trial_duration, run=run)
+        return self.after_base(rig, result, seed=seed, trial_duration=trial_duration, run=run)
+
+    def after_base(self, rig: Rig, result: DesignResult, *, seed: int, trial_duration: float, run: DesignRun) -> DesignResult:
+        """The recipe's second half: the feedforward on ``result``, what :attr:`base` designed on ``rig`` just before.
+
+        :meth:`design` is ``after_base(rig, base.design(rig, ...), ...)``; the scoreboard calls the halves itself
+        to design the two kinds from one base design (on a copy of the rig as it was after it).
+        """
         from dataclasses import asdict
 
-        result = self.base.design(rig, seed=seed, trial_duration=trial_duration, run=run)
         config = dict(result.config)
         if "interrupted" in config:  # the base was cut short and returned its best so far
             return result
