@@ -61,21 +61,26 @@ def table(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folders", nargs="*", default=["benchmarks/feedforward"])
-    ap.add_argument("--method", default="anodec_ff")
+    ap.add_argument("--method", action="append", default=None, help="repeatable (default: anodec_ff and anodec_preview)")
     ap.add_argument("--out", default="benchmarks/model_fidelity.md")
     args = ap.parse_args(argv)
-    rows = [r for f in args.folders for r in _rows(Path(f), args.method)]
-    if not rows:
-        print(f"no {args.method} designs with a feedforward summary in {args.folders}", file=sys.stderr)
+    methods = args.method or ["anodec_ff", "anodec_preview"]
+    tables = []
+    for method in methods:
+        rows = [r for f in args.folders for r in _rows(Path(f), method)]
+        if rows:
+            tables.append(f"`{method}` (the feedforward column: its {'plan' if method == 'anodec_ff' else 'preview'}):\n\n" + table(rows))
+    if not tables:
+        print(f"no {methods} designs with a feedforward summary in {args.folders}", file=sys.stderr)
         return 1
     text = (f"# Model fidelity in closed loop: predicted beside measured RMSE (deg)\n\n"
             f"Written by `python benchmarks/model_fidelity.py {' '.join(args.folders)}` at commit {source_commit()}, "
-            f"from the `{args.method}` designs of those sweeps (their own commits are in their `control_quality_runs.jsonl`). "
-            "Each design's loop references (two training references, never evaluation ones): the rig RMSE of the tuned PI "
-            "start and of the feedforward controller, beside what the design's final model ensemble predicts for each "
-            "(mean over its models). Mean ± std over seeds. The final ensemble was refit on the loop round's trials, which "
-            "include the PI start's on these references, so the PI's prediction is partly in-sample; the feedforward's is not.\n\n"
-            + table(rows) + "\n")
+            f"from the {', '.join(f'`{m}`' for m in methods)} designs of those sweeps (their own commits are in their "
+            "`control_quality_runs.jsonl`). Each design's loop references (two training references, never evaluation ones): "
+            "the rig RMSE of the tuned PI start and of the feedforward controller, beside what the design's final model "
+            "ensemble predicts for each (mean over its models). Mean ± std over seeds. The final ensemble was refit on the "
+            "loop round's trials, which include the PI start's on these references, so the PI's prediction is partly "
+            "in-sample; the feedforward's is not.\n\n" + "\n\n".join(tables) + "\n")
     atomic_write(Path(args.out), text.encode())
     print(text)
     return 0
