@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import _rk4  # noqa: F401 - points numba's cache at a writable folder before the decorators below
+from ._engine import _compiler  # noqa: F401 - points numba's cache at a writable folder before the decorators below
 
 __all__ = ["rollout", "adjoint"]
 

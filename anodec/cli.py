@@ -585,12 +585,13 @@ def _warmup(args: argparse.Namespace) -> int:
     import numpy as np
 
     from . import kernels
+    from ._engine import _compiler
 
     start = time.perf_counter()
     dtypes = tuple(np.float32 if d == "f32" else np.float64 for d in args.dtype)
     kernels.warmup(dtypes=dtypes)
     entries = sum(len(fn.signatures) for fn in kernels._ENTRIES.values())
-    cache = os.environ.get("NUMBA_CACHE_DIR") or str(Path(kernels.__file__).resolve().parent / "__pycache__")
+    cache = os.environ.get("NUMBA_CACHE_DIR") or str(Path(_compiler._ENGINE_DIR) / "__pycache__")
     print(f"anodec warmup: {entries} kernel entry points ({', '.join(args.dtype)}) ready in "
           f"{time.perf_counter() - start:.1f} s; numba cache: {cache}")
     return 0

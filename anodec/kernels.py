@@ -1,12 +1,9 @@
 """Fast fused RK4 rollouts with a hand-derived reverse pass.
 
-(About 930 lines and two jobs: the ``torch.autograd.Function`` wrappers of the kernels, and (lines ~540-930) the
-compile scheduler: the background compile process, the prefetch and the waits. Issue 26, item 3 splits them.)
-
 The two training rollouts of ANODEC (the model on recorded inputs, and the
-closed loop of model and controller) are written here as single numba kernels
-with a discrete adjoint through the four RK4 stages, wrapped as
-:class:`torch.autograd.Function` objects. Gradients are those of the discrete
+closed loop of model and controller) are single numba kernels with a
+discrete adjoint through the four RK4 stages (:mod:`anodec._engine`), wrapped
+here as :class:`torch.autograd.Function` objects. Gradients are those of the discrete
 RK4 solution (what backprop through torchdiffeq's fixed-grid ``rk4`` gives),
 not of a continuous adjoint. The torchdiffeq reference they are tested
 against is :func:`anodec.integration.model_rollout_torchdiffeq` /
@@ -23,92 +20,47 @@ Conventions (binding, ``docs/architecture.md``):
   sampled loop as deployed). Both holds run the same compiled entry points.
 * Latent states start at zero; outputs are returned at the grid points.
 
-Implementation notes
---------------------
-* Layout is ``[chunk, ..., variable, lane]``: trajectories are the innermost,
-  unit-stride dimension, so every inner loop is a SIMD loop over trajectories.
-  A batch is cut into chunks of a fixed lane width that depends only on the
-  batch size (:func:`_layout`), never on the number of threads; lanes are
-  zero-padded. Padded lanes get zero output cotangents, so they add exactly
-  nothing to the gradients.
-* **One self-contained machine-code function per entry point.** Every helper
-  is inlined at numba-IR level (``inline="always"``) into the four entry
-  points (model forward/backward, closed loop forward/backward), which are
-  built per lane width by a factory (the width is a closure constant, so the
-  lane loops have a compile-time trip count and are fully unrolled; the
-  model's entry points and the 64-lane closed loop's are compiled with
-  LLVM's SLP vectoriser, which numba leaves off by default, and which packs
-  the unrolled lanes into vector instructions with the same bits, see
-  ``_rk4._SLPCompiler``). The compiled code calls no other numba function. This is
-  what makes results independent of the compile state: with helpers compiled
-  as separate numba functions, each caller's object code carried its own
-  (``linkonce_odr``) copy of every non-inlined helper, re-optimised in the
-  caller's module, while the JIT linker resolves calls to the first
-  definition of a symbol it has loaded. A process that compiled the kernels
-  ran the helpers' stand-alone compilations, a process that loaded them from
-  numba's cache ran the copies inside the cached entry object, and under
-  ``fastmath`` the two are not bit-identical (issue 12, item 7).
-* The entry points are compiled with ``noalias`` array arguments (scratch
-  rows are separate arguments, allocated by the Python wrappers) and without
-  numba's reference counting (they allocate nothing): with either missing,
-  LLVM leaves the loops scalar or atomic incref/decref pairs dominate
-  (measured 3-4x slower).
-* ``tanh`` is a branch-free ``expm1`` by argument halving and squaring
-  (:func:`_tanh`, specialised per dtype). numba's ``math.tanh`` is a scalar
-  libm call that blocks vectorisation unless Intel SVML is installed; this one
-  vectorises and is accurate to <= 7 ulp in float64 and float32.
-* Work buffers are pooled per shape and dtype, so a training loop allocates
-  nothing large after its first step.
-* Compilation is lazy: an entry point is built and compiled the first time a
-  rollout needs its (kind, lane width, dtype); numba's on-disk cache keeps
-  it (``cache=True``). When the package folder is not writable, the cache
-  goes to a user cache folder (see :func:`_ensure_cache_dir`). When the
-  cache is writable, a separate process compiles the model's backward entry
-  point while the foreground compiles its forward one, then the closed-loop
-  kernels a design needs next while its model trains (the backward first;
-  if the foreground's first closed loop comes before the process reached
-  the forward, the foreground compiles that one itself:
-  :func:`_prefetch_closed_loop`, :func:`_await_closed_loop`). The entry points and everything they are
-  built from live in :mod:`anodec._rk4`, which imports numpy and numba only,
-  so that process starts in about a second.
-* Weight gradients are accumulated per lane and reduced once at the end (in
-  float64, over chunks and lanes in a fixed order).
-* Chunks can be split over threads (:func:`set_num_threads`, default 1); the
-  kernels release the GIL. Since the chunking does not depend on the number
-  of threads, results are bit-identical for any thread count.
+Where things are
+----------------
+This module is the torch side: the ``torch.autograd.Function`` wrappers, the
+model-learning objective, the lane conversions and the gradient reductions
+(per-lane accumulators summed once, in float64, over chunks and lanes in a
+fixed order). The compiled kernels, numba's compiler customisation, the
+thread split and pooled work buffers (:func:`set_num_threads`, re-exported
+here) and the compile scheduler are the private subpackage
+:mod:`anodec._engine`, whose docstring holds the implementation notes
+(self-contained entry points, ``noalias``, the vectorising ``tanh``, numba's
+cache, the background compile). Chunks can be split over threads (default
+1); since the chunking does not depend on the number of threads, results are
+bit-identical for any thread count.
 """
 
 from __future__ import annotations
 
-import atexit
-import contextlib
 import math
-import os
-import subprocess
-import sys
-import threading
-import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
 
-from . import _rk4
+from ._engine import scheduler
+from ._engine._blocks import tanh_kernel  # noqa: F401 - re-exported for the tests
+from ._engine._compiler import _ensure_cache_dir, _writable  # noqa: F401 - re-exported
+from ._engine.chunks import _Lease, _run_chunks, get_num_threads, set_num_threads
+from ._engine.entries import _ENTRIES, _entry  # noqa: F401 - re-exported for the benchmarks
+from ._engine.layout import LANES, _consts, _layout
+from ._engine.scheduler import (  # noqa: F401 - the compile scheduler's entry points, re-exported
+    _PREFETCH_LOG,
+    _await_closed_loop,
+    _await_model_backward,
+    _closed_loop_cached,
+    _join_prefetch,
+    _prefetch_closed_loop,
+    _prefetch_for,
+    _prefetch_mode,
+)
 from ._folding import fold_linear_rk4  # re-exported: the deployed controller step lives there
 from ._hold import HOLDS
 from ._hold import check_hold as _check_hold
-from ._rk4 import (  # noqa: F401 - the numba side, re-exported for the benchmarks and tests
-    _ENTRIES,
-    _FIXED_WIDTHS,
-    _PACKAGE_DIR,
-    LANES,
-    _consts,
-    _ensure_cache_dir,
-    _entry,
-    _layout,
-    _writable,
-    tanh_kernel,
-)
 
 __all__ = [
     "model_rollout",
@@ -186,7 +138,7 @@ def _model_forward(W, bb1, a2, bb2, uL, cs, td: torch.dtype, batch: int, train: 
     X, K = lease.bufs
     phiL = np.empty((nch, N, w), npd)
     if train:  # a model in training: its backward, then its controller's kernels
-        _prefetch_closed_loop(td, early=True, model_batch=batch)
+        scheduler._prefetch_closed_loop(td, early=True, model_batch=batch)
     fn = _entry("mf", w)
     _run_chunks(lambda lo, hi: fn(W, bb1, a2, bb2, uL, cs, X, K, phiL, lo, hi,
                                   *_scratch(npd, (L, w), w, L * w)), nch)
@@ -203,12 +155,12 @@ def _model_backward(W, a2, uL, cs, lease, gL, want_u: bool, td: torch.dtype):
     ga2 = np.empty((nch, L, w), npd)
     gb2 = np.empty((nch, w), npd)
     gu = np.empty((nch, N, w), npd) if want_u else np.empty((1, 1, w), npd)
-    if _MODEL_PROCS:
-        _await_model_backward((td, w))
+    if scheduler._MODEL_PROCS:
+        scheduler._await_model_backward((td, w))
     fn = _entry("mb", w)
     _run_chunks(lambda lo, hi: fn(W, a2, uL, cs, X, K, gL, want_u, gW, gb1, ga2, gb2, gu, lo, hi,
                                   *_scratch(npd, (L, w), (L, w), (4, L, w), (L, w), (L, w), w, w, w)), nch)
-    _prefetch_closed_loop(td)  # a thread only after this compile: numba compiles under one global lock
+    scheduler._prefetch_closed_loop(td)  # a thread only after this compile: numba compiles under one global lock
     return gW, gb1, ga2, gb2, gu
 
 
@@ -325,8 +277,8 @@ class _ClosedLoopRollout(torch.autograd.Function):
         X, K, TN, PH, TG = lease.bufs
         phiL = np.empty((nch, N, w), npd)
         uL = np.empty((nch, N, w), npd)
-        if _PREFETCH_PROCS and not awz:
-            _await_closed_loop((mA1.dtype, w), forward=True)
+        if scheduler._PREFETCH_PROCS and not awz:
+            scheduler._await_closed_loop((mA1.dtype, w), forward=True)
         fn = _entry("cfz" if awz else "cf", w)
         _run_chunks(lambda lo, hi: fn(mW, mbb1, ma2, mbb2, cW, cbb1, ca2, cbb2, cd, rL, cs, X, K, TN, PH, phiL, uL, TG,
                                       lo, hi, *_scratch(npd, (nx, w), L * w, w, w, w, w, w)), nch)
@@ -361,8 +313,8 @@ class _ClosedLoopRollout(torch.autograd.Function):
         gmb2 = np.empty((mc, w), npd)
         gr = np.empty((nch if want_r else 1, N, w), npd)
         gcd = np.empty((nch, 2, w), npd)
-        if _PREFETCH_PROCS and not zone:
-            _await_closed_loop((dtp, w), forward=False)
+        if scheduler._PREFETCH_PROCS and not zone:
+            scheduler._await_closed_loop((dtp, w), forward=False)
         fn = _entry("cbz" if zone else "cb", w)
         _run_chunks(lambda lo, hi: fn(mW, ma2, cW, ca2, cd, rL, cs, X, K, TN, PH, TG, phiL, gpL, guL, want_m, want_r,
                                       gmW, gmb1, gma2, gmb2, gcW, gcb1, gca2, gcb2, gcd, gr, lo, hi,
@@ -535,398 +487,3 @@ def _warm_closed_loop(td: torch.dtype, batch: int) -> None:
     r = torch.rand(batch, 3, dtype=td, generator=g)
     p, _ = closed_loop_rollout(*mp, *cp, r, 0.01, -1.0, 1.0)
     p.sum().backward()
-
-
-_PREFETCH_THREADS: list = []
-_PREFETCH_PROCS: dict = {}  # (torch dtype, lane width) -> (the process compiling those closed-loop kernels, start)
-_MODEL_PROCS: dict = {}  # (torch dtype, lane width) -> (the process compiling that model backward, its job, start)
-_PREFETCHED: set = set()  # (torch dtype, lane width) prefetched in this process
-_NO_PROCESS: set = set()  # (torch dtype, lane width) for which a thread does it (cached, or no process possible)
-#: What each background compile did: dtype, "process" or "thread", wall seconds from its start to the end of the
-#: thread, or for a process to the foreground's first closed loop of that layout (or exit), and the exit code;
-#: and for the model backward a process compiled, ``"process: model backward"``, the seconds from the start to
-#: the foreground's first backward pass, and 0 (done) or -1 (not done: the foreground compiled it).
-_PREFETCH_LOG: list = []
-_PREFETCH_BATCH = 50  # the paper recipe's controller batch (validation: 25, the same 64-lane layout)
-
-
-def _prefetch_closed_loop(td: torch.dtype, early: bool = False, model_batch: int | None = None) -> None:
-    """Compile the kernels of a controller design in the background.
-
-    Called when a model is first trained with the fast kernels: ``design()``
-    trains a controller next, and its
-    kernels (the paper recipe's training batch 50 and validation batch 25:
-    one 64-lane chunk; the robust recipe's 16 and 24: 8-lane chunks, see
-    :func:`_prefetch_for`) then compile on the second core while the model
-    trains, instead of blocking the controller phase.
-
-    When numba's cache folder is writable and the kernels are not in it, the
-    compile runs in a separate Python process that fills the cache, started
-    at the model's first training forward pass (``early``; ``model_batch``:
-    its batch size). That process first compiles the model's backward entry
-    point (when it is not cached either) while the foreground compiles the
-    forward one, then the closed loop's backward, then its forward. It
-    imports numba and :mod:`anodec._rk4` only (no torch: about 1 s to
-    start). The foreground's first model backward and first closed loop of
-    those layouts wait for it and load the kernels from the cache, with one
-    exception: when the foreground's first closed loop comes while the
-    process is still on the closed loop's backward (a short model training),
-    the foreground compiles the closed loop's forward itself meanwhile
-    instead of waiting idle, and stops the process once it has the backward
-    (see :func:`_await_closed_loop`; ``ANODEC_KERNEL_PREFETCH=process``: the
-    foreground always waits, the behaviour before). A process, not a thread: numba's
-    compiler runs mostly in Python and holds the GIL, so a compiling thread
-    slows the model training it overlaps (``benchmarks/first_run.md``).
-    Otherwise (cache already filled, folder not writable, no
-    ``sys.executable``, or ``ANODEC_KERNEL_PREFETCH=thread``) a thread
-    compiles or loads the closed loop's, from the model's first backward
-    pass on (numba compiles under one global lock, so a thread started
-    earlier would hold up the model kernels). ``ANODEC_KERNEL_PREFETCH=0``
-    switches the prefetch off. Either way the code is the same: the entry
-    points are self-contained, and loaded and compiled kernels give the same
-    bits (``tests/test_determinism.py``).
-    """
-    batch = _PREFETCH_BATCH
-    key = (td, _layout(batch)[1])
-    if key in _PREFETCHED:  # every training step after the first: nothing more to read or check
-        return
-    mode = _prefetch_mode()
-    if mode == "0":
-        return
-    t0 = time.perf_counter()
-    if key not in _NO_PROCESS:  # decided once per layout: a process, or a thread later
-        proc, mjob = None, None
-        if mode != "thread" and not _closed_loop_cached(td, batch):
-            if model_batch is not None and not _cached(("mb",), td, model_batch):
-                mjob = _job(("mb",), td, model_batch)
-            proc = _spawn_prefetch(td, batch, model_batch if mjob else None)
-        if proc is not None:
-            _PREFETCHED.add(key)
-            _PREFETCH_PROCS[key] = _ClosedLoopCompile(proc, t0, _job(("cf",), td, batch), _job(("cb",), td, batch),
-                                                      help_forward=mode == "1")
-            if mjob is not None:
-                _MODEL_PROCS[(td, _layout(model_batch)[1])] = (proc, mjob, t0)
-            return
-        _NO_PROCESS.add(key)
-    if early:
-        return
-    _PREFETCHED.add(key)
-
-    def run():
-        try:
-            _warm_closed_loop(td, batch)
-        except Exception:  # a prefetch only: the foreground compiles on demand and reports errors
-            pass
-        _PREFETCH_LOG.append((str(td), "thread", time.perf_counter() - t0, 0))
-
-    t = threading.Thread(target=run, name="anodec-kernels-prefetch", daemon=True)
-    _PREFETCH_THREADS.append(t)
-    t.start()
-
-
-_PREFETCH_MODES = ("1", "process", "thread", "0")
-
-
-def _prefetch_mode() -> str:
-    """``ANODEC_KERNEL_PREFETCH`` (default ``"1"``), checked: one of :data:`_PREFETCH_MODES`."""
-    mode = os.environ.get("ANODEC_KERNEL_PREFETCH", "1").strip() or "1"
-    if mode not in _PREFETCH_MODES:
-        raise ValueError(f"environment variable ANODEC_KERNEL_PREFETCH={mode!r}: expected one of "
-                         f"{', '.join(_PREFETCH_MODES)} (1: the default background compile; process: the "
-                         "foreground never compiles the closed loop itself; thread; 0: off)")
-    return mode
-
-
-class _ClosedLoopCompile:
-    """A compile process working on one closed-loop layout, as :func:`_await_closed_loop` tracks it.
-
-    ``forward_job`` / ``backward_job``: the process's names of the two
-    entry points' jobs; ``help_forward``: whether the foreground may compile
-    the forward itself when the process has not reached it; ``helped``: it
-    did (the process is then stopped once it has the backward).
-    """
-
-    def __init__(self, proc, t0: float, forward_job: str, backward_job: str, help_forward: bool = True):
-        self.proc, self.t0 = proc, t0
-        self.forward_job, self.backward_job = forward_job, backward_job
-        self.help_forward = help_forward
-        self.helped = False
-
-
-def _np_name(td: torch.dtype) -> str:
-    return "float32" if td is torch.float32 else "float64"
-
-
-def _job(kinds: tuple, td: torch.dtype, batch: int) -> str:
-    """The compile process's name of a job (see ``_rk4._child_main``)."""
-    return f"{','.join(kinds)}:{_np_name(td)}:{int(batch)}"
-
-
-def _cached(kinds: tuple, td: torch.dtype, batch: int) -> bool:
-    """Whether numba's cache holds the entry points ``kinds`` for ``batch`` and ``td``.
-
-    Reads numba's cache index (the same check numba makes before it
-    compiles); any doubt answers False.
-    """
-    npname = _np_name(td)
-    w = _layout(batch)[1]
-    try:
-        for kind in kinds:
-            fn = _entry(kind, w)
-            cache, codegen = fn._cache, fn.targetctx.codegen()
-            index = cache._cache_file._load_index()
-            if not any(key[1] == codegen.magic_tuple() and key == cache._index_key(key[0], codegen)
-                       and npname in str(key[0][0]) for key in index):
-                return False
-    except Exception:
-        return False
-    return True
-
-
-def _closed_loop_cached(td: torch.dtype, batch: int) -> bool:
-    """Whether numba's cache holds the closed-loop forward and backward entry points for ``batch`` and ``td``."""
-    return _cached(("cf", "cb"), td, batch)
-
-
-class _CompileProcess:
-    """A background compile process (``_rk4.CHILD_PROGRAM``) and the jobs it has reported done.
-
-    A reader thread collects the lines the process prints, one per finished
-    job, so the foreground can wait for one job (:meth:`wait_job`) or for the
-    whole process (:meth:`wait`).
-    """
-
-    def __init__(self, popen: subprocess.Popen):
-        self.popen = popen
-        self.done: set = set()  # the jobs reported done (the reader thread adds to it)
-        self.ended = False
-        self._cond = threading.Condition()
-        threading.Thread(target=self._read, name="anodec-kernels-compile-reader", daemon=True).start()
-
-    def _read(self) -> None:
-        try:
-            for line in self.popen.stdout:
-                with self._cond:
-                    self.done.add(line.strip())
-                    self._cond.notify_all()
-        except (OSError, ValueError):  # the pipe closed under us
-            pass
-        finally:
-            with contextlib.suppress(OSError):
-                self.popen.stdout.close()
-            with self._cond:
-                self.ended = True
-                self._cond.notify_all()
-
-    def wait_job(self, job: str, timeout: float) -> bool:
-        """Wait until ``job`` is done (True), the process has ended without it (False), or ``timeout`` s."""
-        with self._cond:
-            self._cond.wait_for(lambda: job in self.done or self.ended, timeout)
-            return job in self.done
-
-    def has(self, job: str) -> bool:
-        """Whether ``job`` is reported done (now, without waiting)."""
-        with self._cond:
-            return job in self.done
-
-    def wait(self, timeout: float | None = None) -> int:
-        return self.popen.wait(timeout)
-
-    def kill(self) -> None:
-        self.popen.kill()
-
-
-def _spawn_prefetch(td: torch.dtype, batch: int, model_batch: int | None = None):
-    """Start a Python process that compiles into numba's cache the model backward entry point of
-    ``model_batch`` trajectories (if given), then the closed loop's backward and forward of ``batch`` (None:
-    not possible)."""
-    from numba.core import config
-
-    if not sys.executable:
-        return None
-    cache = config.CACHE_DIR or ""  # numba's own setting (from NUMBA_CACHE_DIR, or _ensure_cache_dir)
-    if not _writable(cache or os.path.join(_PACKAGE_DIR, "__pycache__")):
-        return None
-    env = dict(os.environ, ANODEC_KERNEL_PREFETCH="0", OMP_NUM_THREADS="1")
-    if cache:
-        env["NUMBA_CACHE_DIR"] = cache
-    jobs = ([_job(("mb",), td, model_batch)] if model_batch is not None else []) + [
-        _job(("cb",), td, batch), _job(("cf",), td, batch)]  # the backward first: the larger one
-    try:  # cwd: the folder holding this package (not the package folder: its modules would shadow others)
-        popen = subprocess.Popen([sys.executable, "-c", _rk4.CHILD_PROGRAM, _PACKAGE_DIR, *jobs],
-                                 cwd=os.path.dirname(_PACKAGE_DIR), env=env, stdin=subprocess.DEVNULL,
-                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    except OSError:
-        return None
-    return _CompileProcess(popen)
-
-
-#: Seconds the foreground waits for a compile process before it stops it and compiles itself.
-_PREFETCH_TIMEOUT_S = 600.0
-
-
-def _await_closed_loop(key: tuple, forward: bool) -> None:
-    """Before the foreground's closed-loop forward (``forward``) or backward entry point of ``key`` = (dtype,
-    lane width) runs: wait for the compile process working on that layout, if one does (numba then loads the
-    kernel from its cache; if the process failed or timed out, the caller compiles it).
-
-    The forward: if the process has reported neither entry point done (it
-    compiles the backward first), the foreground compiles the forward itself
-    (on the call that follows) instead of waiting, and the process is
-    stopped once it reports the backward; otherwise wait for the forward.
-    The backward: wait for it, then for the process to end (stopped if the
-    foreground compiled the forward). An interrupt while waiting (Ctrl-C)
-    stops the process: numba writes its cache files whole (a temporary file,
-    then a rename), so a stopped compile leaves no partial entry.
-    """
-    entry = _PREFETCH_PROCS.get(key)
-    if entry is None:
-        return
-    proc = entry.proc
-    if forward:
-        if entry.helped:
-            return
-        if entry.help_forward and not proc.has(entry.forward_job) and not proc.has(entry.backward_job):
-            entry.helped = True
-            _PREFETCH_LOG.append((str(key[0]), "foreground: closed-loop forward", time.perf_counter() - entry.t0, 0))
-            return
-        job = entry.forward_job
-    else:
-        job = entry.backward_job
-    try:
-        ok = proc.wait_job(job, _PREFETCH_TIMEOUT_S)
-    except BaseException:
-        _PREFETCH_PROCS.pop(key, None)
-        proc.kill()
-        proc.wait()
-        raise
-    if forward and ok:
-        return
-    _PREFETCH_PROCS.pop(key, None)
-    if not ok or entry.helped:  # failed or timed out; or only the forward is left, which the foreground has
-        proc.kill()
-    try:
-        rc = proc.wait(timeout=_PREFETCH_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        rc = proc.wait()
-    except BaseException:
-        proc.kill()
-        proc.wait()
-        raise
-    _PREFETCH_LOG.append((str(key[0]), "process", time.perf_counter() - entry.t0, rc if ok else -1))
-
-
-def _await_model_backward(key: tuple) -> None:
-    """Wait for the process compiling the model backward entry point of ``key`` = (dtype, lane width), if one
-    does (numba then loads it from its cache; if the process failed, timed out or was interrupted, the caller
-    compiles it). An interrupt stops the process, as in :func:`_await_closed_loop`."""
-    entry = _MODEL_PROCS.pop(key, None)
-    if entry is None:
-        return
-    proc, job, t0 = entry
-    try:
-        ok = proc.wait_job(job, _PREFETCH_TIMEOUT_S)
-    except BaseException:
-        proc.kill()
-        raise
-    if not ok:
-        proc.kill()
-    _PREFETCH_LOG.append((str(key[0]), "process: model backward", time.perf_counter() - t0, 0 if ok else -1))
-
-
-@contextlib.contextmanager
-def _prefetch_for(batch: int):
-    """Within the block, the background compile prepares the closed-loop layout of ``batch`` references
-    (``design()`` with the robust recipe: its controller batch)."""
-    global _PREFETCH_BATCH
-    previous, _PREFETCH_BATCH = _PREFETCH_BATCH, int(batch)
-    try:
-        yield
-    finally:
-        _PREFETCH_BATCH = previous
-
-
-@atexit.register
-def _join_prefetch() -> None:
-    """Wait for background compilations (never leave numba mid-compile at exit)."""
-    while _PREFETCH_THREADS:
-        _PREFETCH_THREADS.pop().join()
-    _MODEL_PROCS.clear()  # the same processes as in _PREFETCH_PROCS
-    for key in list(_PREFETCH_PROCS):  # as a backward pass would: stopped once the foreground needs nothing more
-        _await_closed_loop(key, forward=False)
-
-
-# --------------------------------------------------------------------------
-# threads and work-buffer pool
-# --------------------------------------------------------------------------
-_THREADS = 1
-_EXECUTOR: ThreadPoolExecutor | None = None
-_POOL: dict = {}
-_POOL_LOCK = threading.Lock()
-_POOL_DEPTH = 4
-
-
-def set_num_threads(n: int) -> None:
-    """Split the lane chunks of each rollout over ``n`` threads (default 1).
-
-    Parameters
-    ----------
-    n : int
-        Number of threads. The kernels release the GIL. Keep 1 when two
-        training processes share two cores.
-    """
-    global _THREADS, _EXECUTOR
-    n = int(n)
-    if n < 1:
-        raise ValueError("n must be >= 1")
-    _THREADS = n
-    if _EXECUTOR is not None:
-        _EXECUTOR.shutdown(wait=True)
-        _EXECUTOR = None
-    if n > 1:
-        _EXECUTOR = ThreadPoolExecutor(max_workers=n, thread_name_prefix="anodec-kernels")
-
-
-def get_num_threads() -> int:
-    """Number of threads a rollout uses (see :func:`set_num_threads`)."""
-    return _THREADS
-
-
-def _run_chunks(fn, nchunks: int) -> None:
-    """Call ``fn(c_lo, c_hi)`` over a split of the chunks across the threads."""
-    n = max(1, min(_THREADS, nchunks))
-    if n == 1 or _EXECUTOR is None:
-        fn(0, nchunks)
-        return
-    edges = np.linspace(0, nchunks, n + 1).round().astype(int)
-    futs = [_EXECUTOR.submit(fn, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
-    for f in futs:
-        f.result()
-
-
-class _Lease:
-    """Pooled work buffers of one rollout, returned to the pool when collected.
-
-    The autograd context keeps the lease alive until its graph is freed, so a
-    second forward before the first backward never reuses live buffers.
-    """
-
-    __slots__ = ("key", "bufs")
-
-    def __init__(self, key: tuple, make):
-        self.key = key
-        with _POOL_LOCK:
-            free = _POOL.get(key)
-            self.bufs = free.pop() if free else None
-        if self.bufs is None:
-            self.bufs = make()
-
-    def __del__(self):
-        try:
-            with _POOL_LOCK:
-                free = _POOL.setdefault(self.key, [])
-                if len(free) < _POOL_DEPTH:
-                    free.append(self.bufs)
-        except Exception:  # interpreter shutdown: module globals already gone
-            pass

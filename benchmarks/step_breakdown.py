@@ -36,7 +36,9 @@ from train_speed import DT, L, machine_info, make_problem  # noqa: E402, I001
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from anodec import _rk4, kernels, training  # noqa: E402
+from anodec import kernels, training  # noqa: E402
+from anodec._engine import _compiler  # noqa: E402
+from anodec._engine import model as model_kernels  # noqa: E402
 from anodec.models import NeuralODEModel  # noqa: E402
 from anodec.training import model_loss  # noqa: E402
 
@@ -124,7 +126,7 @@ def measure(repeats: int) -> dict[str, float]:
         bwd(W, a2, uL, cs, X, K, gL, False, gW, gb1, ga2, gb2, gu, 0, nch, *s_b)
 
     # the same backward entry point from numba's default pipeline (no SLP vectoriser), for comparison
-    bwd_default = _rk4._make_model_bwd(w, dict(_rk4._JIT, cache=False))
+    bwd_default = model_kernels._make_model_bwd(w, dict(_compiler._JIT, cache=False))
 
     def kb_default():
         bwd_default(W, a2, uL, cs, X, K, gL, False, gW, gb1, ga2, gb2, gu, 0, nch, *s_b)
@@ -169,7 +171,7 @@ def report(r: dict[str, float], info: dict, repeats: int) -> str:
         verdict = (f"The two kernels take {kern:.2f} ms; the other {rest:.2f} ms of the step are Python-side cost "
                    "(the loss, the cotangent and the lane sums, clip and Adam), so the 1 ms that issue 14 asks for the "
                    "whole step needs that cost removed too.")
-    verdict += (" The model entry points are compiled with LLVM's SLP vectoriser (`anodec._rk4._SLPCompiler`), which "
+    verdict += (" The model entry points are compiled with LLVM's SLP vectoriser (`anodec._engine._compiler._SLPCompiler`), which "
                 "gives the same bits as numba's default pipeline (`tests/test_kernels.py`); any other change to the "
                 "kernels' arithmetic that does not keep every bit would change every committed result.")
     ratio = r["backward kernel"] / r["forward kernel"]

@@ -6,7 +6,7 @@ kernel compiled in that process), then again with the cache it filled (every
 kernel loaded), and compares the weights bit for bit (sha256 of the state
 dicts). The cold run also checks the structural reason this holds: the
 compiled entry points call no other numba function (see the notes in
-:mod:`anodec.kernels`).
+:mod:`anodec._engine`).
 """
 
 from __future__ import annotations

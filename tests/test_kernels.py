@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import ast
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from anodec import _rk4
 from anodec import kernels as K
+from anodec._engine import _blocks, _compiler, closed_loop, entries, model
 from anodec.integration import closed_loop_rollout_torchdiffeq, model_rollout_torchdiffeq
 
 DT = 0.01
@@ -119,8 +121,8 @@ def test_fixed_width_entries_match_runtime_width(dtype, monkeypatch):
     """The lane-width-specialised entries (8 and 64 lanes) match the runtime-width ones."""
     assert K._layout(5) == (1, 8) and K._layout(50) == (1, 64) and K._layout(20) == (3, 8)
     fixed = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
-    monkeypatch.setattr(_rk4, "_FIXED_WIDTHS", ())  # the numba side reads them in its own module
-    monkeypatch.setattr(_rk4, "_ENTRIES", {})
+    monkeypatch.setattr(entries, "_FIXED_WIDTHS", ())  # the numba side reads them in its own module
+    monkeypatch.setattr(entries, "_ENTRIES", {})
     generic = (_model_case(dtype, B=5, N=200, seed=5), _cl_case(dtype, B=50, N=200, seed=6))
     tol = {torch.float32: 1e-6, torch.float64: 1e-13}[dtype]
     (pf, gf), _ = fixed[0]
@@ -240,28 +242,59 @@ def test_cache_goes_to_user_folder_when_package_is_read_only(tmp_path, monkeypat
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setattr(nconfig, "CACHE_DIR", nconfig.CACHE_DIR)
     # writable package folder: numba's default (next to the source) is kept
-    assert _rk4._ensure_cache_dir() is None
-    monkeypatch.setattr(_rk4, "_writable", lambda folder: False)
-    folder = _rk4._ensure_cache_dir()
+    assert _compiler._ensure_cache_dir() is None
+    monkeypatch.setattr(_compiler, "_writable", lambda folder: False)
+    folder = _compiler._ensure_cache_dir()
     assert folder == str(tmp_path / "anodec" / "numba")
     assert os.environ["NUMBA_CACHE_DIR"] == folder and nconfig.CACHE_DIR == folder
     # an explicit NUMBA_CACHE_DIR always wins
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))
-    assert _rk4._ensure_cache_dir() is None
+    assert _compiler._ensure_cache_dir() is None
 
 
 def test_writable_probe(tmp_path):
-    assert K._writable(str(tmp_path / "new" / "__pycache__"))
+    assert _compiler._writable(str(tmp_path / "new" / "__pycache__"))
     (tmp_path / "file.txt").write_text("x")
-    assert not K._writable(str(tmp_path / "file.txt" / "__pycache__"))  # a file is in the way
+    assert not _compiler._writable(str(tmp_path / "file.txt" / "__pycache__"))  # a file is in the way
+
+
+def test_cache_stamp_covers_every_source_of_the_kernels(tmp_path):
+    """numba stamps a cached function with its own file only; the engine's stamp covers every module the entry
+    points are built from, so an edit of a helper in another file cannot leave a stale entry point in the cache."""
+    folder = Path(_compiler.__file__).parent
+
+    def engine_imports(name: str) -> set[str]:
+        tree = ast.parse((folder / name).read_text())
+        return {f"{n.module}.py" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 1 and n.module}
+
+    built_from, todo = set(), ["model.py", "closed_loop.py"]
+    while todo:
+        name = todo.pop()
+        if name not in built_from:
+            built_from.add(name)
+            todo += sorted(engine_imports(name))
+    assert built_from == set(_compiler.ENGINE_SOURCES)
+    assert _compiler._ENGINE_STAMP is not None
+    for fn in (entries._entry("mf", 8), entries._entry("cb", 64), _blocks._stage_input, _blocks.tanh_kernel):
+        assert fn._cache._cache_file._source_stamp == _compiler._ENGINE_STAMP
+    files = [tmp_path / name for name in _compiler.ENGINE_SOURCES]
+    for f in files:
+        f.write_text("x = 1\n")
+    base = _compiler._sources_stamp(files)
+    for f in files:  # an edit of any one of them changes the stamp
+        f.write_text("x = 2\n")
+        assert _compiler._sources_stamp(files) != base, f.name
+        f.write_text("x = 1\n")
+    assert _compiler._sources_stamp(files) == base
+    assert _compiler._sources_stamp([tmp_path / "missing.py"]) is None
 
 
 def _default_pipeline_makers():
     """The entry-point factories with numba's default pipeline (no SLP vectoriser), not cached."""
-    jit = dict(_rk4._JIT, cache=False)
-    return {"mf": lambda f: _rk4._make_model_fwd(f, jit), "mb": lambda f: _rk4._make_model_bwd(f, jit),
-            "cf": lambda f: _rk4._make_cl_fwd(f, False, jit), "cb": lambda f: _rk4._make_cl_bwd(f, False, jit),
-            "cfz": lambda f: _rk4._make_cl_fwd(f, True, jit), "cbz": lambda f: _rk4._make_cl_bwd(f, True, jit)}
+    jit = dict(_compiler._JIT, cache=False)
+    return {"mf": lambda f: model._make_model_fwd(f, jit), "mb": lambda f: model._make_model_bwd(f, jit),
+            "cf": lambda f: closed_loop._make_cl_fwd(f, False, jit), "cb": lambda f: closed_loop._make_cl_bwd(f, False, jit),
+            "cfz": lambda f: closed_loop._make_cl_fwd(f, True, jit), "cbz": lambda f: closed_loop._make_cl_bwd(f, True, jit)}
 
 
 def _slp_cases(dtype, closed_loop_kwargs):
@@ -291,8 +324,8 @@ def _slp_cases(dtype, closed_loop_kwargs):
 def _assert_slp_bits_equal_default(dtype, closed_loop_kwargs, monkeypatch):
     monkeypatch.setenv("ANODEC_KERNEL_PREFETCH", "0")
     slp = _slp_cases(dtype, closed_loop_kwargs)
-    monkeypatch.setattr(_rk4, "_MAKERS", _default_pipeline_makers())
-    monkeypatch.setattr(_rk4, "_ENTRIES", {})
+    monkeypatch.setattr(entries, "_MAKERS", _default_pipeline_makers())
+    monkeypatch.setattr(entries, "_ENTRIES", {})
     default = _slp_cases(dtype, closed_loop_kwargs)
     assert len(slp) == len(default)
     differ = [i for i, (a, b) in enumerate(zip(slp, default)) if not np.array_equal(a, b)]
@@ -301,7 +334,7 @@ def _assert_slp_bits_equal_default(dtype, closed_loop_kwargs, monkeypatch):
 
 def test_slp_entry_points_give_the_default_pipelines_bits(monkeypatch):
     """The model entry points and the 64-lane closed loop's, compiled with LLVM's SLP vectoriser
-    (``_rk4._SLPCompiler``), give bit for bit what numba's default pipeline gives (float32, the training dtype)."""
+    (``_compiler._SLPCompiler``), give bit for bit what numba's default pipeline gives (float32, the training dtype)."""
     _assert_slp_bits_equal_default(torch.float32, [{}, {"hold": "zoh"}], monkeypatch)
 
 

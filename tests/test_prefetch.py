@@ -1,4 +1,4 @@
-"""The background compile of the model backward and closed-loop kernels (``kernels._prefetch_closed_loop``).
+"""The background compile of the model backward and closed-loop kernels (``scheduler._prefetch_closed_loop``).
 
 With an empty, writable numba cache it runs in a separate process that fills
 the cache, and the foreground's first model backward and first closed loop
@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from anodec import _rk4, kernels
+from anodec import kernels
+from anodec._engine import entries, scheduler
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,13 +27,14 @@ CHILD = r"""
 import json
 import torch
 from anodec import kernels
-before = kernels._closed_loop_cached(torch.float32, 50)
-kernels._prefetch_closed_loop(torch.float32)
-procs = len(kernels._PREFETCH_PROCS)
+from anodec._engine import scheduler
+before = scheduler._closed_loop_cached(torch.float32, 50)
+scheduler._prefetch_closed_loop(torch.float32)
+procs = len(scheduler._PREFETCH_PROCS)
 kernels._warm_closed_loop(torch.float32, 50)  # the foreground's first closed loop of that layout
-kernels._join_prefetch()
-print(json.dumps({"cached_before": before, "procs": procs, "log": kernels._PREFETCH_LOG,
-                  "cached_after": kernels._closed_loop_cached(torch.float32, 50)}))
+scheduler._join_prefetch()
+print(json.dumps({"cached_before": before, "procs": procs, "log": scheduler._PREFETCH_LOG,
+                  "cached_after": scheduler._closed_loop_cached(torch.float32, 50)}))
 """
 
 
@@ -40,6 +42,7 @@ MODEL_CHILD = r"""
 import hashlib, json
 import torch
 from anodec import kernels
+from anodec._engine import scheduler
 torch.set_num_threads(1)
 g = torch.Generator().manual_seed(0)
 params = [(0.3 * torch.randn(*s, generator=g)).requires_grad_() for s in ((9, 10), (9,), (1, 9), (1,))]
@@ -49,8 +52,8 @@ for _ in range(3):  # a model's first training steps
     phi = kernels.model_rollout(*params, u, 0.01)
     for grad in torch.autograd.grad((phi * phi).mean(), params):
         digest.update(grad.numpy().tobytes())
-log = list(kernels._PREFETCH_LOG)
-kernels._join_prefetch()
+log = list(scheduler._PREFETCH_LOG)
+scheduler._join_prefetch()
 print(json.dumps({"digest": digest.hexdigest(), "log": log}))
 """
 
@@ -98,9 +101,9 @@ def test_cold_cache_compiles_in_a_process_and_the_foreground_loads(tmp_path):
 def test_a_bad_prefetch_mode_is_a_clear_error(monkeypatch):
     monkeypatch.setenv("ANODEC_KERNEL_PREFETCH", "yes")
     with pytest.raises(ValueError, match=r"ANODEC_KERNEL_PREFETCH='yes': expected one of 1, process, thread, 0"):
-        kernels._prefetch_mode()
+        scheduler._prefetch_mode()
     monkeypatch.setenv("ANODEC_KERNEL_PREFETCH", "process")
-    assert kernels._prefetch_mode() == "process"
+    assert scheduler._prefetch_mode() == "process"
 
 
 def test_cold_model_backward_compiles_in_the_process(tmp_path):
@@ -119,7 +122,7 @@ def test_cold_model_backward_compiles_in_the_process(tmp_path):
 
 
 def test_compile_process_compiles_the_foregrounds_specialisations():
-    """``_rk4.compile_entries`` (what the compile process runs) calls the entry points with exactly the types
+    """``entries.compile_entries`` (what the compile process runs) calls the entry points with exactly the types
     the autograd functions pass: after the torch path compiled them, it adds no new specialisation."""
     g = torch.Generator().manual_seed(0)
     mp = [(0.3 * torch.randn(*s, generator=g)).requires_grad_() for s in ((3, 4), (3,), (1, 3), (1,))]
@@ -128,36 +131,47 @@ def test_compile_process_compiles_the_foregrounds_specialisations():
     for batch in (16, 50):
         phi, u = kernels.closed_loop_rollout(*mp, *cp, torch.rand(batch, 6, generator=g), 0.01, -1.0, 1.0)
         (phi.sum() + u.sum()).backward()
-    before = {key: list(fn.signatures) for key, fn in _rk4._ENTRIES.items()}
-    _rk4.compile_entries(["mf", "mb"], "float32", 5)
+    before = {key: list(fn.signatures) for key, fn in entries._ENTRIES.items()}
+    entries.compile_entries(["mf", "mb"], "float32", 5)
     for batch in (16, 50):
-        _rk4.compile_entries(["cf", "cb"], "float32", batch)
-    assert {key: list(fn.signatures) for key, fn in _rk4._ENTRIES.items()} == before
+        entries.compile_entries(["cf", "cb"], "float32", batch)
+    assert {key: list(fn.signatures) for key, fn in entries._ENTRIES.items()} == before
+
+
+def test_the_compile_process_starts_without_torch(tmp_path):
+    """The compile process's program imports the engine alone (not ``anodec/__init__``): with torch unimportable it
+    still compiles a job and reports it."""
+    code = "import sys\nsys.modules['torch'] = None\n" + entries.CHILD_PROGRAM
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "-c", code, str(ROOT / "anodec"), "mf:float32:5"], env=env,
+                          cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert proc.stdout.split() == ["mf:float32:5"]
 
 
 def test_no_process_without_a_writable_cache(monkeypatch):
-    monkeypatch.setattr(kernels, "_writable", lambda folder: False)
-    assert kernels._spawn_prefetch(torch.float32, 50) is None
-    monkeypatch.setattr(kernels.sys, "executable", "")
-    assert kernels._spawn_prefetch(torch.float32, 50) is None
+    monkeypatch.setattr(scheduler, "_writable", lambda folder: False)
+    assert scheduler._spawn_prefetch(torch.float32, 50) is None
+    monkeypatch.setattr(scheduler.sys, "executable", "")
+    assert scheduler._spawn_prefetch(torch.float32, 50) is None
 
 
 def test_robust_layout_hint(monkeypatch):
     """Inside ``_prefetch_for(16)`` (the robust recipe's batch) the prefetch prepares the 8-lane layout."""
     asked = []
     monkeypatch.setenv("ANODEC_KERNEL_PREFETCH", "1")
-    monkeypatch.setattr(kernels, "_PREFETCHED", set())
-    monkeypatch.setattr(kernels, "_NO_PROCESS", set())
-    monkeypatch.setattr(kernels, "_PREFETCH_PROCS", {})
-    monkeypatch.setattr(kernels, "_closed_loop_cached", lambda td, batch: False)
-    monkeypatch.setattr(kernels, "_spawn_prefetch", lambda td, batch, model_batch=None: asked.append(batch) or "proc")
-    with kernels._prefetch_for(16):
-        kernels._prefetch_closed_loop(torch.float32, early=True)  # a model's first training forward pass
-        kernels._prefetch_closed_loop(torch.float32)  # its first backward: once per (dtype, layout)
-    kernels._prefetch_closed_loop(torch.float32)  # outside: the paper recipe's batch, another layout
+    monkeypatch.setattr(scheduler, "_PREFETCHED", set())
+    monkeypatch.setattr(scheduler, "_NO_PROCESS", set())
+    monkeypatch.setattr(scheduler, "_PREFETCH_PROCS", {})
+    monkeypatch.setattr(scheduler, "_closed_loop_cached", lambda td, batch: False)
+    monkeypatch.setattr(scheduler, "_spawn_prefetch", lambda td, batch, model_batch=None: asked.append(batch) or "proc")
+    with scheduler._prefetch_for(16):
+        scheduler._prefetch_closed_loop(torch.float32, early=True)  # a model's first training forward pass
+        scheduler._prefetch_closed_loop(torch.float32)  # its first backward: once per (dtype, layout)
+    scheduler._prefetch_closed_loop(torch.float32)  # outside: the paper recipe's batch, another layout
     assert asked == [16, 50]
-    assert set(kernels._PREFETCH_PROCS) == {(torch.float32, 8), (torch.float32, 64)}
-    assert kernels._PREFETCH_BATCH == 50
+    assert set(scheduler._PREFETCH_PROCS) == {(torch.float32, 8), (torch.float32, 64)}
+    assert scheduler._PREFETCH_BATCH == 50
 
 
 class _Hung:
@@ -182,26 +196,26 @@ class _Hung:
 
 
 def test_a_hung_compile_process_is_stopped(monkeypatch):
-    monkeypatch.setattr(kernels, "_PREFETCH_TIMEOUT_S", 0.01)
-    for wait in (lambda key: kernels._await_closed_loop(key, False), lambda key: kernels._join_prefetch()):
+    monkeypatch.setattr(scheduler, "_PREFETCH_TIMEOUT_S", 0.01)
+    for wait in (lambda key: scheduler._await_closed_loop(key, False), lambda key: scheduler._join_prefetch()):
         hung = _Hung()
-        entry = kernels._ClosedLoopCompile(hung, 0.0, "cf:float32:50", "cb:float32:50")
-        monkeypatch.setattr(kernels, "_PREFETCH_PROCS", {(torch.float32, 64): entry})
-        monkeypatch.setattr(kernels, "_PREFETCH_LOG", [])
+        entry = scheduler._ClosedLoopCompile(hung, 0.0, "cf:float32:50", "cb:float32:50")
+        monkeypatch.setattr(scheduler, "_PREFETCH_PROCS", {(torch.float32, 64): entry})
+        monkeypatch.setattr(scheduler, "_PREFETCH_LOG", [])
         wait((torch.float32, 64))
-        assert hung.killed and kernels._PREFETCH_PROCS == {}
-        assert kernels._PREFETCH_LOG[-1][1] == "process" and kernels._PREFETCH_LOG[-1][3] in (-9, -1)
+        assert hung.killed and scheduler._PREFETCH_PROCS == {}
+        assert scheduler._PREFETCH_LOG[-1][1] == "process" and scheduler._PREFETCH_LOG[-1][3] in (-9, -1)
 
 
 def test_a_model_backward_compile_that_never_reports_is_stopped(monkeypatch):
     """If the compile process ends or times out without the model backward, it is stopped and logged as not
     done (-1); the foreground then compiles the backward itself."""
     hung = _Hung()
-    monkeypatch.setattr(kernels, "_MODEL_PROCS", {(torch.float32, 8): (hung, "mb:float32:5", 0.0)})
-    monkeypatch.setattr(kernels, "_PREFETCH_LOG", [])
-    kernels._await_model_backward((torch.float32, 8))
-    assert hung.killed and kernels._MODEL_PROCS == {}
-    assert kernels._PREFETCH_LOG[-1][1] == "process: model backward" and kernels._PREFETCH_LOG[-1][3] == -1
+    monkeypatch.setattr(scheduler, "_MODEL_PROCS", {(torch.float32, 8): (hung, "mb:float32:5", 0.0)})
+    monkeypatch.setattr(scheduler, "_PREFETCH_LOG", [])
+    scheduler._await_model_backward((torch.float32, 8))
+    assert hung.killed and scheduler._MODEL_PROCS == {}
+    assert scheduler._PREFETCH_LOG[-1][1] == "process: model backward" and scheduler._PREFETCH_LOG[-1][3] == -1
 
 
 class _FakeCompile:
@@ -227,34 +241,34 @@ class _FakeCompile:
 
 def _track(monkeypatch, proc, help_forward=True):
     key = (torch.float32, 64)
-    entry = kernels._ClosedLoopCompile(proc, 0.0, "cf:float32:50", "cb:float32:50", help_forward=help_forward)
-    monkeypatch.setattr(kernels, "_PREFETCH_PROCS", {key: entry})
-    monkeypatch.setattr(kernels, "_PREFETCH_LOG", [])
+    entry = scheduler._ClosedLoopCompile(proc, 0.0, "cf:float32:50", "cb:float32:50", help_forward=help_forward)
+    monkeypatch.setattr(scheduler, "_PREFETCH_PROCS", {key: entry})
+    monkeypatch.setattr(scheduler, "_PREFETCH_LOG", [])
     return key, entry
 
 
 def test_the_foreground_compiles_the_forward_while_the_process_is_on_the_backward(monkeypatch):
     proc = _FakeCompile()
     key, entry = _track(monkeypatch, proc)
-    kernels._await_closed_loop(key, forward=True)
+    scheduler._await_closed_loop(key, forward=True)
     assert entry.helped and proc.asked == [], "the foreground must not wait for the forward"
-    kernels._await_closed_loop(key, forward=True)  # a second forward (validation, then training): still no wait
+    scheduler._await_closed_loop(key, forward=True)  # a second forward (validation, then training): still no wait
     assert proc.asked == []
-    kernels._await_closed_loop(key, forward=False)
+    scheduler._await_closed_loop(key, forward=False)
     assert proc.asked == ["cb:float32:50"] and proc.killed, "waited for the backward, then stopped the process"
-    assert kernels._PREFETCH_PROCS == {}
-    assert [e[1] for e in kernels._PREFETCH_LOG] == ["foreground: closed-loop forward", "process"]
+    assert scheduler._PREFETCH_PROCS == {}
+    assert [e[1] for e in scheduler._PREFETCH_LOG] == ["foreground: closed-loop forward", "process"]
 
 
 def test_the_foreground_waits_for_the_forward_once_the_process_is_on_it(monkeypatch):
     for done, help_forward in ((["cb:float32:50"], True), ([], False)):  # on the forward; or mode "process"
         proc = _FakeCompile(done)
         key, entry = _track(monkeypatch, proc, help_forward)
-        kernels._await_closed_loop(key, forward=True)
-        assert not entry.helped and proc.asked == ["cf:float32:50"] and key in kernels._PREFETCH_PROCS
-        kernels._await_closed_loop(key, forward=False)
-        assert not proc.killed and kernels._PREFETCH_PROCS == {}
-        assert [e[1:4:2] for e in kernels._PREFETCH_LOG] == [("process", 0)]
+        scheduler._await_closed_loop(key, forward=True)
+        assert not entry.helped and proc.asked == ["cf:float32:50"] and key in scheduler._PREFETCH_PROCS
+        scheduler._await_closed_loop(key, forward=False)
+        assert not proc.killed and scheduler._PREFETCH_PROCS == {}
+        assert [e[1:4:2] for e in scheduler._PREFETCH_LOG] == [("process", 0)]
 
 
 def test_an_interrupt_while_waiting_stops_the_process(monkeypatch):
@@ -265,5 +279,5 @@ def test_an_interrupt_while_waiting_stops_the_process(monkeypatch):
     proc = Interrupted(["cb:float32:50"])
     key, _ = _track(monkeypatch, proc)
     with pytest.raises(KeyboardInterrupt):
-        kernels._await_closed_loop(key, forward=True)
-    assert proc.killed and kernels._PREFETCH_PROCS == {}
+        scheduler._await_closed_loop(key, forward=True)
+    assert proc.killed and scheduler._PREFETCH_PROCS == {}
