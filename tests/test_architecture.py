@@ -158,3 +158,29 @@ def test_the_cores_exceptions_live_in_errors():
                     for b in node.bases):
                 bad.append(f"{rel}: {node.name}")
     assert not bad, f"define these in anodec/errors.py (and re-export them): {bad}"
+
+
+
+def test_the_engine_stands_alone():
+    """``anodec._engine`` (the compiled kernels and their compile scheduler) imports nothing of anodec outside itself
+    and never torch (but for annotations), so its background compile process starts without either; ``kernels`` is
+    its torch side."""
+    graph = import_graph()
+    engine = {m for m in graph if m == "anodec._engine" or m.startswith("anodec._engine.")}
+    assert {"anodec._engine.entries", "anodec._engine.scheduler"} <= engine
+    outside = {m: sorted(t for t in graph[m] if t not in engine) for m in engine}
+    assert not {m: t for m, t in outside.items() if t}, f"the engine imports anodec outside itself: {outside}"
+    torch_users = []
+    for path in sorted((PACKAGE / "_engine").rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        annotations_only = {id(n) for block in ast.walk(tree)
+                            if isinstance(block, ast.If) and ast.unparse(block.test).endswith("TYPE_CHECKING")
+                            for n in ast.walk(block)}
+        for node in ast.walk(tree):
+            if id(node) in annotations_only:
+                continue
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            if any(n.split(".")[0] == "torch" for n in names):
+                torch_users.append(f"{path.name}:{node.lineno}")
+    assert not torch_users, f"engine modules import torch: {torch_users}"
