@@ -740,8 +740,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="paper: the paper's Algorithm (default); pi-loop (alias robust): anodec.recipes.robust (PI start with integral action, "
                           "feedthrough and anti-windup, ensemble, data in the loop; needs a plant to run, not --data; its step counts are "
                           "--recipe-option values, --model-steps etc. apply to paper only); feedforward: anodec.recipes.feedforward (the "
-                          "pi-loop recipe, then a reference feedforward planned through its models, kept if the rig says it is "
-                          "better; --recipe-option sets its pi-loop options)")
+                          "pi-loop recipe, then a feedforward of the reference window trained on its models, kept if the rig says "
+                          "it is better; --recipe-option sets its pi-loop options)")
     des.add_argument("--recipe-option", action="append", metavar="KEY=VALUE", default=None,
                      help="with --recipe robust: one option of anodec.robust.RobustRecipe (repeatable), e.g. ensemble=5, "
                           "keep_rule=mean, tuner_data=false, rig_snapshots=0.1,0.33 (default: none, the recipe's defaults)")

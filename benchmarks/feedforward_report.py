@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +37,15 @@ def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write(out / "control_quality.csv", q.to_csv(index=False).encode(), overwrite=True)
         atomic_write(out / "control_quality_designs.csv", d.to_csv(index=False).encode(), overwrite=True)
-        logs = b"".join((f / "control_quality_runs.jsonl").read_bytes() for f in inputs if (f / "control_quality_runs.jsonl").exists())
-        atomic_write(out / "control_quality_runs.jsonl", logs, overwrite=True)
+        lines = []
+        for f in inputs:  # the run logs, their --out folders named as build/<folder> (no machine paths in committed files)
+            log = f / "control_quality_runs.jsonl"
+            for line in log.read_text().splitlines() if log.exists() else []:
+                entry = json.loads(line)
+                if "command" in entry:
+                    entry["command"] = re.sub(r"--out \S+", f"--out build/{f.name}", entry["command"])
+                lines.append(json.dumps(entry))
+        atomic_write(out / "control_quality_runs.jsonl", ("\n".join(lines) + "\n").encode(), overwrite=True)
     return q, d
 
 

@@ -148,7 +148,7 @@ def test_bad_options_and_feedback_are_named():
 
 def test_the_feedforward_recipe_designs_checks_on_the_rig_and_logs_the_prediction():
     assert recipe_named("feedforward") is RECIPES["feedforward"] is FEEDFORWARD
-    recipe = FeedforwardRecipe(base=TINY, plan=F.FeedforwardOptions(iterations=5))
+    recipe = FeedforwardRecipe(base=TINY, kind="plan", plan=F.FeedforwardOptions(iterations=5))
     rig = Tank()
     result = design(rig, seed=0, recipe=recipe, trial_duration=0.5, progress=False)
     c = result.config
@@ -160,7 +160,7 @@ def test_the_feedforward_recipe_designs_checks_on_the_rig_and_logs_the_predictio
     assert ff["kept"].startswith("feedforward" if kept_ff else "base")
     ff_mean, base_mean = np.mean(ff["feedforward_rig_rmse_per_reference_deg"]), np.mean(ff["base_rig_rmse_per_reference_deg"])
     assert kept_ff == (ff_mean < 0.95 * base_mean)  # the default rule: the margin on the mean of the loop references
-    always = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, plan=recipe.plan, keep_rule="always"),
+    always = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, kind="plan", plan=recipe.plan, keep_rule="always"),
                     trial_duration=0.5, progress=False)
     assert isinstance(always.controller, F.FeedforwardPI) and always.config["feedforward"]["kept"] == "feedforward"
     base = design(Tank(), seed=0, recipe=TINY, trial_duration=0.5, progress=False)

@@ -447,8 +447,9 @@ def feedforward_rig_time(plant: str, budget: Budget) -> float:
 
 @register_method("anodec_ff", check=_robust_check({}))
 def _anodec_ff(task: Task) -> Design:
-    """The feedforward recipe (:mod:`anodec.recipes.feedforward`): ``anodec_robust``, then a planned feedforward."""
-    return _ff_design(task)
+    """The feedforward recipe (:mod:`anodec.recipes.feedforward`) with ``kind="plan"``: ``anodec_robust``, then a
+    feedforward planned per reference through its models."""
+    return _ff_design(task, kind="plan")
 
 
 #: the latest base design of the feedforward methods, ``key -> (result, rig after it, wall time)``: the methods of
@@ -508,7 +509,7 @@ def _anodec_preview(task: Task) -> Design:
 @register_method("anodec_ff_always", check=_robust_check({}))
 def _anodec_ff_always(task: Task) -> Design:
     """``anodec_ff`` with ``keep_rule="always"``: the feedforward controller whatever its loop trials say (ablation)."""
-    return _ff_design(task, keep_rule="always")
+    return _ff_design(task, kind="plan", keep_rule="always")
 
 
 @register_method("pi_tuned_anodec_ff", check=_robust_check({}))

@@ -244,7 +244,9 @@ def run_sweep(
         raise ValueError(f"{out} holds results of another budget ({previous[0].get('budget')}); this run has {asdict(budget)}. "
                          "Use another --out folder, so results of different budgets never mix.")
     writer = _Writer(out)
-    _log_run(out, {"event": "start", "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "plants": list(plants),
+    from .._version import source_commit
+
+    _log_run(out, {"event": "start", "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "commit": source_commit(), "plants": list(plants),
                    "methods": list(methods), "seeds": [int(s) for s in seeds], "budget": asdict(budget), **(meta or {})})
     _, designs = load_results(out)
     done = set(zip(designs.plant, designs.seed.astype(int), designs.method))

@@ -49,7 +49,8 @@ class FeedforwardRecipe:
     ----------
     base : RobustRecipe
         The PI-loop recipe run first: its tuned PI is the feedback, its ensemble the models.
-    kind : {"plan", "preview"}
+    kind : {"preview", "plan"}
+        ``"preview"`` (the default: the better of the two on the scoreboard, ``benchmarks/feedforward/summary.md``):
         ``"plan"``: a :class:`~anodec.feedforward.FeedforwardPI`, which optimises each reference's feedforward
         through the models before its trial (the host needs the models at run time). ``"preview"``: a
         :class:`~anodec.feedforward.PreviewPI`, a feedforward of the reference window ``[t, t + H)``
@@ -70,7 +71,7 @@ class FeedforwardRecipe:
     """
 
     base: RobustRecipe = ROBUST
-    kind: str = "plan"
+    kind: str = "preview"
     plan: FeedforwardOptions = FeedforwardOptions()
     preview: PreviewOptions = PreviewOptions()
     pool_size: int = 128
