@@ -353,16 +353,20 @@ def _load_pid(hp: dict, side: Path) -> PID:
         raise CheckpointError(f"{side}: hyperparameters {hp} do not build a PID: {exc}") from None
 
 
+def _pid_of(hp: dict, want: tuple[str, ...], kind: str, side: Path) -> PID:
+    """The PI of a controller built on one (``hp["pid"]``), after checking ``hp`` has exactly the fields ``want``."""
+    if sorted(hp) != sorted(want):
+        raise CheckpointError(f"{side}: a {kind} checkpoint's hyperparameters are {list(want)}, got {sorted(hp)}")
+    if not isinstance(hp["pid"], dict):
+        raise CheckpointError(f"{side}: hyperparameter 'pid' must be an object, got {hp['pid']!r}")
+    return _load_pid(dict(hp["pid"]), side)
+
+
 def _load_feedforward(hp: dict, state: dict, weights: Path, side: Path) -> "FeedforwardPI":
     """The :class:`~anodec.feedforward.FeedforwardPI` of a checkpoint: its PI, options and every model checked."""
     from .feedforward import FeedforwardOptions, FeedforwardPI
 
-    want = ("pid", "dt", "phi_range", "options", "models")
-    if sorted(hp) != sorted(want):
-        raise CheckpointError(f"{side}: a FeedforwardPI checkpoint's hyperparameters are {list(want)}, got {sorted(hp)}")
-    if not isinstance(hp["pid"], dict):
-        raise CheckpointError(f"{side}: hyperparameter 'pid' must be an object, got {hp['pid']!r}")
-    pid = _load_pid(dict(hp["pid"]), side)
+    pid = _pid_of(hp, ("pid", "dt", "phi_range", "options", "models"), "FeedforwardPI", side)
     models_hp, options = hp["models"], hp["options"]
     if not (isinstance(models_hp, list) and models_hp and all(isinstance(m, dict) for m in models_hp)):
         raise CheckpointError(f"{side}: hyperparameter 'models' must be a non-empty list of objects")
@@ -395,12 +399,7 @@ def _load_preview(hp: dict, side: Path) -> "PreviewPI":
     """The :class:`~anodec.feedforward.PreviewPI` of a JSON-only checkpoint (every field checked)."""
     from .feedforward import PreviewPI
 
-    want = ("pid", "weights", "horizon", "band", "dt")
-    if sorted(hp) != sorted(want):
-        raise CheckpointError(f"{side}: a PreviewPI checkpoint's hyperparameters are {list(want)}, got {sorted(hp)}")
-    if not isinstance(hp["pid"], dict):
-        raise CheckpointError(f"{side}: hyperparameter 'pid' must be an object, got {hp['pid']!r}")
-    pid = _load_pid(dict(hp["pid"]), side)
+    pid = _pid_of(hp, ("pid", "weights", "horizon", "band", "dt"), "PreviewPI", side)
     weights, band, horizon = hp["weights"], hp["band"], hp["horizon"]
     if not (isinstance(weights, list) and all(_number(w) for w in weights)):
         raise CheckpointError(f"{side}: hyperparameter 'weights' must be a list of finite numbers")

@@ -62,9 +62,9 @@ def python_run(controller, phi, ref) -> np.ndarray:
     return np.array([rt.step(float(p), float(r)) for p, r in zip(phi, ref)])
 
 
-def compile_driver(out: Path, tmp_path: Path) -> str:
-    """Compile the export in ``out`` with :data:`DRIVER` (strict C99); return the executable."""
-    Path(out, "driver.c").write_text(DRIVER)
+def compile_driver(out: Path, tmp_path: Path, driver: str = DRIVER) -> str:
+    """Compile the export in ``out`` with ``driver`` (default :data:`DRIVER`; strict C99); return the executable."""
+    Path(out, "driver.c").write_text(driver)
     exe = str(tmp_path / "driver")
     subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", exe, "driver.c", "anodec_controller.c", "-lm"],
                    cwd=out, check=True, capture_output=True, text=True)

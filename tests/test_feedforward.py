@@ -203,7 +203,7 @@ def test_c_export_of_the_plans_matches_the_python_runtime(tmp_path):
 
     from anodec.export import ExportError, export
 
-    from .test_export import CC
+    from .test_export import compile_driver
 
     ff = F.FeedforwardPI(PI, _models(2), 0.01, (-1.0, 1.0), F.FeedforwardOptions(iterations=10))
     refs = {"step": _refs()[0], "sine": _refs()[1]}
@@ -233,11 +233,7 @@ int main(int argc, char **argv) {
     return 0;
 }
 """
-    out = tmp_path / "out"
-    (out / "driver.c").write_text(driver)
-    exe = str(tmp_path / "driver")
-    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", exe, "driver.c", "anodec_controller.c", "-lm"],
-                   cwd=out, check=True, capture_output=True, text=True)
+    exe = compile_driver(tmp_path / "out", tmp_path, driver)
     rng = np.random.default_rng(4)
     for which, ref in enumerate(refs.values()):
         n = ref.size + 20  # past the plan's end: its last value is held
@@ -298,7 +294,7 @@ def test_preview_checkpoint_and_c_export_match_the_python_runtime(tmp_path):
     from anodec import checkpoint
     from anodec.export import export
 
-    from .test_export import CC
+    from .test_export import compile_driver
 
     rng = np.random.default_rng(2)
     H = 7
@@ -330,11 +326,7 @@ int main(int argc, char **argv) {
     return 0;
 }
 """
-    out = tmp_path / "out"
-    (out / "driver.c").write_text(driver)
-    exe = str(tmp_path / "driver")
-    subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror", "-o", exe, "driver.c", "anodec_controller.c", "-lm"],
-                   cwd=out, check=True, capture_output=True, text=True)
+    exe = compile_driver(tmp_path / "out", tmp_path, driver)
     ref = _refs(300)[1] * 2.5
     phi = 0.4 * np.sin(np.arange(300) * 0.03)
     windows = F._windows(ref[None], H)[0]
