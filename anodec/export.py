@@ -412,6 +412,30 @@ def _provenance(seed, data_hash, meta: Mapping | None) -> dict:
     return prov
 
 
+def _sources(controller, *, dt, ranges, seed, data_hash, meta: Mapping | None):
+    """``(controller, dt, ranges, provenance)`` of an export, from its three sources in one place.
+
+    Each field comes from the first that has it: the explicit argument, then a :class:`~anodec.DesignResult`
+    (its dataset's ``dt``, angle range and fingerprint, its config's seed), then a checkpoint sidecar ``meta``
+    (its ``dt``, ``ranges``, ``seed``, ``data_hash`` and the version that trained it).
+    """
+    from .pipeline import DesignResult
+
+    meta = dict(meta or {})
+    if isinstance(controller, DesignResult):
+        ds = controller.dataset
+        dt = ds.dt if dt is None else dt
+        ranges = {"phi_min": ds.phi_min, "phi_max": ds.phi_max, **(ranges or {})}
+        seed = controller.config.get("seed") if seed is None else seed
+        data_hash = ds.fingerprint() if data_hash is None else data_hash
+        controller = controller.controller
+    if dt is None:
+        dt = meta.get("dt", (meta.get("extra") or {}).get("dt"))
+    if ranges is None and isinstance(meta.get("ranges"), Mapping):
+        ranges = {k: v for k, v in meta["ranges"].items() if k in ("phi_min", "phi_max")}
+    return controller, dt, ranges, _provenance(seed, data_hash, meta)
+
+
 def _ranges(controller: NeuralODEController | PID, ranges: Mapping | None) -> dict:
     out = {"u_min": float(controller.u_min), "u_max": float(controller.u_max), "phi_min": None, "phi_max": None}
     for key, value in (ranges or {}).items():
@@ -513,20 +537,7 @@ def export(
         If the controller's linear part is unstable on its own (a pole of ``M``
         with ``|z| > 1``, see :func:`anodec.loop.check_stability`); it is exported all the same.
     """
-    from .pipeline import DesignResult
-
-    meta = dict(meta or {})
-    if isinstance(controller, DesignResult):
-        ds = controller.dataset
-        dt = ds.dt if dt is None else dt
-        ranges = {"phi_min": ds.phi_min, "phi_max": ds.phi_max, **(ranges or {})}
-        seed = controller.config.get("seed") if seed is None else seed
-        data_hash = ds.fingerprint() if data_hash is None else data_hash
-        controller = controller.controller
-    if dt is None:
-        dt = meta.get("dt", (meta.get("extra") or {}).get("dt"))
-    if ranges is None and isinstance(meta.get("ranges"), Mapping):
-        ranges = {k: v for k, v in meta["ranges"].items() if k in ("phi_min", "phi_max")}
+    controller, dt, ranges, prov = _sources(controller, dt=dt, ranges=ranges, seed=seed, data_hash=data_hash, meta=meta)
     formats = tuple(formats)
     unknown = [f for f in formats if f not in FORMATS]
     if unknown or not formats:
@@ -537,27 +548,22 @@ def export(
 
     if references is not None and not isinstance(controller, FeedforwardPI):
         raise ExportError(f"references= applies to a FeedforwardPI (its plans are made per reference), not a {type(controller).__name__}")
-    if isinstance(controller, FeedforwardPI):
+    if isinstance(controller, (FeedforwardPI, PreviewPI)):  # made for one period: dt, if given, must be it
         dt = controller.dt if dt is None else _check_dt(dt)
         if not math.isclose(dt, controller.dt, rel_tol=1e-9):
-            raise ExportError(f"dt={dt!r} s, but the FeedforwardPI plans for dt={controller.dt!r} s")
+            raise ExportError(f"dt={dt!r} s, but the {type(controller).__name__} is made for dt={controller.dt!r} s")
+    if isinstance(controller, FeedforwardPI):
         plans = _plans(controller, references)
         rng = _ranges(controller.pid, ranges)
-        prov = _provenance(seed, data_hash, meta)
         doc = pid_json_dict(controller.pid, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, plans=plans)
         header, source = pid_c_sources(controller.pid, dt, rng, prov, _g, plans=plans)
     elif isinstance(controller, PreviewPI):
-        dt = controller.dt if dt is None else _check_dt(dt)
-        if not math.isclose(dt, controller.dt, rel_tol=1e-9):
-            raise ExportError(f"dt={dt!r} s, but the PreviewPI was trained for dt={controller.dt!r} s")
         rng = _ranges(controller.pid, ranges)
-        prov = _provenance(seed, data_hash, meta)
         doc = pid_json_dict(controller.pid, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, preview=controller)
         header, source = pid_c_sources(controller.pid, dt, rng, prov, _g, preview=controller)
     elif isinstance(controller, PID):  # e.g. the tuned PI start the robust recipe kept
         dt = _check_dt(dt)
         rng = _ranges(controller, ranges)
-        prov = _provenance(seed, data_hash, meta)
         doc = pid_json_dict(controller, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION)
         header, source = pid_c_sources(controller, dt, rng, prov, _g)
     else:
@@ -566,7 +572,6 @@ def export(
 
         check_stability(controller, folded.dt, stacklevel=3)  # warns (UnstableControllerWarning) for |z| > 1; still exported
         rng = _ranges(controller, ranges)
-        prov = _provenance(seed, data_hash, meta)
         doc = _json_dict(controller, folded, rng, prov)
         header, source = c_sources(folded, rng, prov)
     if "json" in formats:
