@@ -1,5 +1,8 @@
 """Reference feedforward planned through the learned models: a two-degree-of-freedom controller.
 
+(About 550 lines and one job: its two controllers, :class:`FeedforwardPI` and :class:`PreviewPI`, share the planner's
+loss, its compiled adjoint and the runtime, so they stay together.)
+
 The references this package tracks are planned trajectories, known before each trial. A
 :class:`FeedforwardPI` uses that: before a trial (:meth:`FeedforwardRuntime.plan`, which
 :func:`anodec.run_trial` calls with the whole reference) it optimises an input trajectory
