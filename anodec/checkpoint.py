@@ -30,6 +30,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
 from ._io import folder_lock, read_json, settle_unit, write_unit
@@ -410,6 +411,6 @@ def _load_preview(hp: dict, side: Path) -> "PreviewPI":
     if not _number(hp["dt"], positive=True):
         raise CheckpointError(f"{side}: hyperparameter 'dt' must be a sample period > 0 (s), got {hp['dt']!r}")
     try:
-        return PreviewPI(pid, weights, horizon, (float(band[0]), float(band[1])), float(hp["dt"]))
+        return PreviewPI(pid, np.asarray(weights, dtype=float), horizon, (float(band[0]), float(band[1])), float(hp["dt"]))
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{side}: does not build a PreviewPI: {exc}") from None

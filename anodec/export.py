@@ -549,18 +549,14 @@ def export(
     if references is not None and not isinstance(controller, FeedforwardPI):
         raise ExportError(f"references= applies to a FeedforwardPI (its plans are made per reference), not a {type(controller).__name__}")
     if isinstance(controller, (FeedforwardPI, PreviewPI)):  # made for one period: dt, if given, must be it
-        dt = controller.dt if dt is None else _check_dt(dt)
-        if not math.isclose(dt, controller.dt, rel_tol=1e-9):
-            raise ExportError(f"dt={dt!r} s, but the {type(controller).__name__} is made for dt={controller.dt!r} s")
-    if isinstance(controller, FeedforwardPI):
-        plans = _plans(controller, references)
+        made = controller.dt if dt is None else _check_dt(dt)
+        if not math.isclose(made, controller.dt, rel_tol=1e-9):
+            raise ExportError(f"dt={made!r} s, but the {type(controller).__name__} is made for dt={controller.dt!r} s")
         rng = _ranges(controller.pid, ranges)
-        doc = pid_json_dict(controller.pid, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, plans=plans)
-        header, source = pid_c_sources(controller.pid, dt, rng, prov, _g, plans=plans)
-    elif isinstance(controller, PreviewPI):
-        rng = _ranges(controller.pid, ranges)
-        doc = pid_json_dict(controller.pid, dt, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, preview=controller)
-        header, source = pid_c_sources(controller.pid, dt, rng, prov, _g, preview=controller)
+        kind: dict[str, Any] = ({"plans": _plans(controller, references)} if isinstance(controller, FeedforwardPI)
+                                else {"preview": controller})
+        doc = pid_json_dict(controller.pid, made, rng, prov, fmt=_JSON_FORMAT, version=_JSON_VERSION, **kind)
+        header, source = pid_c_sources(controller.pid, made, rng, prov, _g, **kind)
     elif isinstance(controller, PID):  # e.g. the tuned PI start the robust recipe kept
         dt = _check_dt(dt)
         rng = _ranges(controller, ranges)
