@@ -397,9 +397,11 @@ def _design(args: argparse.Namespace) -> int:
     else:
         dataset = None
         rig, where, unit = _plant(args)
+    name = "the feedforward recipe (its PI-loop base" if args.recipe == "feedforward" else "the robust recipe"
+    close = ")" if args.recipe == "feedforward" else ""
     steps = (f"{args.model_steps:,} model steps, {args.controller_steps:,} controller steps" if args.recipe == "paper"
-             else "the robust recipe's defaults" if not options
-             else "the robust recipe with " + ", ".join(f"{k}={v!r}" for k, v in options.items()))
+             else f"{name}'s defaults{close}" if not options
+             else f"{name} with " + ", ".join(f"{k}={v!r}" for k, v in options.items()) + close)
     _log(f"design: {where}; {steps}, seed {args.seed}")
     try:
         if args.recipe == "paper":
