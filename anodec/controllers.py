@@ -473,8 +473,12 @@ class PIDRuntime:
         self.derivative = 0.0
         self._last_phi = None
 
-    def step(self, phi: float, reference: float) -> float:
-        """Return ``u_k`` for the angle and reference at ``t_k``."""
+    def step(self, phi: float, reference: float, offset: float = 0.0) -> float:
+        """Return ``u_k`` for the angle and reference at ``t_k``.
+
+        ``offset`` is added to the command before the clip (and so counts for the anti-windup): the reference
+        feedforward of :class:`~anodec.feedforward.FeedforwardPI` and :class:`~anodec.feedforward.PreviewPI`.
+        """
         p = self.pid
         error = reference - phi
         if p.kd != 0.0 and self._last_phi is not None:
@@ -482,7 +486,7 @@ class PIDRuntime:
             alpha = self.dt / (p.derivative_filter + self.dt)
             self.derivative += alpha * (raw - self.derivative)
         self._last_phi = phi
-        unclipped = p.feedforward * reference + p.kp * error + p.ki * self.integral + p.kd * self.derivative
+        unclipped = offset + p.feedforward * reference + p.kp * error + p.ki * self.integral + p.kd * self.derivative
         u = min(max(unclipped, p.u_min), p.u_max)
         saturated_up = unclipped > p.u_max and error > 0
         saturated_down = unclipped < p.u_min and error < 0

@@ -134,6 +134,19 @@ def _fast_rollout(params: tuple[np.ndarray, ...], pid: PID, u_ff: np.ndarray, re
                               float(pid.u_min), float(pid.u_max), float(dt), bool(pid.anti_windup))
 
 
+def _loss(params, pid: PID, u_ff: np.ndarray, refs: np.ndarray, dt: float, scale: float,
+          options: "FeedforwardOptions") -> tuple[np.ndarray, tuple]:
+    """The plan's loss per reference ``(R,)``, and what :func:`_loss_and_grad` needs for the gradient."""
+    rollout = _fast_rollout(params, pid, u_ff, refs, dt)
+    phi = rollout[0]
+    err = refs[None] - phi
+    mean = phi.mean(axis=0, keepdims=True)
+    du = scale * np.diff(u_ff, axis=1)
+    loss = ((err ** 2).mean(axis=(0, 2)) + options.spread * ((phi - mean) ** 2).mean(axis=(0, 2))
+            + options.smooth * (du ** 2).mean(axis=1))
+    return loss, (rollout, err, mean, du)
+
+
 def _loss_and_grad(params, pid: PID, u_ff: np.ndarray, refs: np.ndarray, dt: float, scale: float,
                    options: "FeedforwardOptions") -> tuple[np.ndarray, np.ndarray]:
     """The plan's loss per reference ``(R,)`` and the gradient of their sum with respect to ``u_ff`` ``(R, N)``.
@@ -143,13 +156,8 @@ def _loss_and_grad(params, pid: PID, u_ff: np.ndarray, refs: np.ndarray, dt: flo
     """
     from . import _ff_kernel
 
-    phi, xs, us, lin, integ = _fast_rollout(params, pid, u_ff, refs, dt)
+    loss, ((phi, xs, us, lin, integ), err, mean, du) = _loss(params, pid, u_ff, refs, dt, scale, options)
     E, R, N = phi.shape
-    err = refs[None] - phi
-    mean = phi.mean(axis=0, keepdims=True)
-    du = scale * np.diff(u_ff, axis=1)
-    loss = ((err ** 2).mean(axis=(0, 2)) + options.spread * ((phi - mean) ** 2).mean(axis=(0, 2))
-            + options.smooth * (du ** 2).mean(axis=1))
     g = (-2.0 * err + 2.0 * options.spread * (phi - mean)) / (E * N)
     W, bu, b1, c, _ = params
     gff = _ff_kernel.adjoint(W, bu, b1, c, float(pid.kp), float(pid.ki), float(dt), xs, us, lin, integ, g).sum(axis=0)
@@ -342,19 +350,12 @@ class FeedforwardRuntime:
 
     def step(self, phi: float, reference: float) -> float:
         """``u_k = clip(u_ff,k + PI)`` with the PI's anti-windup on the total; advances the sample index."""
-        return self._step(phi, reference, self.controller.pid)
+        return self._step(phi, reference)
 
-    def _step(self, phi: float, reference: float, p: PID) -> float:
+    def _step(self, phi: float, reference: float) -> float:
         ff = float(self._ff[min(self._k, self._ff.size - 1)])
         self._k += 1
-        pi = self._pi
-        error = reference - phi
-        unclipped = ff + p.kp * error + p.ki * pi.integral
-        u = min(max(unclipped, p.u_min), p.u_max)
-        held = (unclipped > p.u_max and error > 0) or (unclipped < p.u_min and error < 0)
-        if not (p.anti_windup and held):
-            pi.integral += error * pi.dt
-        return u
+        return self._pi.step(phi, reference, offset=ff)
 
 
 # ---------------------------------------------------------------------------
@@ -449,7 +450,7 @@ def fit_preview(models: Sequence[Any], pid: PID, references: np.ndarray, dt: flo
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x9E37]))
 
     def pool_loss(weights: np.ndarray) -> float:
-        loss, _ = _loss_and_grad(params, pid, span_u * feats @ weights, refs, float(dt), scale, plan)
+        loss, _ = _loss(params, pid, span_u * feats @ weights, refs, float(dt), scale, plan)
         return float(loss.mean())
 
     best, best_w = pool_loss(w), w.copy()
@@ -555,4 +556,4 @@ class PreviewPIRuntime(FeedforwardRuntime):
         if not self._planned:  # no preview: the window is the present reference
             self._ff = self.preview.feedforward(np.full(self.preview.horizon + 1, float(reference)))[:1]
             self._k = 0
-        return self._step(phi, reference, self.preview.pid)
+        return self._step(phi, reference)

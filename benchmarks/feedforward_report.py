@@ -22,7 +22,7 @@ import pandas as pd
 
 from anodec._io import atomic_write
 from anodec._version import source_commit
-from anodec.bench.floor import excess_ratio_seeds, plant_floors
+from anodec.bench.floor import _cell, excess_ratio_seeds, plant_floors
 
 BASELINE = "pi_tuned_anodec_ff"
 FROM_ROBUST = ["pi_tuned", "pi_tuned_robust", "anodec_robust", "pi_oracle"]
@@ -47,11 +47,6 @@ def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
                 lines.append(json.dumps(entry))
         atomic_write(out / "control_quality_runs.jsonl", ("\n".join(lines) + "\n").encode(), overwrite=True)
     return q, d
-
-
-def _cell(values) -> str:
-    v = np.asarray(list(values), float)
-    return f"{v.mean():.2f} ± {v.std():.2f}" if v.size > 1 else f"{v.mean():.2f}"
 
 
 def _ratio_table(plants, methods, seeds_of, baseline: str) -> list[str]:

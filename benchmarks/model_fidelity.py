@@ -22,6 +22,7 @@ import numpy as np
 
 from anodec._io import atomic_write
 from anodec._version import source_commit
+from anodec.bench.floor import _cell
 from anodec.bench.runner import load_results
 
 
@@ -39,10 +40,6 @@ def _rows(folder: Path, method: str) -> list[dict]:
                     "ff_measured": float(np.mean(ff["feedforward_rig_rmse_per_reference_deg"])),
                     "ff_predicted": float(ff["feedforward_predicted_rmse_deg"]), "kept": ff["kept"]})
     return out
-
-
-def _cell(values: list[float]) -> str:
-    return f"{np.mean(values):.2f} ± {np.std(values):.2f}" if len(values) > 1 else f"{values[0]:.2f}"
 
 
 def table(rows: list[dict]) -> str:

@@ -126,14 +126,13 @@ class FeedforwardRecipe:
         limits = RigLimits.of(rig)
         dt = limits.dt
         gains = config["pi_start"]
-        pid = result.controller if isinstance(result.controller, PID) else \
-            PID(kp=float(gains["kp"]), ki=float(gains["ki"]), kd=0.0, u_min=limits.u_min, u_max=limits.u_max)
+        # the tuned PI start (the PID the base kept, when it kept one): the feedback
+        feedback = PID(kp=float(gains["kp"]), ki=float(gains["ki"]), kd=0.0, u_min=limits.u_min, u_max=limits.u_max)
         n = time_grid(trial_duration, dt).size
         lo, hi = config["reachable_band"]
         refs = loop_references(self.base, lo, hi, n, dt, seed)
         try:
             run.stage = "feedforward"
-            feedback = PID(kp=pid.kp, ki=pid.ki, kd=0.0, u_min=pid.u_min, u_max=pid.u_max)
             phi_range = (limits.phi_min, limits.phi_max)
             ff: Any
             if self.kind == "plan":
