@@ -186,16 +186,43 @@ def _model(result, unit: str) -> str:
     return out
 
 
+def _feedback(controller):
+    """The feedback part of a controller (the loop view's): a feedforward controller's PI, else itself."""
+    from .feedforward import FeedforwardPI, PreviewPI
+
+    return controller.pid if isinstance(controller, (FeedforwardPI, PreviewPI)) else controller
+
+
+def _feedforward(cfg: Mapping) -> str:
+    """Why the feedforward recipe kept what it kept: its loop references, measured and predicted."""
+    ff = cfg["feedforward"]
+    rows = [["feedforward", " ".join(_num(r) for r in ff["feedforward_rig_rmse_per_reference_deg"]),
+             _num(ff["feedforward_predicted_rmse_deg"])],
+            ["the PI-loop recipe's pick", " ".join(_num(r) for r in ff["base_rig_rmse_per_reference_deg"]), "–"]]
+    return (f"<p>Then the feedforward ({_e(ff['kind'])}) ran on the same loop references and was kept only if better "
+            f"by more than keep_margin = {_num(ff['keep_margin'])} (keep_rule = {_e(ff['keep_rule'])}): kept "
+            f"<b>{_e(ff['kept'])}</b>. The models predicted {_num(ff['pi_predicted_rmse_deg'])} deg for the tuned PI "
+            "there.</p>" + _table(("candidate", "rig RMSE per loop reference [deg]", "predicted [deg]"), rows,
+                                  0 if ff["kept"] == "feedforward" else 1))
+
+
 def _controller(result) -> str:
     from .controllers import PID
+    from .feedforward import FeedforwardPI, PreviewPI
 
     cfg, fit, c = result.config, result.controller_fit, result.controller
     if isinstance(c, PID):
         what = f"<p>A PID: kp = {_num(c.kp)}, ki = {_num(c.ki)}, kd = {_num(c.kd)}.</p>"
+    elif isinstance(c, FeedforwardPI):
+        what = (f"<p>A PI (kp = {_num(c.pid.kp)}, ki = {_num(c.pid.ki)}) plus a reference feedforward planned for each "
+                f"reference through {len(c.models)} models before its trial.</p>")
+    elif isinstance(c, PreviewPI):
+        what = (f"<p>A PI (kp = {_num(c.pid.kp)}, ki = {_num(c.pid.ki)}) plus a feedforward of the reference over the "
+                f"next {c.horizon} samples ({_num(c.horizon * c.dt)} s).</p>")
     else:
         what = (f"<p>A neural-ODE controller: latent size {c.latent_size}, anti-windup {_num(c.anti_windup)}, "
                 f"feedthrough {c.feedthrough}.</p>")
-    if cfg.get("recipe") == "robust":
+    if cfg.get("recipe") in ("robust", "feedforward"):
         chosen = next((h["chosen"] for h in cfg.get("history", []) if "chosen" in h), "round 0")
         why = (f"<p>Why: the robust recipe ran each candidate on the rig on its loop references and kept "
                f"<b>{_e(chosen)}</b>: the lowest mean rig RMSE, where the start stays unless beaten by more than "
@@ -206,6 +233,8 @@ def _controller(result) -> str:
         rows = [[_e(h["candidate"]), _num(h["rig_rmse_deg"]), " ".join(_num(r) for r in h.get("rig_rmse_per_reference_deg", []))]
                 for h in cands]
         why += _table(("candidate", "rig RMSE, mean [deg]", "per loop reference [deg]"), rows, kept) if rows else ""
+        if "feedforward" in cfg:
+            why += _feedforward(cfg)
     else:
         why = (f"<p>Why: the paper's recipe keeps the controller snapshot with the lowest closed-loop loss on the "
                f"model over its validation references: step {fit.best_step:,} of {fit.steps_done:,} (loss "
@@ -216,7 +245,7 @@ def _controller(result) -> str:
 def _loop(result, controllers: Mapping[str, Any]) -> str:
     from .loop import controller_poles, loop_gain, margins
 
-    c, ds = result.controller, result.dataset
+    c, ds = _feedback(result.controller), result.dataset  # a feedforward acts outside the loop: its PI is the loop
     try:
         poles = controller_poles(c, ds.dt)
     except TypeError as exc:
@@ -229,8 +258,8 @@ def _loop(result, controllers: Mapping[str, Any]) -> str:
     loops, rows = {}, []
     for name, ctrl in controllers.items():
         try:
-            m = margins(ctrl, result.model, ds.dt, reference)
-            loops[name] = loop_gain(ctrl, result.model, ds.dt, reference)
+            m = margins(_feedback(ctrl), result.model, ds.dt, reference)
+            loops[name] = loop_gain(_feedback(ctrl), result.model, ds.dt, reference)
         except ImportError as exc:
             return out + f"<p class='note'>Margins and Bode plot left out: {_e(exc)}</p>"
         except ValueError as exc:

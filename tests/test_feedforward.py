@@ -365,3 +365,14 @@ def test_the_scoreboard_shares_one_base_design_and_gets_the_same_bits():
     if isinstance(a, F.PreviewPI):
         assert np.array_equal(a.weights, b.weights)
     M._BASE_DESIGNS.clear()
+
+
+@pytest.mark.parametrize("kind", ["plan", "preview"])
+def test_the_design_report_shows_a_kept_feedforward(tmp_path, kind):
+    recipe = FeedforwardRecipe(base=TINY, kind=kind, keep_rule="always", plan=F.FeedforwardOptions(iterations=3),
+                               preview=F.PreviewOptions(iterations=3, batch_size=2), pool_size=4)
+    result = design(Tank(), seed=0, recipe=recipe, trial_duration=0.5, progress=False)
+    path = anodec.report(result, tmp_path / "r.html", rig=Tank(), references=[("step", np.full(50, 0.3))])
+    html = path.read_text()
+    assert "plus a reference feedforward" in html or "plus a feedforward of the reference" in html
+    assert "kept <b>feedforward</b>" in html and "kept: PI + " in html
