@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
-__all__ = ["fold_linear_rk4"]
+__all__ = ["fold_linear_rk4", "fold_linear_rk4_torch"]
 
 
 def fold_linear_rk4(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -32,6 +33,17 @@ def fold_linear_rk4(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
     """
     n = A.shape[0]
     eye = np.eye(n)
+    Z = A * dt
+    Z2 = Z @ Z
+    Z3 = Z2 @ Z
+    M = eye + Z + Z2 / 2 + Z3 / 6 + Z3 @ Z / 24
+    N = dt * (eye + Z / 2 + Z2 / 6 + Z3 / 24) @ B
+    return M, N
+
+
+def fold_linear_rk4_torch(A: torch.Tensor, B: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`fold_linear_rk4` in torch, differentiable w.r.t. ``A`` and ``B`` (same formula, same order)."""
+    eye = torch.eye(A.shape[0], dtype=A.dtype)
     Z = A * dt
     Z2 = Z @ Z
     Z3 = Z2 @ Z

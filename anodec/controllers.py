@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from . import _repr
-from ._folding import fold_linear_rk4
+from ._folding import fold_linear_rk4, fold_linear_rk4_torch
 from .models import init_uniform
 
 __all__ = ["NeuralODEController", "NeuralControllerRuntime", "PID", "PIDRuntime", "TuneResult", "fold_linear_rk4",
@@ -48,6 +48,16 @@ class NeuralODEController(nn.Module):
     so ``u_k`` reacts to the angle measured at ``t_k`` without the one-sample
     delay of the state path (a PID's proportional term).
 
+    ``same_sample=True`` (with the sample period ``dt``) is the authors'
+    implementation of the paper's class (chain_control,
+    ``cc/examples/neural_ode_controller_compact_example_compat.py``): at each
+    sample the state first takes one RK4 step of ``dt`` with the current
+    ``[phi_k; phi_ref,k]`` held, and ``u_k`` is read from the state after that
+    step. The controller ODE is linear, so that step is ``M xi + N [phi; ref; 1]``
+    (:func:`fold_linear_rk4`) and ``u_k`` is the output map of this class with
+    ``A2 M``, feedthrough ``A2 N[:, :2]`` and bias ``b2 + A2 N[:, 2]``: the same
+    46 parameters, with an implicit feedthrough of about ``dt A2 B``.
+
     Parameters
     ----------
     latent_size : int
@@ -65,6 +75,11 @@ class NeuralODEController(nn.Module):
         leak-free ``anti_windup (clip(v, -c, c) - v)``.
     feedthrough : bool
         Direct feedthrough of ``[phi; phi_ref]`` to the output (False: the paper's class).
+    same_sample : bool
+        Read ``u_k`` from the state after the step that takes ``phi_k`` (the authors'
+        code); False: from the state before it (the paper's equation read literally).
+    dt : float or None
+        The sample period of that step (s); needed with ``same_sample`` only.
 
     Attributes
     ----------
@@ -86,11 +101,25 @@ class NeuralODEController(nn.Module):
         anti_windup: float = 0.0,
         feedthrough: bool = False,
         anti_windup_zone: float = 0.0,
+        same_sample: bool = False,
+        dt: float | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(feedthrough, (bool, np.bool_)):
             raise ValueError(f"feedthrough must be True or False, got {feedthrough!r}")
         self.feedthrough = bool(feedthrough)
+        if not isinstance(same_sample, (bool, np.bool_)):
+            raise ValueError(f"same_sample must be True or False, got {same_sample!r}")
+        self.same_sample = bool(same_sample)
+        if self.same_sample:
+            if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or not dt > 0:
+                raise ValueError(f"same_sample=True needs the sample period dt > 0 (s), got dt={dt!r}")
+            if feedthrough or anti_windup:
+                raise ValueError("same_sample=True is the authors' form of the paper's class: it takes neither "
+                                 f"feedthrough (got {feedthrough!r}) nor anti_windup (got {anti_windup!r})")
+        elif dt is not None:
+            raise ValueError(f"dt is the period of the same-sample step; it needs same_sample=True (got dt={dt!r})")
+        self.dt = float(dt) if self.same_sample else None  # pyright: ignore[reportArgumentType]
         if isinstance(anti_windup, bool) or not isinstance(anti_windup, (int, float)) \
                 or not math.isfinite(anti_windup) or anti_windup < 0:
             raise ValueError(f"anti_windup must be a finite gain >= 0 (1/s), got {anti_windup!r}")
@@ -142,12 +171,28 @@ class NeuralODEController(nn.Module):
 
         ``phi`` and ``reference`` (``(B,)``, at the same instant) are needed with feedthrough only.
         """
-        v = xi @ self.A2[0] + self.b2[0]
-        if self.feedthrough:
+        a2, b2, d = self.output_weights()
+        v = xi @ a2[0] + b2[0]
+        if d is not None:
             if phi is None or reference is None:
-                raise ValueError("a controller with feedthrough needs phi and reference for its output")
-            v = v + self.D[0, 0] * phi + self.D[0, 1] * reference
+                raise ValueError("a controller with feedthrough (or same_sample) needs phi and reference for its output")
+            v = v + d[0, 0] * phi + d[0, 1] * reference
         return v
+
+    def output_weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``(A2, b2, D)`` of ``v = A2 xi + D [phi; ref] + b2`` from the state before the step (``D``: None without feedthrough).
+
+        With ``same_sample`` they are functions of all the parameters (see the
+        class docstring), differentiable, so the fused kernels train this form
+        through their feedthrough path.
+        """
+        if not self.same_sample:
+            return self.A2, self.b2, (self.D if self.feedthrough else None)
+        n = self.latent_size
+        M, N = fold_linear_rk4_torch(self.A1[:, :n], torch.stack([self.A1[:, n], self.A1[:, n + 1], self.b1], dim=1),
+                                     float(self.dt))  # pyright: ignore[reportArgumentType]
+        a2n = self.A2 @ N
+        return self.A2 @ M, self.b2 + a2n[:, 2], a2n[:, :2]
 
     def output(self, xi: torch.Tensor, phi: torch.Tensor | None = None,
                reference: torch.Tensor | None = None) -> torch.Tensor:
@@ -179,12 +224,16 @@ class NeuralODEController(nn.Module):
             hp["anti_windup_zone"] = self.anti_windup_zone
         if self.feedthrough:
             hp["feedthrough"] = True
+        if self.same_sample:
+            hp["same_sample"] = True
+            hp["dt"] = self.dt
         return hp
 
     def extra_repr(self) -> str:
         """``latent_size=5, u=[-6, 6], parameters=46`` (+ the options beyond the paper's class) inside ``NeuralODEController(...)``."""
         hp = self.hyperparameters()
-        extra = "".join(f", {k}={hp[k]}" for k in ("anti_windup", "anti_windup_zone", "feedthrough") if k in hp)
+        extra = "".join(f", {k}={hp[k]}" for k in ("anti_windup", "anti_windup_zone", "feedthrough", "same_sample", "dt")
+                    if k in hp)
         return (f"latent_size={self.latent_size}, u=[{_repr.num(self.u_min)}, {_repr.num(self.u_max)}]{extra}, "
                 f"parameters={sum(p.numel() for p in self.parameters())}")
 
@@ -306,7 +355,8 @@ class NeuralControllerRuntime:
     into ``xi <- M xi + N [phi, ref, 1]`` (see :func:`fold_linear_rk4`); with
     anti-windup, ``N`` has a fourth column for the held term
     ``anti_windup (tanh(v_k) - v_k)`` (``anti_windup (clip(v_k, -c, c) - v_k)``
-    with ``anti_windup_zone = c > 0``).
+    with ``anti_windup_zone = c > 0``). With ``same_sample``, ``u_k`` comes from
+    ``xi(t_{k+1}) = M xi_k + N w_k``, folded into the output map (a feedthrough).
 
     Parameters
     ----------
@@ -329,6 +379,9 @@ class NeuralControllerRuntime:
         self.a2 = controller.A2.detach().double().numpy()[0].copy()
         self.b2 = float(controller.b2.detach()[0])
         self.d = controller.D.detach().double().numpy()[0].copy() if controller.feedthrough else None
+        if controller.same_sample:  # u_k from M xi_k + N w_k: the output map folded onto the state before the step
+            a2 = self.a2
+            self.a2, self.d, self.b2 = a2 @ self.M, a2 @ self.N[:, :2], self.b2 + float(a2 @ self.N[:, 2])
         self.u_min, self.u_max = controller.u_min, controller.u_max
         self.xi = np.zeros(n)
         self._w = np.ones(len(cols))

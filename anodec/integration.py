@@ -331,6 +331,13 @@ def simulate_model(model, u: torch.Tensor, *, dt: float = 0.01, backend: str = "
     return model.output(xs.reshape(-1, model.latent_size)).reshape(n, batch).T
 
 
+def _output_weights(controller) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """``(A2, b2, D)`` of the controller's output map (a controller class without ``output_weights``: its tensors)."""
+    if hasattr(controller, "output_weights"):
+        return controller.output_weights()
+    return controller.A2, controller.b2, getattr(controller, "D", None)
+
+
 def simulate_closed_loop(
     model, controller, reference: torch.Tensor, *, dt: float = 0.01, backend: str = "fast", method: str = "rk4",
     hold: str = "linear", **odeint_kwargs
@@ -376,11 +383,12 @@ def simulate_closed_loop(
     if backend == "fast":
         from .kernels import closed_loop_rollout
 
+        a2, b2, d = _output_weights(controller)
         return closed_loop_rollout(
             model.A1, model.b1, model.A2, model.b2,
-            controller.A1, controller.b1, controller.A2, controller.b2,
+            controller.A1, controller.b1, a2, b2,
             reference, dt, controller.u_min, controller.u_max, hold=hold,
-            anti_windup=getattr(controller, "anti_windup", 0.0), cD=getattr(controller, "D", None),
+            anti_windup=getattr(controller, "anti_windup", 0.0), cD=d,
             anti_windup_zone=getattr(controller, "anti_windup_zone", 0.0),
         )
     ref_of_t = linear_interpolant(reference, dt)
@@ -395,11 +403,12 @@ def simulate_closed_loop(
         return torch.cat([model.rhs(xi_m, u), controller.rhs(xi_c, phi, r, v)], dim=1)
 
     if backend == "torchdiffeq":
+        a2, b2, d = _output_weights(controller)
         return closed_loop_rollout_torchdiffeq(
             model.A1, model.b1, model.A2, model.b2,
-            controller.A1, controller.b1, controller.A2, controller.b2,
+            controller.A1, controller.b1, a2, b2,
             reference, dt, controller.u_min, controller.u_max, method=method, hold=hold,
-            anti_windup=getattr(controller, "anti_windup", 0.0), cD=getattr(controller, "D", None),
+            anti_windup=getattr(controller, "anti_windup", 0.0), cD=d,
             anti_windup_zone=getattr(controller, "anti_windup_zone", 0.0), **odeint_kwargs,
         )
     x0 = torch.zeros(batch, lm + controller.latent_size, dtype=reference.dtype)

@@ -219,11 +219,16 @@ class _ModelObjective:
         How ``u`` is applied between samples.
     weights : torch.Tensor, optional
         ``(B, N)`` sample weights: the weighted mean instead of the mean.
+    loss : {"squared", "absolute"}
+        The error norm (``anodec.training.LOSSES``).
     """
 
     def __init__(self, u: torch.Tensor, phi: torch.Tensor, dt: float, hold: str = "linear",
-                 weights: torch.Tensor | None = None) -> None:
+                 weights: torch.Tensor | None = None, loss: str = "squared") -> None:
         zoh = _check_hold(hold)
+        if loss not in ("squared", "absolute"):
+            raise ValueError(f"loss must be 'squared' or 'absolute', got {loss!r}")
+        self._abs = loss == "absolute"
         self._td = _check_dtype(u, phi, *(() if weights is None else (weights,)))
         if u.dim() != 2 or phi.shape != u.shape or (weights is not None and weights.shape != u.shape):
             raise ValueError(f"u, phi (and weights) must share one (B, N) shape, got {tuple(u.shape)}, "
@@ -246,11 +251,14 @@ class _ModelObjective:
         lease, phiL = _model_forward(W, bb1, a2, bb2, self._uL, self._cs, self._td, self._batch, train=True)
         with torch.no_grad():
             diff = _from_lanes(phiL, self._batch) - self._phi
-            err = diff**2
+            err = torch.abs(diff) if self._abs else diff**2
             loss = float(torch.mean(err) if self._w is None else torch.sum(self._w * err) / self._w.sum())
         if not math.isfinite(loss):
             return loss, None
-        g = self._coef * (W.dtype.type(2) * diff.numpy())  # PowBackward: grad * (2 * diff ** 1)
+        if self._abs:  # AbsBackward: grad * sgn(diff)
+            g = self._coef * np.sign(diff.numpy())
+        else:
+            g = self._coef * (W.dtype.type(2) * diff.numpy())  # PowBackward: grad * (2 * diff ** 1)
         gL = _to_lanes(g, self._uL.shape[0], self._uL.shape[2])
         accs = _model_backward(W, a2, self._uL, self._cs, lease, gL, False, self._td)[:4]
         return loss, [_lane_grad(acc, p.shape) for acc, p in zip(accs, (A1, b1, A2, b2))]

@@ -23,7 +23,7 @@ from .controllers import NeuralODEController
 from .integration import simulate_closed_loop, simulate_model
 from .models import NeuralODEModel
 
-__all__ = ["FitResult", "fit_model", "fit_controller", "fit_controller_ensemble", "model_loss", "controller_loss"]
+__all__ = ["FitResult", "LOSSES", "fit_model", "fit_controller", "fit_controller_ensemble", "model_loss", "controller_loss"]
 
 
 @dataclass
@@ -66,24 +66,43 @@ class FitResult:
                 f"{self.best_val_loss:.4g}, {self.elapsed_s:.3g} s)")
 
 
-def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str,
-               hold: str = "linear", weights: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean squared prediction error over all trials and time points (``hold``: see :func:`simulate_model`).
+#: the error norms of the training losses: ``"squared"`` (both of the authors' codes) or ``"absolute"`` (the paper's text)
+LOSSES = ("squared", "absolute")
 
-    ``weights`` (the shape of ``phi``): the weighted mean instead (0: a padded sample that does not count).
+
+def _check_loss(loss: str) -> str:
+    """``loss`` if it is one of :data:`LOSSES`, else a ValueError naming it."""
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    return loss
+
+
+def _error(diff: torch.Tensor, loss: str) -> torch.Tensor:
+    return diff**2 if loss == "squared" else torch.abs(diff)
+
+
+def model_loss(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str,
+               hold: str = "linear", weights: torch.Tensor | None = None, loss: str = "squared") -> torch.Tensor:
+    """Mean squared (``loss="absolute"``: absolute) prediction error over all trials and time points.
+
+    ``hold``: see :func:`simulate_model`. ``weights`` (the shape of ``phi``): the
+    weighted mean instead (0: a padded sample that does not count).
     """
-    err = (simulate_model(model, u, dt=dt, backend=backend, hold=hold) - phi) ** 2
+    err = _error(simulate_model(model, u, dt=dt, backend=backend, hold=hold) - phi, _check_loss(loss))
     return torch.mean(err) if weights is None else torch.sum(weights * err) / weights.sum()
 
 
 def controller_loss(
     model: NeuralODEModel, controller: NeuralODEController, reference: torch.Tensor, dt: float, backend: str, lam: float,
-    hold: str = "linear",
+    hold: str = "linear", loss: str = "squared",
 ) -> torch.Tensor:
-    """Mean squared tracking error plus ``lam * ||theta_c||_2`` (``hold``: see :func:`simulate_closed_loop`)."""
+    """Mean squared (``loss="absolute"``: absolute) tracking error plus ``lam * ||theta_c||_2``.
+
+    ``hold``: see :func:`simulate_closed_loop`.
+    """
     phi_hat, _ = simulate_closed_loop(model, controller, reference, dt=dt, backend=backend, hold=hold)
     norm = torch.sqrt(sum(torch.sum(p**2) for p in controller.parameters()))  # pyright: ignore[reportArgumentType]
-    return torch.mean((reference - phi_hat) ** 2) + lam * norm
+    return torch.mean(_error(reference - phi_hat, _check_loss(loss))) + lam * norm
 
 
 def _as_tensor(name: str, x, dtype: torch.dtype) -> torch.Tensor:
@@ -173,7 +192,7 @@ def _adam_step(opt: _Adam, params: list, loss_fn) -> float:
 
 
 def _model_step_fn(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt: float, backend: str, hold: str,
-                   weights: torch.Tensor | None, lr: float, clip: float):
+                   weights: torch.Tensor | None, lr: float, clip: float, loss: str = "squared"):
     """``fit_model``'s optimizer step as a function of no arguments returning the training loss.
 
     With ``backend="fast"`` the loss and gradients come from the kernels
@@ -182,10 +201,11 @@ def _model_step_fn(model: NeuralODEModel, u: torch.Tensor, phi: torch.Tensor, dt
     params = list(model.parameters())
     opt = _Adam(params, lr, clip)
     if backend != "fast":
-        return lambda: _adam_step(opt, params, lambda: model_loss(model, u, phi, dt, backend, hold, weights=weights))
+        return lambda: _adam_step(opt, params, lambda: model_loss(model, u, phi, dt, backend, hold, weights=weights,
+                                                                  loss=loss))
     from .kernels import _ModelObjective
 
-    objective = _ModelObjective(u, phi, dt, hold, weights)
+    objective = _ModelObjective(u, phi, dt, hold, weights, loss=loss)
 
     def step() -> float:
         value, grads = objective(*params)
@@ -253,6 +273,7 @@ def fit_model(
     init: NeuralODEModel | None = None,
     hold: str = "linear",
     mask_train=None,
+    loss: str = "squared",
 ) -> tuple[NeuralODEModel, FitResult]:
     """Learn the neural-ODE model from input-output trials (paper Sec. III-B).
 
@@ -299,6 +320,9 @@ def fit_model(
         for trials shorter than ``N`` padded at their end: the loss is the
         weighted mean. Padding after a trial's end cannot change the prediction
         before it (the rollout is causal). None: every sample counts.
+    loss : {"squared", "absolute"}
+        The error norm of the training and validation loss: squared (both of the
+        authors' codes) or absolute (the paper's eq. model_learning as written).
 
     Returns
     -------
@@ -308,6 +332,7 @@ def fit_model(
         Loss history and stop reason.
     """
     check_hold(hold)
+    _check_loss(loss)
     u_tr, y_tr = _as_tensor("u_train", u_train, dtype), _as_tensor("phi_train", phi_train, dtype)
     u_va, y_va = _as_tensor("u_val", u_val, dtype), _as_tensor("phi_val", phi_val, dtype)
     if u_tr.shape != y_tr.shape:
@@ -329,11 +354,11 @@ def fit_model(
             raise ValueError(f"mask_train must be non-negative weights of shape {tuple(u_tr.shape)}, not all 0; "
                              f"got shape {tuple(w.shape)}")
 
-    step_fn = _model_step_fn(model, u_tr, y_tr, dt, backend, hold, w, lr, clip)
+    step_fn = _model_step_fn(model, u_tr, y_tr, dt, backend, hold, w, lr, clip, loss)
 
     def val_fn() -> float:
         with torch.no_grad():
-            return float(model_loss(model, u_va, y_va, dt, backend, hold))
+            return float(model_loss(model, u_va, y_va, dt, backend, hold, loss=loss))
 
     result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), model.state_dict, progress, "model")
     model.load_state_dict(best)
@@ -362,13 +387,17 @@ def fit_controller(
     backend: str = "fast",
     progress: bool = True,
     hold: str = "linear",
+    same_sample: bool = False,
+    minibatches: int = 1,
+    loss: str = "squared",
 ) -> tuple[NeuralODEController, FitResult]:
     """Learn the neural-ODE controller in closed loop with a frozen model (Sec. III-C).
 
-    Each step draws ``batch_size`` constant references from
-    ``U(phi_min, phi_max)`` (seeded). The returned controller is the one with
-    the lowest loss on a fixed grid of ``n_val`` constant references, checked
-    every ``val_every`` steps; this guards against a late divergence.
+    Each step makes ``minibatches`` Adam updates (1: the paper's), each on
+    ``batch_size`` constant references drawn anew from ``U(phi_min, phi_max)``
+    (seeded). The returned controller is the one with the lowest loss on a
+    fixed grid of ``n_val`` constant references, checked every ``val_every``
+    steps; this guards against a late divergence.
 
     Parameters
     ----------
@@ -404,6 +433,15 @@ def fit_controller(
         Train on the continuous closed loop (the paper's recipe) or on the
         sampled loop exactly as deployed: ``u_k``, ``phi_k`` and the reference
         held over each period (see :func:`~anodec.integration.simulate_closed_loop`).
+    same_sample : bool
+        Learn the authors' form of the controller, ``u_k`` read after the step that
+        takes ``phi_k`` (:class:`~anodec.controllers.NeuralODEController`); it is
+        meant for the sampled loop (``hold="zoh"``), where it is what is deployed.
+    minibatches : int
+        Adam updates per step: the authors' trainers count a step as an epoch of
+        this many minibatches (``steps * minibatches`` updates in all).
+    loss : {"squared", "absolute"}
+        The error norm of the tracking loss (see :data:`LOSSES`).
 
     Returns
     -------
@@ -411,6 +449,9 @@ def fit_controller(
     result : FitResult
     """
     check_hold(hold)
+    _check_loss(loss)
+    if isinstance(minibatches, bool) or int(minibatches) != minibatches or minibatches < 1:
+        raise ValueError(f"minibatches must be a positive integer, got {minibatches!r}")
     if not phi_min < phi_max:
         raise ValueError(f"phi_min must be < phi_max, got phi_min={phi_min!r}, phi_max={phi_max!r}")
     if int(steps) != steps or steps < 1:
@@ -418,20 +459,26 @@ def fit_controller(
     dtype = model.A1.dtype
     n = int(round(duration / dt))
     frozen = copy.deepcopy(model).requires_grad_(False)
-    controller = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype)
+    controller = NeuralODEController(latent_size, u_min, u_max, seed=seed, dtype=dtype, same_sample=same_sample,
+                                     dt=dt if same_sample else None)
     params = list(controller.parameters())
     opt = _Adam(params, lr, clip)
     gen = torch.Generator().manual_seed(int(seed) + 1)
     val_ref = torch.linspace(phi_min, phi_max, n_val, dtype=dtype)[:, None].expand(n_val, n).contiguous()
 
-    def step_fn() -> float:
+    def update() -> float:
         levels = phi_min + (phi_max - phi_min) * torch.rand(batch_size, 1, generator=gen, dtype=torch.float64)
         reference = levels.to(dtype).expand(batch_size, n).contiguous()
-        return _adam_step(opt, params, lambda: controller_loss(frozen, controller, reference, dt, backend, lam, hold))
+        return _adam_step(opt, params, lambda: controller_loss(frozen, controller, reference, dt, backend, lam, hold, loss))
+
+    def step_fn() -> float:
+        if minibatches == 1:
+            return update()
+        return float(np.mean([update() for _ in range(int(minibatches))]))
 
     def val_fn() -> float:
         with torch.no_grad():
-            return float(controller_loss(frozen, controller, val_ref, dt, backend, lam, hold))
+            return float(controller_loss(frozen, controller, val_ref, dt, backend, lam, hold, loss))
 
     result, best = _run(int(steps), step_fn, val_fn, max(1, int(val_every)), controller.state_dict, progress, "controller")
     controller.load_state_dict(best)

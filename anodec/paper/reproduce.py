@@ -187,6 +187,28 @@ class TrainConfig:
     lr: float = 1e-3
     backend: str = "fast"
     dtype: str = "float32"
+    model_hold: str = "zoh"
+    controller_hold: str = "zoh"
+    same_sample: bool = True
+    controller_batch_size: int = 6
+    controller_minibatches: int = 5
+    loss: str = "squared"
+
+    @classmethod
+    def of(cls, recipe, setup: int, **changes) -> "TrainConfig":
+        """The configuration of ``recipe`` (a :class:`~anodec.recipes.PaperRecipe`) for ``setup``, with ``changes``."""
+        from ..recipes.paper import holds
+
+        model_hold, controller_hold = holds(recipe.hold)
+        fields = dict(setup=setup, model_steps=recipe.model_steps, controller_steps=recipe.controller_steps,
+                      model_hold=model_hold, controller_hold=controller_hold, same_sample=recipe.same_sample,
+                      controller_batch_size=recipe.controller_batch_size,
+                      controller_minibatches=recipe.controller_minibatches, loss=recipe.loss)
+        return cls(**{**fields, **changes})
+
+
+#: the fields of :class:`TrainConfig` that the model does not depend on (left out of its cache key)
+_CONTROLLER_ONLY = ("controller_steps", "controller_hold", "same_sample", "controller_batch_size", "controller_minibatches")
 
 
 def _cache_paths(kind: str, key: dict) -> tuple[Path, str]:
@@ -285,13 +307,15 @@ def learn_model(config: TrainConfig, data: ProbingData | None = None, *, force: 
     """
     data = data if data is not None else probing_data(config.setup)
     key = {"kind": "model", **asdict(config), "data": data.fingerprint(), "anodec": __version__}
-    key.pop("controller_steps")
+    for name in _CONTROLLER_ONLY:
+        key.pop(name)
     (u_tr, y_tr), (u_va, y_va) = data.train, data.val
 
     def train():
         return fit_model(
             u_tr, y_tr, u_va, y_va, dt=data.dt, steps=config.model_steps, lr=config.lr, seed=config.seed,
-            backend=config.backend, dtype=getattr(torch, config.dtype), progress=progress,
+            backend=config.backend, dtype=getattr(torch, config.dtype), progress=progress, hold=config.model_hold,
+            loss=config.loss,
         )
 
     return _train_cached(key, config.seed, data, train, force)
@@ -327,7 +351,8 @@ def learn_controller(
         return fit_controller(
             model, phi_min=data.phi_min, phi_max=data.phi_max, u_min=data.u_min, u_max=data.u_max,
             duration=data.duration, dt=data.dt, steps=config.controller_steps, lr=config.lr, seed=config.seed,
-            backend=config.backend, progress=progress,
+            backend=config.backend, progress=progress, hold=config.controller_hold, same_sample=config.same_sample,
+            batch_size=config.controller_batch_size, minibatches=config.controller_minibatches, loss=config.loss,
         )
 
     return _train_cached(key, config.seed, data, train, force)

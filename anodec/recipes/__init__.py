@@ -30,14 +30,14 @@ from ..pipeline import DesignResult, ProbingData
 from ..protocols import Rig, check_rig
 from ._base import ON_INTERRUPT, DesignRun, Recipe
 from .feedforward import FEEDFORWARD, FeedforwardRecipe
-from .paper import PAPER, PaperRecipe, _positive
+from .paper import PAPER, PAPER_TEXT, PaperRecipe, _positive
 from .robust import ROBUST, RobustRecipe
 
-__all__ = ["design", "Recipe", "DesignRun", "PaperRecipe", "RobustRecipe", "FeedforwardRecipe", "PAPER", "ROBUST",
-           "FEEDFORWARD", "RECIPES", "recipe_named"]
+__all__ = ["design", "Recipe", "DesignRun", "PaperRecipe", "RobustRecipe", "FeedforwardRecipe", "PAPER", "PAPER_TEXT",
+           "ROBUST", "FEEDFORWARD", "RECIPES", "recipe_named"]
 
-#: the recipes by name (``"robust"`` is the old name of ``"pi-loop"``)
-RECIPES: dict[str, Recipe] = {"paper": PAPER, "pi-loop": ROBUST, "robust": ROBUST, "feedforward": FEEDFORWARD}
+#: the recipes by name (``"robust"`` is the old name of ``"pi-loop"``; ``"paper-text"``: the paper's text read literally)
+RECIPES: dict[str, Recipe] = {"paper": PAPER, "paper-text": PAPER_TEXT, "pi-loop": ROBUST, "robust": ROBUST, "feedforward": FEEDFORWARD}
 
 #: :func:`design`'s keywords that set a :class:`PaperRecipe` option
 _PAPER_OPTIONS = ("model_steps", "controller_steps", "n_trials", "model_lr", "controller_lr", "backend", "dtype", "hold")

@@ -22,10 +22,10 @@ from .._hold import HOLDS, check_hold
 from ..pipeline import DesignResult, ProbingData, Trial, run_trial
 from ..protocols import Rig, RigLimits
 from ..signals import probing_inputs
-from ..training import fit_controller, fit_model
+from ..training import LOSSES, fit_controller, fit_model
 from ._base import DesignRun, _recording
 
-__all__ = ["PaperRecipe", "PAPER"]
+__all__ = ["PaperRecipe", "PAPER", "PAPER_TEXT"]
 
 
 def _integer(name: str, value: Any, low: int) -> None:
@@ -66,9 +66,24 @@ class PaperRecipe:
     dtype : torch.dtype
         Training precision.
     hold : {"linear", "zoh"} or (model_hold, controller_hold)
-        ``"linear"`` (the paper's): the model sees the recorded input linearly interpolated and the controller
-        is trained on the continuous closed loop. ``"zoh"``: the input held over each sample (as the rig
-        applied it) and the controller trained on the sampled loop exactly as deployed.
+        ``"zoh"`` (the authors' code): the input held over each sample (as the rig applied it) and the
+        controller trained on the sampled loop exactly as deployed. ``"linear"`` (the paper's text read
+        literally): the model sees the recorded input linearly interpolated and the controller is trained
+        on the continuous closed loop.
+    same_sample : bool
+        True (the authors' code): ``u_k`` is read from the controller state after the RK4 step that takes
+        ``phi_k`` (:class:`~anodec.controllers.NeuralODEController`); False: from the state before it.
+    controller_batch_size, controller_minibatches : int
+        References per Adam update and updates per step. The authors' trainers count a step as an epoch
+        of minibatches (5 here), each of 6 references drawn anew: 12,000 steps are 60,000 updates. The
+        paper's text: 50 references, one update per step.
+    loss : {"squared", "absolute"}
+        Error norm of both training losses: squared (both of the authors' codes) or absolute (the paper's
+        eqs. model_learning and controller_learning as written).
+
+    The defaults are what the authors ran where the paper is silent or ambiguous
+    (``docs/paper_fidelity.md`` cites the files); :data:`PAPER_TEXT` is the
+    paper's text read literally, this package's recipe before it.
 
     Examples
     --------
@@ -84,7 +99,11 @@ class PaperRecipe:
     controller_lr: float = 1e-3
     backend: str = "fast"
     dtype: torch.dtype = torch.float32
-    hold: Any = "linear"
+    hold: Any = "zoh"
+    same_sample: bool = True
+    controller_batch_size: int = 6
+    controller_minibatches: int = 5
+    loss: str = "squared"
 
     name = "paper"
 
@@ -92,9 +111,15 @@ class PaperRecipe:
         _integer("model_steps", self.model_steps, 1)
         _integer("controller_steps", self.controller_steps, 1)
         _integer("n_trials", self.n_trials, 2)
+        _integer("controller_batch_size", self.controller_batch_size, 1)
+        _integer("controller_minibatches", self.controller_minibatches, 1)
         _positive("model_lr", self.model_lr)
         _positive("controller_lr", self.controller_lr)
         holds(self.hold)
+        if not isinstance(self.same_sample, (bool, np.bool_)):
+            raise ValueError(f"same_sample must be True or False, got {self.same_sample!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
 
     def design(self, rig: Rig, *, seed: int, trial_duration: float, run: DesignRun,
                dataset: ProbingData | None = None) -> DesignResult:
@@ -133,7 +158,7 @@ class PaperRecipe:
         try:
             model, model_fit = fit_model(
                 u_tr, y_tr, u_va, y_va, dt=dataset.dt, steps=self.model_steps, lr=self.model_lr, seed=seed, backend=self.backend,
-                dtype=self.dtype, progress=run.progress, hold=model_hold,
+                dtype=self.dtype, progress=run.progress, hold=model_hold, loss=self.loss,
             )
         except KeyboardInterrupt as exc:  # e.g. during the first validation, before the loop catches it
             raise run.interrupted(**kept) from exc
@@ -155,6 +180,10 @@ class PaperRecipe:
                 backend=self.backend,
                 progress=run.progress,
                 hold=controller_hold,
+                same_sample=self.same_sample,
+                batch_size=self.controller_batch_size,
+                minibatches=self.controller_minibatches,
+                loss=self.loss,
             )
         except KeyboardInterrupt as exc:
             raise run.interrupted(model=model, model_fit=model_fit, **kept) from exc
@@ -171,6 +200,10 @@ class PaperRecipe:
             "backend": self.backend,
             "dtype": str(self.dtype).removeprefix("torch."),
             "hold": model_hold if model_hold == controller_hold else [model_hold, controller_hold],
+            "same_sample": self.same_sample,
+            "controller_batch_size": self.controller_batch_size,
+            "controller_minibatches": self.controller_minibatches,
+            "loss": self.loss,
             "train_time_s": time.perf_counter() - start,
         }
         if "interrupted" in (model_fit.stopped, controller_fit.stopped):
@@ -178,5 +211,9 @@ class PaperRecipe:
         return DesignResult(model, controller, dataset, model_fit, controller_fit, config)
 
 
-#: the paper's recipe with the paper's defaults
+#: the paper's recipe as its authors ran it
 PAPER = PaperRecipe()
+#: the paper's recipe as its text reads (this package's ``recipe="paper"`` before the authors' code was read):
+#: the input linearly interpolated, the controller trained on the continuous loop with ``u_k`` from the state
+#: before the step, 50 references per update and one update per step
+PAPER_TEXT = PaperRecipe(hold="linear", same_sample=False, controller_batch_size=50, controller_minibatches=1)
