@@ -385,9 +385,10 @@ def _design(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     options = _recipe_options(args.recipe_option or [])
-    if options and args.recipe == "paper":
+    paper = args.recipe in ("paper", "paper-text")
+    if options and paper:
         raise ArgumentError("--recipe-option sets options of the robust recipe; add --recipe robust")
-    if args.data and args.recipe != "paper":
+    if args.data and not paper:
         raise ArgumentError(f"--recipe {args.recipe} runs trials on the plant; it cannot design from --data {args.data} "
                             "(use --recipe paper, or a plant)")
     if args.data:
@@ -399,14 +400,16 @@ def _design(args: argparse.Namespace) -> int:
         rig, where, unit = _plant(args)
     name = "the feedforward recipe (its PI-loop base" if args.recipe == "feedforward" else "the robust recipe"
     close = ")" if args.recipe == "feedforward" else ""
-    steps = (f"{args.model_steps:,} model steps, {args.controller_steps:,} controller steps" if args.recipe == "paper"
+    steps = (f"{args.model_steps:,} model steps, {args.controller_steps:,} controller steps"
+             + (" (the paper's text read literally)" if args.recipe == "paper-text" else "") if paper
              else f"{name}'s defaults{close}" if not options
              else f"{name} with " + ", ".join(f"{k}={v!r}" for k, v in options.items()) + close)
     _log(f"design: {where}; {steps}, seed {args.seed}")
     try:
-        if args.recipe == "paper":
+        if paper:
             result = design(rig, seed=args.seed, model_steps=args.model_steps, controller_steps=args.controller_steps,
-                            trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress)
+                            trial_duration=args.trial_duration, n_trials=args.n_trials, dataset=dataset, progress=not args.no_progress,
+                            recipe=args.recipe)
         else:  # the PI-loop recipe takes its step counts from its own options (--recipe-option)
             from dataclasses import replace
 
@@ -426,7 +429,7 @@ def _design(args: argparse.Namespace) -> int:
         _log(f"model fit: RMSE {train_rmse:.3f} {shown} on the {data.u.shape[0] - n_val} training trials, "
              f"{val_rmse:.3f} {shown} on the validation trial (best step {result.model_fit.best_step:,})")
         _log(f"controller: best closed-loop loss {result.controller_fit.best_val_loss:.4g} on the model (step {result.controller_fit.best_step:,})")
-        if args.recipe != "paper":
+        if not paper:
             chosen = next((h["chosen"] for h in result.config["history"] if "chosen" in h), "round 0")
             if "feedforward" in result.config:
                 chosen = result.config["feedforward"]["kept"]
@@ -478,7 +481,7 @@ def _report_trials(args: argparse.Namespace, result: Any, rig: Any, refs: list, 
 
     data = result.dataset
     pi_name = f"PI ({args.pi_kp:g}, {args.pi_ki:g})"
-    baselines = {pi_name: _pi(args, data.u_min, data.u_max), **(default_baselines(result) if args.recipe != "paper" else {})}
+    baselines = {pi_name: _pi(args, data.u_min, data.u_max), **(default_baselines(result) if args.recipe not in ("paper", "paper-text") else {})}
     baselines = {name: c for name, c in baselines.items() if c is not result.controller}
     done = {kept_label(result): trials.get("anodec"), pi_name: trials.get("pi")}
     for name, controller in {kept_label(result): result.controller, **baselines}.items():
@@ -738,8 +741,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "a short evaluation against a PI; save both checkpoints (with dt and ranges).")
     _plant_options(des, data=True)
     des.add_argument("--seed", type=int, default=0, help="seed of the probing inputs, initialisations, reference draws (and the twin's noise)")
-    des.add_argument("--recipe", choices=("paper", "pi-loop", "robust", "feedforward"), default="paper",
-                     help="paper: the paper's Algorithm (default); pi-loop (alias robust): anodec.recipes.robust (PI start with integral action, "
+    des.add_argument("--recipe", choices=("paper", "paper-text", "pi-loop", "robust", "feedforward"), default="paper",
+                     help="paper: the paper's Algorithm as its authors ran it (default); paper-text: as the paper's text reads "
+                          "(docs/paper_fidelity.md); pi-loop (alias robust): anodec.recipes.robust (PI start with integral action, "
                           "feedthrough and anti-windup, ensemble, data in the loop; needs a plant to run, not --data; its step counts are "
                           "--recipe-option values, --model-steps etc. apply to paper only); feedforward: anodec.recipes.feedforward (the "
                           "pi-loop recipe, then a feedforward of the reference window trained on its models, kept if the rig says "

@@ -368,6 +368,9 @@ class NeuralControllerRuntime:
 
     def __init__(self, controller: NeuralODEController, dt: float) -> None:
         n = controller.latent_size
+        if controller.same_sample and not math.isclose(float(dt), float(controller.dt), rel_tol=1e-12):  # pyright: ignore[reportArgumentType]
+            raise ValueError(f"this controller reads u_k after a step of dt={controller.dt} s (same_sample); "
+                             f"it cannot run at period {dt!r} s")
         A1 = controller.A1.detach().double().numpy()
         b1 = controller.b1.detach().double().numpy()
         self.anti_windup = controller.anti_windup

@@ -71,37 +71,36 @@ def run(setups: list[int], seeds: list[int], variants: list[str], out: Path, ste
     commit = _commit()
     for setup in setups:
         data = rp.probing_data(setup)
-        for seed in seeds:
-            for variant in variants:
-                if (setup, seed, variant) in done:
-                    continue
-                config = rp.TrainConfig.of(PAPER_TEXT, setup, seed=seed, **VARIANTS[variant])
-                if steps is not None:  # a smoke run
-                    config = rp.TrainConfig.of(PAPER_TEXT, setup, seed=seed, model_steps=steps[0],
-                                               controller_steps=steps[1], **VARIANTS[variant])
-                elif variant == "authors":
-                    assert config == rp.TrainConfig.of(PAPER, setup, seed=seed), "the authors' variant is recipe='paper'"
-                start = time.perf_counter()
-                model, model_fit, _ = rp.learn_model(config, data, progress=False)
-                controller, fit, _ = rp.learn_controller(config, model, data, progress=False)
-                train_s = time.perf_counter() - start
-                rmse, _ = rp.evaluate_references(setup, {"pid": rp.baseline_pid(), "anodec": controller})
-                wide = rp.wide_rmse(rmse)
-                check = rp.model_closed_loop_check(setup, model, data)
-                pred = rp.predict(model, data)
-                row = {
-                    "setup": setup, "seed": seed, "variant": variant, "commit": commit, "config": config.__dict__,
-                    "train_s": round(train_s, 1),
-                    "model_val_rmse_deg": float(np.degrees(np.sqrt(np.mean((pred[-1] - data.phi[-1]) ** 2)))),
-                    "controller_best_step": int(fit.best_step), "controller_steps_done": int(fit.steps_done),
-                    "model_check_gap_deg": float(np.mean(np.abs(check.pid_rmse_model - check.pid_rmse_twin))),
-                    "per_reference": wide[["references", "index", "pid_rmse", "anodec_rmse"]].to_dict("records"),
-                }
-                with open(runs, "a") as f:
-                    f.write(json.dumps(row) + "\n")
-                h = rp.headline(wide)["all"]
-                print(f"setup {setup} seed {seed} {variant:12s}: {h['anodec_wins']}/{h['n']} won, "
-                      f"{h['mean_reduction_pct']:.1f} % lower, train {train_s:.0f} s", flush=True)
+        for variant, seed in [(v, s) for v in variants for s in seeds]:  # every seed of a variant before the next variant
+            if (setup, seed, variant) in done:
+                continue
+            config = rp.TrainConfig.of(PAPER_TEXT, setup, seed=seed, **VARIANTS[variant])
+            if steps is not None:  # a smoke run
+                config = rp.TrainConfig.of(PAPER_TEXT, setup, seed=seed, model_steps=steps[0],
+                                           controller_steps=steps[1], **VARIANTS[variant])
+            elif variant == "authors":
+                assert config == rp.TrainConfig.of(PAPER, setup, seed=seed), "the authors' variant is recipe='paper'"
+            start = time.perf_counter()
+            model, model_fit, _ = rp.learn_model(config, data, progress=False)
+            controller, fit, _ = rp.learn_controller(config, model, data, progress=False)
+            train_s = time.perf_counter() - start
+            rmse, _ = rp.evaluate_references(setup, {"pid": rp.baseline_pid(), "anodec": controller})
+            wide = rp.wide_rmse(rmse)
+            check = rp.model_closed_loop_check(setup, model, data)
+            pred = rp.predict(model, data)
+            row = {
+                "setup": setup, "seed": seed, "variant": variant, "commit": commit, "config": config.__dict__,
+                "train_s": round(train_s, 1),
+                "model_val_rmse_deg": float(np.degrees(np.sqrt(np.mean((pred[-1] - data.phi[-1]) ** 2)))),
+                "controller_best_step": int(fit.best_step), "controller_steps_done": int(fit.steps_done),
+                "model_check_gap_deg": float(np.mean(np.abs(check.pid_rmse_model - check.pid_rmse_twin))),
+                "per_reference": wide[["references", "index", "pid_rmse", "anodec_rmse"]].to_dict("records"),
+            }
+            with open(runs, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            h = rp.headline(wide)["all"]
+            print(f"setup {setup} seed {seed} {variant:12s}: {h['anodec_wins']}/{h['n']} won, "
+                  f"{h['mean_reduction_pct']:.1f} % lower, train {train_s:.0f} s", flush=True)
 
 
 def _stats(values) -> str:

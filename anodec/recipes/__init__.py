@@ -88,7 +88,8 @@ def design(
     seed : int
         Seed of every draw (probing inputs, initialisations, reference draws).
     recipe : str or Recipe
-        ``"paper"`` (default): :class:`PaperRecipe`, the paper's Algorithm. ``"pi-loop"`` (alias
+        ``"paper"`` (default): :data:`PAPER`, the paper's Algorithm as its authors ran it
+        (``"paper-text"``: :data:`PAPER_TEXT`, as its text reads). ``"pi-loop"`` (alias
         ``"robust"``): :class:`RobustRecipe`. ``"feedforward"``: :class:`FeedforwardRecipe`. Or a recipe value with its own options, e.g.
         ``RobustRecipe(ensemble=5)`` or ``PaperRecipe(hold="zoh")``.
     trial_duration : float
