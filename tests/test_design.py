@@ -28,7 +28,7 @@ def test_model_learning_cuts_validation_error_on_a_nonlinear_plant():
 def toy_design():
     # A short budget: a larger learning rate than the paper's 1e-3 makes 1,000 + 1,000 steps enough.
     return design(
-        FirstOrderPlant(), seed=0, model_steps=1000, controller_steps=1000, trial_duration=2.0,
+        FirstOrderPlant(), seed=0, recipe="paper", model_steps=1000, controller_steps=1000, trial_duration=2.0,
         model_lr=1e-2, controller_lr=1e-2, backend=BACKEND, progress=False,
     )
 
@@ -53,7 +53,7 @@ def test_design_result_has_model_controller_dataset(toy_design):
 
 
 def test_same_seed_gives_identical_parameters():
-    kwargs = dict(seed=5, model_steps=30, controller_steps=5, trial_duration=1.0, backend=BACKEND, progress=False)
+    kwargs = dict(seed=5, recipe="paper", model_steps=30, controller_steps=5, trial_duration=1.0, backend=BACKEND, progress=False)
     a, b = design(FirstOrderPlant(), **kwargs), design(FirstOrderPlant(), **kwargs)
     for pa, pb in zip([*a.model.parameters(), *a.controller.parameters()], [*b.model.parameters(), *b.controller.parameters()]):
         assert torch.equal(pa, pb)

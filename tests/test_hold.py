@@ -175,7 +175,7 @@ def _toy_design(hold, **kw):
     u = _smooth(3, 40, torch.float64, g).numpy()
     phi = np.stack([run_trial(rig, row).phi for row in u])
     data = ProbingData(u=u, phi=phi, dt=DT, u_min=-6.0, u_max=6.0, phi_min=-0.5, phi_max=0.5)
-    return design(rig, dataset=data, model_steps=3, controller_steps=2, progress=False, hold=hold, **kw)
+    return design(rig, recipe="paper", dataset=data, model_steps=3, controller_steps=2, progress=False, hold=hold, **kw)
 
 
 def test_design_threads_hold_through(monkeypatch):

@@ -16,9 +16,9 @@ def _example(index: int = 0) -> str:
 
 def test_readme_example_runs_as_written_with_fewer_steps(tmp_path, monkeypatch, capsys):
     code = _example()
-    call = "anodec.design(Tank(), seed=0)"
+    call = 'anodec.design(Tank(), recipe="paper", seed=0)'
     assert call in code
-    code = code.replace(call, "anodec.design(Tank(), seed=0, model_steps=300, controller_steps=30, progress=False)")
+    code = code.replace(call, 'anodec.design(Tank(), recipe="paper", seed=0, model_steps=300, controller_steps=30, progress=False)')
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)
@@ -36,7 +36,8 @@ def test_readme_blocks_match_committed_results():
 def test_readme_example_with_paper_defaults_beats_pi(tmp_path, monkeypatch, capsys):
     """The README's claim about its example (about 3 min on one core): `pytest -m slow tests/test_readme.py`."""
     monkeypatch.chdir(tmp_path)
-    exec(compile(_example().replace("anodec.design(Tank(), seed=0)", "anodec.design(Tank(), seed=0, progress=False)"), "README.md", "exec"), {})
+    exec(compile(_example().replace('anodec.design(Tank(), recipe="paper", seed=0)',
+                                    'anodec.design(Tank(), recipe="paper", seed=0, progress=False)'), "README.md", "exec"), {})
     out = dict(line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("ANODEC", "PI")))
     assert float(out["ANODEC"]) < float(out["PI"])
 

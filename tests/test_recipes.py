@@ -50,7 +50,7 @@ def test_recipes_are_values_with_names():
 
 
 def test_paper_keywords_and_recipe_value_give_the_same_design():
-    a = design(Tank(), seed=3, model_steps=20, controller_steps=4, n_trials=3, trial_duration=0.5, progress=False)
+    a = design(Tank(), seed=3, recipe="paper", model_steps=20, controller_steps=4, n_trials=3, trial_duration=0.5, progress=False)
     b = design(Tank(), seed=3, recipe=PaperRecipe(model_steps=20, controller_steps=4, n_trials=3), trial_duration=0.5, progress=False)
     for p, q in zip(a.controller.parameters(), b.controller.parameters()):
         assert np.array_equal(p.detach().numpy(), q.detach().numpy())
@@ -96,3 +96,24 @@ def test_record_to_keeps_every_trial_of_the_pi_loop_recipe(tmp_path):
     assert stages[:TINY.n_trials] == ["probing"] * TINY.n_trials and set(stages[TINY.n_trials:]) == {"loop"}
     with pytest.raises(FileExistsError, match="already holds recordings"):
         design(Tank(), seed=0, recipe=TINY, trial_duration=0.5, progress=False, record_to=tmp_path / "rec")
+
+
+def test_design_without_a_recipe_runs_the_recommended_one(monkeypatch):
+    from anodec.recipes import RECOMMENDED
+
+    assert RECOMMENDED == "pi-loop"
+    seen = []
+
+    class Spy(RobustRecipe):
+        def design(self, rig, **kw):
+            seen.append(self)
+            return super().design(rig, **kw)
+
+    spy = Spy(**{f: getattr(TINY, f) for f in TINY.__dataclass_fields__})
+    monkeypatch.setitem(RECIPES, RECOMMENDED, spy)
+    result = design(Tank(), seed=0, trial_duration=0.5, progress=False)
+    assert seen == [spy] and "history" in result.config
+    # a paper-recipe keyword or recorded data without a named recipe is an error that says what to do
+    for kw in ({"model_steps": 10}, {"dataset": result.dataset}):
+        with pytest.raises(ValueError, match="name recipe='paper'"):
+            design(Tank(), progress=False, **kw)  # pyright: ignore[reportArgumentType]

@@ -122,10 +122,11 @@ def test_fit_model_gives_the_same_model_on_the_fast_and_the_autograd_path(monkey
     kw = dict(steps=30, val_every=5, progress=False, seed=3)
     fast, r_fast = fit_model(u[:5], phi[:5], u[5:], phi[5:], **kw)
 
-    def autograd_step(model, u, phi, dt, backend, hold, weights, lr, clip):
+    def autograd_step(model, u, phi, dt, backend, hold, weights, lr, clip, loss):
         params = list(model.parameters())
         opt = _Adam(params, lr, clip)
-        return lambda: _adam_step(opt, params, lambda: model_loss(model, u, phi, dt, backend, hold, weights=weights))
+        return lambda: _adam_step(opt, params, lambda: model_loss(model, u, phi, dt, backend, hold, weights=weights,
+                                                                  loss=loss))
 
     monkeypatch.setattr("anodec.training._model_step_fn", autograd_step)
     slow, r_slow = fit_model(u[:5], phi[:5], u[5:], phi[5:], **kw)

@@ -26,7 +26,7 @@ def entries():
 
 kernels.warmup()
 warmed = entries()
-design(make_plant("dead_time", 0), seed=0, model_steps=3, controller_steps=2, trial_duration=1.0, progress=False)
+design(make_plant("dead_time", 0), seed=0, recipe="paper", model_steps=3, controller_steps=2, trial_duration=1.0, progress=False)
 # the robust recipe's batch sizes (16 per step, 24 validation references), tiny step counts
 tiny = RobustRecipe(model_steps=3, refit_steps=2, controller_steps=2, retrain_steps=1, pool_size=32)
 design(make_plant("dead_time", 0), seed=0, recipe=tiny, trial_duration=1.0, progress=False)

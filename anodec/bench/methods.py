@@ -263,7 +263,7 @@ def _anodec_paper(task: Task) -> Design:
     rig = make_plant(task.plant, task.seed)
     b = task.budget
     start = time.perf_counter()
-    result = design(rig, seed=task.seed, model_steps=b.model_steps, controller_steps=b.controller_steps,
+    result = design(rig, seed=task.seed, recipe="paper", model_steps=b.model_steps, controller_steps=b.controller_steps,
                     trial_duration=spec.duration, n_trials=b.n_trials, progress=False)
     elapsed = time.perf_counter() - start
     info = {"model_steps": b.model_steps, "controller_steps": b.controller_steps, "n_trials": b.n_trials,

@@ -34,10 +34,16 @@ from .paper import PAPER, PAPER_TEXT, PaperRecipe, _positive
 from .robust import ROBUST, RobustRecipe
 
 __all__ = ["design", "Recipe", "DesignRun", "PaperRecipe", "RobustRecipe", "FeedforwardRecipe", "PAPER", "PAPER_TEXT",
-           "ROBUST", "FEEDFORWARD", "RECIPES", "recipe_named"]
+           "ROBUST", "FEEDFORWARD", "RECIPES", "RECOMMENDED", "recipe_named"]
 
 #: the recipes by name (``"robust"`` is the old name of ``"pi-loop"``; ``"paper-text"``: the paper's text read literally)
 RECIPES: dict[str, Recipe] = {"paper": PAPER, "paper-text": PAPER_TEXT, "pi-loop": ROBUST, "robust": ROBUST, "feedforward": FEEDFORWARD}
+
+#: the recipe :func:`design` runs when none is named: the one the plant-suite scoreboard recommends for a user's plant
+#: (``docs/results.md``: lower RMSE than a PI tuned with the same rig time on 7 of 8 plants over 3 seeds, where the
+#: paper's recipe loses to that PI on 7 of 8; the feedforward recipe has the lower mean but is worse than this one on
+#: the resonant link, so it is not the recommendation)
+RECOMMENDED = "pi-loop"
 
 #: :func:`design`'s keywords that set a :class:`PaperRecipe` option
 _PAPER_OPTIONS = ("model_steps", "controller_steps", "n_trials", "model_lr", "controller_lr", "backend", "dtype", "hold")
@@ -64,7 +70,7 @@ def design(
     rig: Rig,
     *,
     seed: int = 0,
-    recipe: str | Recipe = "paper",
+    recipe: str | Recipe | None = None,
     trial_duration: float = 5.0,
     progress: bool = True,
     record_to: str | os.PathLike | None = None,
@@ -88,7 +94,8 @@ def design(
     seed : int
         Seed of every draw (probing inputs, initialisations, reference draws).
     recipe : str or Recipe
-        ``"paper"`` (default): :data:`PAPER`, the paper's Algorithm as its authors ran it
+        None (default): :data:`RECOMMENDED`, the recipe the scoreboard recommends for a user's plant
+        (``docs/results.md``). ``"paper"``: :data:`PAPER`, the paper's Algorithm as its authors ran it
         (``"paper-text"``: :data:`PAPER_TEXT`, as its text reads). ``"pi-loop"`` (alias
         ``"robust"``): :class:`RobustRecipe`. ``"feedforward"``: :class:`FeedforwardRecipe`. Or a recipe value with its own options, e.g.
         ``RobustRecipe(ensemble=5)`` or ``PaperRecipe(hold="zoh")``.
@@ -133,10 +140,15 @@ def design(
     >>> result = anodec.design(rig, recipe=anodec.PaperRecipe(model_steps=5_000), seed=1)  # doctest: +SKIP
     """
     check_rig(rig)
-    chosen = recipe_named(recipe)
     given = {k: v for k, v in (("model_steps", model_steps), ("controller_steps", controller_steps), ("n_trials", n_trials),
                                ("model_lr", model_lr), ("controller_lr", controller_lr), ("backend", backend),
                                ("dtype", dtype), ("hold", hold)) if v is not None}
+    if recipe is None and (given or dataset is not None):
+        what = ", ".join(sorted(given) + (["dataset"] if dataset is not None else []))
+        raise ValueError(f"{what} {'is an option' if ',' not in what else 'are options'} of the paper recipe, but no recipe "
+                         f"is named, and design(rig) runs the recommended recipe {RECOMMENDED!r}: name recipe='paper' "
+                         "to run the paper's (before this release it was the default)")
+    chosen = recipe_named(RECOMMENDED if recipe is None else recipe)
     if isinstance(chosen, PaperRecipe):
         chosen = replace(chosen, **given) if given else chosen
     elif given:
