@@ -424,13 +424,31 @@ class TuneResult:
     ku, tu : float
         Ultimate gain and period from the relay experiment (NaN if it gave no oscillation).
     rule : str
-        ``"tyreus-luyben, then ziegler-nichols"`` or ``"range-fallback"``.
+        ``"tyreus-luyben, then ziegler-nichols"`` (with ``" (relay attempt N)"`` after retries) or
+        ``"range-fallback (...)"`` (why); ``"; start lowered to the noise bound"`` when the bounds lowered the origin.
     initial : tuple of float
         ``(kp, ki)`` of the search's lattice origin (Ziegler-Nichols, or the fallback).
     best_cost : float
         Mean training RMSE (deg) of the returned gains.
     history : list of dict
-        One entry per evaluated candidate: ``kp, ki, cost, aborted``.
+        One entry per evaluated candidate: ``kp, ki, cost, aborted, chatter`` (the largest mean per-sample
+        command change of its trials, as a share of the command range).
+    relay_attempts : list of dict
+        One entry per relay experiment: ``amplitude, centre, duration_s, switches, outcome``
+        (``"oscillated"``, or why it was retried or given up).
+    noise : float
+        Angle-noise estimate (rad) from the relay experiments (NaN without one).
+    kp_max, ki_max : float
+        The gain bounds the noise gives (``inf`` without a noise estimate).
+    beyond_bounds : int
+        Candidates of the search not run because they exceed the bounds.
+    chattered : int
+        Candidates rejected because their command chattered.
+    hold_still_cost : float
+        RMSE (deg) of holding the start angle on the training references, beside ``best_cost``.
+    best_median, hold_still_median : float
+        Median absolute error (deg, mean over the training references) of the returned gains and of holding the
+        start angle.
     """
 
     rig_time_s: float = 0.0
@@ -442,11 +460,20 @@ class TuneResult:
     initial: tuple[float, float] = (math.nan, math.nan)
     best_cost: float = math.inf
     history: list = field(default_factory=list)
+    relay_attempts: list = field(default_factory=list)
+    noise: float = math.nan
+    kp_max: float = math.inf
+    ki_max: float = math.inf
+    beyond_bounds: int = 0
+    chattered: int = 0
+    hold_still_cost: float = math.nan
+    best_median: float = math.inf
+    hold_still_median: float = math.nan
 
     def __repr__(self) -> str:
         return (f"TuneResult(rule={self.rule!r}, {self.trials} trials ({self.aborted} aborted), rig time {_repr.num(self.rig_time_s)} s, "
                 f"ku={_repr.num(self.ku)}, tu={_repr.num(self.tu)} s, start kp={_repr.num(self.initial[0])}, ki={_repr.num(self.initial[1])}, "
-                f"training RMSE {_repr.num(self.best_cost)} deg, {len(self.history)} candidates)")
+                f"training RMSE {_repr.num(self.best_cost)} deg (hold still {_repr.num(self.hold_still_cost)}), {len(self.history)} candidates)")
 
 
 @dataclass

@@ -8,6 +8,8 @@
 :class:`CheckpointError`       a checkpoint that cannot be loaded (:mod:`anodec.checkpoint`)
 :class:`ExportError`           a controller or request that cannot be exported (:mod:`anodec.export`)
 :class:`UnstableControllerWarning`  a controller unstable on its own (:mod:`anodec.loop`, :func:`anodec.export`)
+:class:`TuningWarning`         :func:`anodec.tune_pid`'s gains track no better than holding the start angle
+:class:`PoorTuningError`       the same, with ``tune_pid(..., on_poor="raise")``
 =============================  ====================================================================================
 
 The rig driver's own (``SafeStop``, ``RigKeyError``, ``StopNotAcknowledged``, ...) are in :mod:`anodec.rig`.
@@ -16,7 +18,7 @@ The rig driver's own (``SafeStop``, ``RigKeyError``, ``StopNotAcknowledged``, ..
 from __future__ import annotations
 
 __all__ = ["RigError", "DesignInterrupted", "RecordingError", "RecordingExistsError", "CheckpointError", "ExportError",
-           "UnstableControllerWarning"]
+           "UnstableControllerWarning", "TuningWarning", "PoorTuningError"]
 
 
 class RigError(RuntimeError):
@@ -80,3 +82,23 @@ class UnstableControllerWarning(UserWarning):
     """The controller's linear part has a pole outside the unit circle: on its own (loop open, output not
     saturated) its state grows without bound. Such a controller can work in closed loop, but it winds up when
     the loop is opened (a sensor fault, a saturated actuator)."""
+
+
+class TuningWarning(UserWarning):
+    """:func:`anodec.tune_pid` returned gains whose training RMSE is not clearly below that of holding the start
+    angle (``HOLD_MARGIN`` of it); the message gives both numbers, the gains and the tuner's path. Recipes that start
+    from the tuner warn through it."""
+
+
+class PoorTuningError(RuntimeError):
+    """:func:`anodec.tune_pid` with ``on_poor="raise"``: the gains track no better than holding the start angle.
+
+    Attributes
+    ----------
+    pid : PID
+        The gains the tuner would have returned (``pid.tuning`` has both costs and the tuner's path).
+    """
+
+    def __init__(self, message: str, *, pid) -> None:
+        super().__init__(message)
+        self.pid = pid
