@@ -46,7 +46,7 @@ def test_recipe_rejects_bad_options(field, value, match):
 def test_design_rejects_an_unknown_recipe():
     from anodec.plants.suite import make_plant
 
-    with pytest.raises(ValueError, match=r"recipe must be one of \['feedforward', 'paper', 'pi-loop', 'robust'\] or a recipe object, got 'fast'"):
+    with pytest.raises(ValueError, match=r"recipe must be one of \['feedforward', 'paper', 'paper-text', 'pi-loop', 'robust'\] or a recipe object, got 'fast'"):
         design(make_plant("dead_time"), recipe="fast")
 
 
