@@ -72,7 +72,7 @@ dmod = sys.modules[anodec.design.__module__]  # the pipeline module, wherever it
 dmod.fit_model = timed("model_s", fit_model)
 dmod.fit_controller = timed("controller_s", fit_controller)
 t, tc = time.perf_counter(), time.thread_time()
-anodec.design(Tank(), seed=0, model_steps=int(sys.argv[1]), controller_steps=int(sys.argv[2]), progress=False)
+anodec.design(Tank(), recipe="paper", seed=0, model_steps=int(sys.argv[1]), controller_steps=int(sys.argv[2]), progress=False)
 marks["design_s"] = time.perf_counter() - t
 marks["design_main_thread_cpu_s"] = time.thread_time() - tc
 marks["import_s"] = t_import

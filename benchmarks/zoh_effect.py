@@ -137,7 +137,7 @@ def check(seed: int = 0, model_steps: int = 40, controller_steps: int = 10) -> N
     model, _ = fit_model(*args, **kwargs, hold="zoh")
     for variant, chold in CONTROLLER_HOLD.items():
         controller, _ = fit_controller(model, **_fit_controller_args(data, seed, controller_steps), hold=chold)
-        result = design(rp.twin(1), dataset=data, seed=seed, model_steps=model_steps, controller_steps=controller_steps,
+        result = design(rp.twin(1), recipe="paper-text", dataset=data, seed=seed, model_steps=model_steps, controller_steps=controller_steps,
                         progress=False, hold=("zoh", chold))
         for mine, theirs in ((model, result.model), (controller, result.controller)):
             for (name, p), q in zip(mine.state_dict().items(), theirs.state_dict().values()):

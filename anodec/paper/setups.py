@@ -47,7 +47,7 @@ TRIAL_DURATION = {1: 5.0, 2: 8.0}
 N_PROBING_TRIALS = 6
 #: seed of the twin that produced the probing data
 TWIN_SEED = 0
-#: seed of ``signals.probing_inputs`` per setup: 0, the seed ``design(twin, seed=0)`` probes with
+#: seed of ``signals.probing_inputs`` per setup: 0, the seed ``design(twin, recipe="paper", seed=0)`` probes with
 PROBE_SEED = {1: 0, 2: 0}
 #: fixed, documented start time of simulated recordings (bit-for-bit regeneration)
 SIM_EPOCH = "2025-01-01T00:00:00Z"
