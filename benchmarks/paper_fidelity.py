@@ -103,9 +103,13 @@ def run(setups: list[int], seeds: list[int], variants: list[str], out: Path, ste
                   f"{h['mean_reduction_pct']:.1f} % lower, train {train_s:.0f} s", flush=True)
 
 
-def _stats(values) -> str:
+def _stats(values, digits: int = 2) -> str:
     a = np.asarray(values, float)
-    return f"{a.mean():.2f} ± {a.std(ddof=1) if len(a) > 1 else 0.0:.2f}"
+    return f"{a.mean():.{digits}f} ± {a.std(ddof=1) if len(a) > 1 else 0.0:.{digits}f}"
+
+
+def _each(values, digits: int = 0) -> str:
+    return ", ".join(f"{v:.{digits}f}" for v in values)
 
 
 def report(folders: list[Path], path: Path) -> str:
@@ -120,15 +124,17 @@ def report(folders: list[Path], path: Path) -> str:
         "same noise; mean ± standard deviation over seeds. *won*: references where ANODEC's RMSE is below the PI's; "
         "*lower*: the mean over references of 1 - ANODEC/PI (the paper's 45.9 % on Setup 1); *model gap*: the mean "
         "|RMSE of PI (2, 30) on the model - on the twin| over 9 constant references (notebook 03's check); "
-        "*best step*: the controller snapshot kept (of 12,000).",
+        "*best step*: the controller snapshot kept (of 12,000); *train*: model and controller training, wall time on a "
+        "machine shared by two sweeps (a model in the cache from an earlier variant is not counted).",
         "",
         "Variants (`docs/paper_fidelity.md` gives the sources): "
         + "; ".join(f"`{k}`: {', '.join(f'{a}={b}' for a, b in v.items()) or 'the paper text'}" for k, v in VARIANTS.items()),
         "",
     ]
     for setup in sorted({r["setup"] for r in rows}):
-        lines += [f"## Setup {setup}", "", "| variant | seeds | won | lower (%) | steps | double steps | splines | "
-                  "model val RMSE (deg) | model gap (deg) | best step | train (s) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [f"## Setup {setup}", "", "| variant | seeds | won (per seed) | lower (%) | lower per seed (%) | steps | "
+                  "double steps | splines | model val RMSE (deg) | model gap (deg) | best step | train (s) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         pid_lines = {}
         for variant in VARIANTS:
             rs = [r for r in rows if r["setup"] == setup and r["variant"] == variant]
@@ -144,11 +150,12 @@ def report(folders: list[Path], path: Path) -> str:
                     pid_lines.setdefault(f, np.mean([p["pid_rmse"] for p in pr if p["references"] == f]))
             n = len(rs[0]["per_reference"])
             lines.append(
-                f"| `{variant}` | {len(rs)} | {_stats(won)} of {n} | {_stats(lower)} | {_stats(fam['step'])} | "
+                f"| `{variant}` | {', '.join(str(r['seed']) for r in rs)} | {_each(won)} of {n} | {_stats(lower, 1)} | "
+                f"{_each(lower, 1)} | {_stats(fam['step'])} | "
                 f"{_stats(fam['double_step'])} | {_stats(fam['spline'])} | {_stats([r['model_val_rmse_deg'] for r in rs])} | "
-                f"{_stats([r['model_check_gap_deg'] for r in rs])} | {_stats([r['controller_best_step'] for r in rs])} | "
-                f"{_stats([r['train_s'] for r in rs])} |")
-        lines.append(f"| PI (2, 30) | | | | {pid_lines.get('step', float('nan')):.2f} | "
+                f"{_stats([r['model_check_gap_deg'] for r in rs])} | {_each([r['controller_best_step'] for r in rs])} | "
+                f"{_stats([r['train_s'] for r in rs], 0)} |")
+        lines.append(f"| PI (2, 30) | | | | | {pid_lines.get('step', float('nan')):.2f} | "
                      f"{pid_lines.get('double_step', float('nan')):.2f} | {pid_lines.get('spline', float('nan')):.2f} | | | | |")
         lines.append("")
     text = "\n".join(lines) + "\n"
