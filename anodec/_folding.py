@@ -31,19 +31,16 @@ def fold_linear_rk4(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
     M, N : numpy.ndarray
         ``(n, n)`` and ``(n, m)``.
     """
-    n = A.shape[0]
-    eye = np.eye(n)
-    Z = A * dt
-    Z2 = Z @ Z
-    Z3 = Z2 @ Z
-    M = eye + Z + Z2 / 2 + Z3 / 6 + Z3 @ Z / 24
-    N = dt * (eye + Z / 2 + Z2 / 6 + Z3 / 24) @ B
-    return M, N
+    return _fold(A, B, dt, np.eye(A.shape[0]))
 
 
 def fold_linear_rk4_torch(A: torch.Tensor, B: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`fold_linear_rk4` in torch, differentiable w.r.t. ``A`` and ``B`` (same formula, same order)."""
-    eye = torch.eye(A.shape[0], dtype=A.dtype)
+    return _fold(A, B, dt, torch.eye(A.shape[0], dtype=A.dtype))
+
+
+def _fold(A, B, dt: float, eye):
+    """The formula of :func:`fold_linear_rk4` for NumPy arrays or torch tensors (``eye``: the identity of either)."""
     Z = A * dt
     Z2 = Z @ Z
     Z3 = Z2 @ Z
