@@ -119,7 +119,7 @@ def report(folders: list[Path], path: Path) -> str:
         "# The paper recipe as its authors ran it",
         "",
         "Written by `python benchmarks/paper_fidelity.py --report ...` (the run commands are in the script's docstring) "
-        f"from runs at {', '.join(f'`{c}`' for c in commits)}, on {platform.processor() or platform.machine()}. "
+        f"from runs at {', '.join(commits)}, on {platform.processor() or platform.machine()}. "
         "The twin's committed probing data and Table I references (`data/`), PI (2, 30) beside each controller on the "
         "same noise; mean ± standard deviation over seeds. *won*: references where ANODEC's RMSE is below the PI's; "
         "*lower*: the mean over references of 1 - ANODEC/PI (the paper's 45.9 % on Setup 1); *model gap*: the mean "

@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     lines = [
         "# What limits the paper recipe on each twin setup",
         "",
-        f"Written by `python benchmarks/setup_limits.py` at `{source_commit()}` on {platform.machine()}; the model is "
+        f"Written by `python benchmarks/setup_limits.py` at {source_commit()} on {platform.machine()}; the model is "
         "`recipe=\"paper\"`'s (the authors' conventions), seed 0, on the committed probing data. The static map: the "
         "angle after 5 s at a constant command, from saturation (as every trial starts).",
         "",
