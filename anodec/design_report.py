@@ -221,7 +221,9 @@ def _controller(result) -> str:
                 f"next {c.horizon} samples ({_num(c.horizon * c.dt)} s).</p>")
     else:
         what = (f"<p>A neural-ODE controller: latent size {c.latent_size}, anti-windup {_num(c.anti_windup)}, "
-                f"feedthrough {c.feedthrough}.</p>")
+                f"feedthrough {c.feedthrough}"
+                + (", its command read after the step that takes the measured angle (same_sample)" if getattr(c, "same_sample", False)
+                   else "") + ".</p>")
     if cfg.get("recipe") in ("robust", "feedforward"):
         chosen = next((h["chosen"] for h in cfg.get("history", []) if "chosen" in h), "round 0")
         why = (f"<p>Why: the robust recipe ran each candidate on the rig on its loop references and kept "

@@ -25,7 +25,7 @@ IMG = re.compile(r'<img alt="([^"]*)" src="([^"]*)">')
 @pytest.fixture(scope="module")
 def small_design():
     # the smallest design of the tests (test_design.py's determinism check): seconds
-    return anodec.design(FirstOrderPlant(), seed=0, model_steps=30, controller_steps=5, trial_duration=1.0,
+    return anodec.design(FirstOrderPlant(), seed=0, recipe="paper", model_steps=30, controller_steps=5, trial_duration=1.0,
                          backend=BACKEND, progress=False)
 
 

@@ -136,7 +136,7 @@ def test_reference_outside_the_range_is_an_error():
 def test_design_validates_arguments_before_touching_the_rig(kw, match):
     rig = FakeRig()
     with pytest.raises(ValueError, match=match):
-        D.design(rig, **kw)
+        D.design(rig, recipe="paper", **kw)
     assert rig.resets == 0
 
 
@@ -163,7 +163,7 @@ def test_ctrl_c_during_probing_keeps_the_trials_and_recordings(tmp_path, monkeyp
     calls = _no_training(monkeypatch)
     rig = FakeRig(interrupt_at=4)
     with pytest.raises(D.DesignInterrupted) as info:
-        D.design(rig, trial_duration=0.2, record_to=tmp_path / "probes", progress=False)
+        D.design(rig, recipe="paper", trial_duration=0.2, record_to=tmp_path / "probes", progress=False)
     err = info.value
     assert isinstance(err, KeyboardInterrupt) and err.stage == "probing" and err.signal_name == "SIGINT"
     assert len(err.trials) == 3 and len(err.recordings) == 3 and calls["model"] == 0
@@ -172,14 +172,14 @@ def test_ctrl_c_during_probing_keeps_the_trials_and_recordings(tmp_path, monkeyp
         np.testing.assert_allclose(rec.u, err.trials[i].u, atol=1e-6)
         assert rec.meta["probe_index"] == i
     with pytest.raises(FileExistsError, match="already holds"):  # nothing is overwritten by a second run
-        D.design(FakeRig(), trial_duration=0.2, record_to=tmp_path / "probes", progress=False)
+        D.design(FakeRig(), recipe="paper", trial_duration=0.2, record_to=tmp_path / "probes", progress=False)
 
 
 def test_sigterm_during_probing_is_handled_and_the_handler_restored(monkeypatch):
     _no_training(monkeypatch)
     before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(D.DesignInterrupted) as info:
-        D.design(FakeRig(interrupt_at=2, sig=signal.SIGTERM), trial_duration=0.2, progress=False)
+        D.design(FakeRig(interrupt_at=2, sig=signal.SIGTERM), recipe="paper", trial_duration=0.2, progress=False)
     assert info.value.signal_name == "SIGTERM" and len(info.value.trials) == 1
     assert signal.getsignal(signal.SIGTERM) is before
 
@@ -187,19 +187,19 @@ def test_sigterm_during_probing_is_handled_and_the_handler_restored(monkeypatch)
 def test_interrupted_model_learning_trains_no_controller(monkeypatch):
     calls = _no_training(monkeypatch, model_exc=KeyboardInterrupt())  # e.g. during the first validation
     with pytest.raises(D.DesignInterrupted) as info:
-        D.design(FakeRig(), trial_duration=0.2, progress=False)
+        D.design(FakeRig(), recipe="paper", trial_duration=0.2, progress=False)
     assert info.value.stage == "model" and info.value.dataset.u.shape == (6, 20) and calls["controller"] == 0
     calls = _no_training(monkeypatch, model_result=FitResult(stopped="interrupted"))  # later in the loop
     with pytest.raises(D.DesignInterrupted, match="no controller was trained") as info:
-        D.design(FakeRig(), trial_duration=0.2, progress=False)
+        D.design(FakeRig(), recipe="paper", trial_duration=0.2, progress=False)
     assert info.value.model_fit.stopped == "interrupted" and calls["controller"] == 0
     calls = _no_training(monkeypatch, model_result=FitResult(stopped="interrupted"))
-    result = D.design(FakeRig(), trial_duration=0.2, progress=False, on_interrupt="continue")  # only when asked
+    result = D.design(FakeRig(), recipe="paper", trial_duration=0.2, progress=False, on_interrupt="continue")  # only when asked
     assert calls["controller"] == 1 and result.model_fit.stopped == "interrupted"
 
 
 def test_interrupted_controller_learning_raises_with_the_model(monkeypatch):
     _no_training(monkeypatch, controller_result=FitResult(stopped="interrupted"))
     with pytest.raises(D.DesignInterrupted) as info:
-        D.design(FakeRig(), trial_duration=0.2, progress=False)
+        D.design(FakeRig(), recipe="paper", trial_duration=0.2, progress=False)
     assert info.value.stage == "controller" and info.value.model is not None and info.value.controller is not None

@@ -128,7 +128,7 @@ class _Zero:
 
 def test_design_smoke() -> None:
     """A short ANODEC run on the unseen plant tracks constant references better than u = 0."""
-    res = anodec.design(BendingActuatorTwin(), model_steps=1000, controller_steps=300, trial_duration=3.0,
+    res = anodec.design(BendingActuatorTwin(), recipe="paper", model_steps=1000, controller_steps=300, trial_duration=3.0,
                         model_lr=1e-2, controller_lr=1e-2, backend=BACKEND, progress=False)
     assert res.model_fit.best_val_loss < 0.1 * res.model_fit.history["val_loss"][0]
     tw = BendingActuatorTwin(0)

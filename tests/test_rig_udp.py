@@ -612,7 +612,7 @@ def test_design_and_evaluate_against_emulator(emu, tmp_path):
     with UdpRig("127.0.0.1", e.port, setup=1, recorder=tmp_path / "rec", stale_timeout=0.06, max_missed_deadlines=50,
                 **FAST) as rig:
         rig.arm()
-        result = design_mod.design(rig, seed=0, model_steps=3, controller_steps=2, trial_duration=0.5, progress=False,
+        result = design_mod.design(rig, seed=0, recipe="paper", model_steps=3, controller_steps=2, trial_duration=0.5, progress=False,
                                    backend="torch")
         trial = design_mod.evaluate(rig, result.controller, np.full(50, 0.3))
     assert trial.phi.shape == (50,) and np.isfinite(trial.rmse_deg)
