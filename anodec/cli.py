@@ -375,6 +375,10 @@ def _recipe_options(items: Sequence[str]) -> dict:
     return out
 
 
+#: ``--recipe`` values that run :class:`~anodec.recipes.PaperRecipe` (they take ``--model-steps`` etc. and ``--data``)
+_PAPER_RECIPES = ("paper", "paper-text")
+
+
 def _design(args: argparse.Namespace) -> int:
     import torch
 
@@ -385,7 +389,7 @@ def _design(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     options = _recipe_options(args.recipe_option or [])
-    paper = args.recipe in ("paper", "paper-text")
+    paper = args.recipe in _PAPER_RECIPES
     if options and paper:
         raise ArgumentError("--recipe-option sets options of the robust recipe; add --recipe robust")
     if args.data and not paper:
@@ -481,7 +485,7 @@ def _report_trials(args: argparse.Namespace, result: Any, rig: Any, refs: list, 
 
     data = result.dataset
     pi_name = f"PI ({args.pi_kp:g}, {args.pi_ki:g})"
-    baselines = {pi_name: _pi(args, data.u_min, data.u_max), **(default_baselines(result) if args.recipe not in ("paper", "paper-text") else {})}
+    baselines = {pi_name: _pi(args, data.u_min, data.u_max), **(default_baselines(result) if args.recipe not in _PAPER_RECIPES else {})}
     baselines = {name: c for name, c in baselines.items() if c is not result.controller}
     done = {kept_label(result): trials.get("anodec"), pi_name: trials.get("pi")}
     for name, controller in {kept_label(result): result.controller, **baselines}.items():
