@@ -1,7 +1,8 @@
 """Reference feedforward planned through the learned models: a two-degree-of-freedom controller.
 
-(About 550 lines and one job: its two controllers, :class:`FeedforwardPI` and :class:`PreviewPI`, share the planner's
-loss, its compiled adjoint and the runtime, so they stay together.)
+(About 700 lines and one job: its two controllers, :class:`FeedforwardPI` and :class:`PreviewPI`, share the planner's
+loss, its compiled adjoint and the runtime, so they stay together; :class:`StaticInversePI`, the lab engineer's
+feedforward the scoreboard measures them against, shares the runtime.)
 
 The references this package tracks are planned trajectories, known before each trial. A
 :class:`FeedforwardPI` uses that: before a trial (:meth:`FeedforwardRuntime.plan`, which
@@ -41,7 +42,8 @@ from . import _repr
 from .controllers import PID
 
 __all__ = ["FeedforwardOptions", "FeedforwardPI", "FeedforwardRuntime", "plan_feedforward", "predict_closed_loop",
-           "PreviewOptions", "PreviewPI", "PreviewPIRuntime", "fit_preview", "preview_horizon"]
+           "PreviewOptions", "PreviewPI", "PreviewPIRuntime", "fit_preview", "preview_horizon",
+           "StaticInversePI", "StaticInversePIRuntime", "STATIC_LEVELS", "fit_static_inverse"]
 
 
 @dataclass(frozen=True)
@@ -557,3 +559,158 @@ class PreviewPIRuntime(FeedforwardRuntime):
             self._ff = self.preview.feedforward(np.full(self.preview.horizon + 1, float(reference)))[:1]
             self._k = 0
         return self._step(phi, reference)
+
+
+# ---------------------------------------------------------------------------
+# the lab engineer's feedforward: the static map's inverse, ahead by the dead time (a baseline)
+
+
+@dataclass(eq=False)
+class StaticInversePI(_PIRange):
+    """A PI plus the feedforward a lab engineer adds to it: the static map's inverse, shifted ahead by the dead time.
+
+    ``u_k = clip(u_ss(r_{k+d}) + kp e_k + ki I_k)``: ``u_ss`` interpolates the steady commands measured at
+    ``levels`` (held flat outside them), ``d`` is the dead time in samples. :func:`fit_static_inverse`
+    measures both on the rig with the PI itself. It is the scoreboard's ``pi_ff`` baseline: no model,
+    no training, the reference only read ``d`` samples ahead.
+
+    Parameters
+    ----------
+    pid : PID
+        The feedback (a PI).
+    levels : array_like
+        Angles (rad), increasing, at least two.
+    commands : array_like
+        The steady command at each level.
+    delay : int
+        ``d``, samples the reference is read ahead.
+    dt : float
+        Sample period (s).
+    """
+
+    pid: PID
+    levels: np.ndarray
+    commands: np.ndarray
+    delay: int
+    dt: float
+
+    def __post_init__(self) -> None:
+        _check_pid(self.pid)
+        self.levels, self.commands = np.array(self.levels, dtype=float), np.array(self.commands, dtype=float)
+        if self.levels.ndim != 1 or self.levels.size < 2 or self.commands.shape != self.levels.shape:
+            raise ValueError(f"StaticInversePI.levels and .commands must be two 1-D arrays of one length >= 2, got shapes "
+                             f"{self.levels.shape} and {self.commands.shape}")
+        if not (np.isfinite(self.levels).all() and np.isfinite(self.commands).all()) or (np.diff(self.levels) <= 0).any():
+            raise ValueError("StaticInversePI.levels must be finite and increasing, .commands finite")
+        if isinstance(self.delay, bool) or int(self.delay) != self.delay or self.delay < 0:
+            raise ValueError(f"StaticInversePI.delay must be an integer >= 0 (samples), got {self.delay!r}")
+        self.delay = int(self.delay)
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"StaticInversePI.dt must be a positive number of seconds, got {self.dt!r}")
+
+    def __repr__(self) -> str:
+        return (f"StaticInversePI(kp={_repr.num(self.pid.kp)}, ki={_repr.num(self.pid.ki)}, {self.levels.size} levels, "
+                f"delay={self.delay} ({_repr.num(self.delay * self.dt)} s), dt={_repr.num(self.dt)})")
+
+    def feedforward(self, reference: Any) -> np.ndarray:
+        """``u_ff`` ``(N,)`` for a whole reference (its last value held past the end)."""
+        r = _as_refs(reference)[0]
+        ahead = r[np.minimum(np.arange(r.size) + self.delay, r.size - 1)]
+        return np.interp(ahead, self.levels, self.commands)
+
+    def runtime(self, dt: float) -> "StaticInversePIRuntime":
+        """The sampled runtime; ``dt`` must be the period the delay is counted in."""
+        if not math.isclose(float(dt), self.dt, rel_tol=1e-9):
+            raise ValueError(f"StaticInversePI was measured at dt={self.dt!r} s, the runtime asks dt={dt!r} s")
+        return StaticInversePIRuntime(self)
+
+
+class StaticInversePIRuntime(FeedforwardRuntime):
+    """The sampled :class:`StaticInversePI`: the shifted reference from :meth:`plan`'s trajectory; without one,
+    the present reference (no shift)."""
+
+    def __init__(self, controller: StaticInversePI) -> None:
+        self.static = controller
+        self._pi = controller.pid.runtime(controller.dt)
+        self._ff = np.zeros(1)
+        self._k = 0
+        self._planned = False
+
+    def reset(self) -> None:
+        super().reset()
+        self._planned = False
+
+    def plan(self, reference: Any) -> None:
+        """The feedforward over the whole trial from its reference."""
+        self._ff = self.static.feedforward(reference)
+        self._k = 0
+        self._planned = True
+
+    def step(self, phi: float, reference: float) -> float:
+        if not self._planned:
+            self._ff = np.interp([float(reference)], self.static.levels, self.static.commands)
+            self._k = 0
+        return self._step(phi, reference)
+
+
+#: the level fractions of the band :func:`fit_static_inverse` holds, one tuple per trial
+STATIC_LEVELS = ((0.1, 0.3, 0.5, 0.7, 0.9), (0.8, 0.6, 0.4, 0.2))
+
+
+def fit_static_inverse(rig: Any, pid: PID, *, band: tuple[float, float] | None = None, duration: float = 5.0,
+                       settle_fraction: float = 0.4, tolerance: float = 0.05) -> tuple["StaticInversePI | None", dict]:
+    """Measure the static map and the dead time on ``rig`` with ``pid`` in the loop: :class:`StaticInversePI`.
+
+    Runs one closed-loop trial per tuple of :data:`STATIC_LEVELS`, a staircase of constant references
+    at those fractions of ``band`` (default: the rig's angle range). At each level the last
+    ``settle_fraction`` of its samples gives the steady command (their mean) if the angle's mean there is
+    within ``tolerance`` of the band's span of the level (a PI that limit-cycles about the level still
+    gives its mean command); the dead time is the median, over the level
+    changes, of the samples from the change until the angle has moved a tenth of the step.
+
+    Returns
+    -------
+    (StaticInversePI or None, dict)
+        The controller (None if fewer than two levels settled: no static map to invert, the PI alone
+        is the baseline then) and what was measured: ``levels``, ``commands``, ``settled``, ``delay``,
+        ``rig_time_s``.
+    """
+    from .pipeline import run_trial
+
+    _check_pid(pid)
+    lo, hi = (float(rig.phi_min), float(rig.phi_max)) if band is None else (float(band[0]), float(band[1]))
+    if not lo < hi:
+        raise ValueError(f"fit_static_inverse: band must be (low, high) with low < high, got {(lo, hi)!r}")
+    dt = float(rig.dt)
+    n = int(round(duration / dt))
+    span = hi - lo
+    found: list[tuple[float, float]] = []
+    delays: list[int] = []
+    settled: list[bool] = []
+    rig_time = 0.0
+    for fractions in STATIC_LEVELS:
+        edges = np.linspace(0, n, len(fractions) + 1).astype(int)
+        values = [lo + f * span for f in fractions]
+        ref = np.empty(n)
+        for a, b, v in zip(edges[:-1], edges[1:], values, strict=True):
+            ref[a:b] = v
+        trial = run_trial(rig, controller=pid, reference=ref)
+        rig_time += n * dt
+        for i, (a, b, v) in enumerate(zip(edges[:-1], edges[1:], values, strict=True)):
+            tail = slice(b - max(1, int(settle_fraction * (b - a))), b)
+            ok = bool(abs(float(np.mean(trial.phi[tail])) - v) <= tolerance * span)
+            settled.append(ok)
+            if ok:
+                found.append((v, float(np.mean(trial.u[tail]))))
+            if i > 0:
+                step = v - values[i - 1]
+                moved = np.nonzero(np.sign(step) * (trial.phi[a:b] - trial.phi[a - 1]) > 0.1 * abs(step))[0]
+                if moved.size:
+                    delays.append(int(moved[0]))
+    delay = int(np.median(delays)) if delays else 0
+    info: dict[str, Any] = {"levels": [f[0] for f in sorted(found)], "commands": [f[1] for f in sorted(found)],
+                            "settled": settled, "delay": delay, "rig_time_s": rig_time}
+    if len(found) < 2:
+        return None, info
+    found.sort()
+    return StaticInversePI(pid, [f[0] for f in found], [f[1] for f in found], delay, dt), info

@@ -516,3 +516,26 @@ def _anodec_ff_always(task: Task) -> Design:
 def _pi_tuned_ff(task: Task) -> Design:
     """:func:`anodec.tune_pid` given the rig time of ``anodec_ff`` (its fair baseline)."""
     return _tuned_design(task, feedforward_rig_time(task.plant, task.budget))
+
+
+@register_method("pi_ff", check=_robust_check({}))
+def _pi_ff(task: Task) -> Design:
+    """The tuned PI plus a lab engineer's feedforward (:class:`~anodec.feedforward.StaticInversePI`), in the rig time
+    of ``anodec_preview``: :func:`anodec.tune_pid` with that budget less the two staircase trials, then
+    :func:`~anodec.feedforward.fit_static_inverse` with the tuned PI (the PI alone where no static map settles)."""
+    from ..feedforward import STATIC_LEVELS, fit_static_inverse
+    from ..plants.suite import PLANTS, make_plant
+    from ..tuning import tune_pid
+
+    spec = PLANTS[task.plant]
+    budget_s = feedforward_rig_time(task.plant, task.budget) - len(STATIC_LEVELS) * spec.duration
+    rig = make_plant(task.plant, task.seed)
+    start = time.perf_counter()
+    pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)
+    r = pid.tuning
+    assert r is not None, "tune_pid attaches its TuneResult"
+    ff, measured = fit_static_inverse(rig, pid, duration=spec.duration)
+    info = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "rule": r.rule, "static_map": measured,
+            "feedforward": ff is not None}
+    return Design(pid if ff is None else ff, rig_time_s=r.rig_time_s + measured["rig_time_s"],
+                  design_time_s=time.perf_counter() - start, info=info)
