@@ -44,7 +44,7 @@ from typing import Any
 
 from ._version import __version__
 
-__all__ = ["SETUP_NOTEBOOKS", "TABLE_NOTEBOOK", "DEFAULT_RECIPE_NOTEBOOK", "ArgumentError", "build_parser", "main", "run_notebook"]
+__all__ = ["SETUP_NOTEBOOKS", "TABLE_NOTEBOOK", "DEFAULT_RECIPE_NOTEBOOK", "PREVIEW_RECIPE_NOTEBOOK", "ArgumentError", "build_parser", "main", "run_notebook"]
 
 SETUP_NOTEBOOKS = (
     "01_data.ipynb",
@@ -57,6 +57,8 @@ SETUP_NOTEBOOKS = (
 TABLE_NOTEBOOK = "06_table1.ipynb"
 #: run last (it reads the paper recipe's per-reference table); the robust recipe, beyond the paper
 DEFAULT_RECIPE_NOTEBOOK = "08_default_recipe.ipynb"
+#: run after it: the feedforward (preview) recipe, beside the PI, the paper's and the robust recipe
+PREVIEW_RECIPE_NOTEBOOK = "09_preview_recipe.ipynb"
 #: the file names ``design`` writes under ``--out`` (checkpoints: ``.pt`` + ``.json``)
 DESIGN_FILES = ("model", "controller")
 
@@ -173,6 +175,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         _log(f"[both] {DEFAULT_RECIPE_NOTEBOOK} ...")
         recipe_params = {k: v for k, v in params.items() if k in ("seed", "quick")}
         timings[DEFAULT_RECIPE_NOTEBOOK] = round(run_notebook(DEFAULT_RECIPE_NOTEBOOK, recipe_params, output), 1)
+        _log(f"[both] {PREVIEW_RECIPE_NOTEBOOK} ...")
+        timings[PREVIEW_RECIPE_NOTEBOOK] = round(run_notebook(PREVIEW_RECIPE_NOTEBOOK, recipe_params, output), 1)
     total = time.perf_counter() - start
     timings["total_s"] = round(total, 1)
     timings["forced"] = bool(args.force)

@@ -664,15 +664,16 @@ def fit_static_inverse(rig: Any, pid: PID, *, band: tuple[float, float] | None =
     Runs one closed-loop trial per tuple of :data:`STATIC_LEVELS`, a staircase of constant references
     at those fractions of ``band`` (default: the rig's angle range). At each level the last
     ``settle_fraction`` of its samples gives the steady command (their mean) if the angle's mean there is
-    within ``tolerance`` of the band's span of the level (a PI that limit-cycles about the level still
-    gives its mean command); the dead time is the median, over the level
+    within ``tolerance`` of the band's span of the level and its two halves' means within half that of each
+    other (still moving: not settled; a PI that limit-cycles about the level still gives its mean command); the dead time is the median, over the level
     changes, of the samples from the change until the angle has moved a tenth of the step.
 
     Returns
     -------
     (StaticInversePI or None, dict)
         The controller (None if fewer than two levels settled: no static map to invert, the PI alone
-        is the baseline then) and what was measured: ``levels``, ``commands``, ``settled``, ``delay``,
+        is the baseline then) and what was measured: ``levels``, ``commands``, ``settled`` (per level held), ``delay``
+        (samples), ``delay_s``,
         ``rig_time_s``.
     """
     from .pipeline import run_trial
@@ -698,7 +699,10 @@ def fit_static_inverse(rig: Any, pid: PID, *, band: tuple[float, float] | None =
         rig_time += n * dt
         for i, (a, b, v) in enumerate(zip(edges[:-1], edges[1:], values, strict=True)):
             tail = slice(b - max(1, int(settle_fraction * (b - a))), b)
-            ok = bool(abs(float(np.mean(trial.phi[tail])) - v) <= tolerance * span)
+            phi_tail = trial.phi[tail]
+            half = phi_tail.size // 2
+            drift = abs(float(np.mean(phi_tail[half:]) - np.mean(phi_tail[:half]))) if half else 0.0
+            ok = bool(abs(float(np.mean(phi_tail)) - v) <= tolerance * span and drift <= 0.5 * tolerance * span)
             settled.append(ok)
             if ok:
                 found.append((v, float(np.mean(trial.u[tail]))))
@@ -709,7 +713,7 @@ def fit_static_inverse(rig: Any, pid: PID, *, band: tuple[float, float] | None =
                     delays.append(int(moved[0]))
     delay = int(np.median(delays)) if delays else 0
     info: dict[str, Any] = {"levels": [f[0] for f in sorted(found)], "commands": [f[1] for f in sorted(found)],
-                            "settled": settled, "delay": delay, "rig_time_s": rig_time}
+                            "settled": settled, "delay": delay, "delay_s": delay * dt, "rig_time_s": rig_time}
     if len(found) < 2:
         return None, info
     found.sort()

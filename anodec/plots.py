@@ -23,6 +23,7 @@ __all__ = [
     "figure_style",
     "save_figure",
     "plot_probing_data",
+    "plot_preview_split",
     "plot_losses",
     "plot_controller_learning",
     "best_snapshot",
@@ -289,6 +290,42 @@ def plot_tracking_examples(examples: Sequence[dict], *, u_range: tuple[float, fl
             axes[1, 0].set_ylim(lo - pad, hi + pad)
         if title:
             fig.suptitle(title, y=1.02)
+    return fig
+
+
+def plot_preview_split(trial: Any, feedforward: np.ndarray, horizon_s: float, *, t_mark: float | None = None,
+                       u_range: tuple[float, float] | None = PAPER_U_RANGE, title: str = "") -> plt.Figure:
+    """A preview controller's trial split into its parts: the reference window, the feedforward and the feedback.
+
+    Top: the reference, the angle, and the window ``[t_mark, t_mark + horizon_s]`` the controller reads at
+    ``t_mark`` (default: a third into the trial), shaded. Bottom: the command, its feedforward part
+    ``feedforward`` (one per sample, e.g. :meth:`~anodec.feedforward.PreviewPI.feedforward`) and the feedback
+    part, the command less the feedforward (after clipping: what the PI added within the limits).
+    """
+    t = np.asarray(trial.t)
+    ff = np.asarray(feedforward, float)
+    if ff.shape != t.shape:
+        raise ValueError(f"plot_preview_split: feedforward must have one value per sample ({t.size}), got shape {ff.shape}")
+    mark = float(t[t.size // 3]) if t_mark is None else float(t_mark)
+    with figure_style():
+        fig, (ax, ax_u) = plt.subplots(2, 1, figsize=(6.4, 4.4), sharex=True, height_ratios=(2, 1.4))
+        ax.axvspan(mark, mark + horizon_s, color=COLORS["anodec"], alpha=0.12, lw=0, label=f"window read at t = {mark:.1f} s")
+        ax.plot(t, trial.reference, color=COLORS["reference"], ls="--", label="reference")
+        ax.plot(t, trial.phi, color=COLORS["anodec"], label=f"angle ({trial.rmse_deg:.1f}°)")
+        ax.axvline(mark, color=COLORS["anodec"], lw=0.8)
+        ax.set_ylabel(r"$\varphi$ [rad]")
+        ax.legend(loc="best")
+        ax_u.plot(t, trial.u, color="black", lw=1.0, label="command")
+        ax_u.plot(t, ff, color=COLORS["anodec"], lw=1.0, label="feedforward")
+        ax_u.plot(t, np.asarray(trial.u) - ff, color=COLORS["pid"], lw=0.9, label="feedback")
+        if u_range is not None:
+            for bound in u_range:
+                ax_u.axhline(bound, color=COLORS["limit"], lw=0.8, ls=":")
+        ax_u.set_xlabel("t [s]")
+        ax_u.set_ylabel("u [bar]")
+        ax_u.legend(loc="best", ncol=3)
+        if title:
+            fig.suptitle(title)
     return fig
 
 

@@ -26,7 +26,7 @@ from anodec.bench.floor import _cell, excess_ratio_seeds, plant_floors
 
 BASELINE = "pi_tuned_anodec_ff"
 FROM_ROBUST = ["pi_tuned", "pi_tuned_robust", "anodec_robust", "pi_oracle"]
-ORDER = ["pi_tuned", "pi_tuned_robust", BASELINE, "pi_oracle", "anodec_robust", "anodec_ff", "anodec_preview", "anodec_ff_always"]
+ORDER = ["pi_tuned", "pi_tuned_robust", BASELINE, "pi_oracle", "pi_ff", "anodec_robust", "anodec_ff", "anodec_preview", "anodec_ff_always"]
 
 
 def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -42,7 +42,7 @@ def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
             log = f / "control_quality_runs.jsonl"
             for line in log.read_text().splitlines() if log.exists() else []:
                 entry = json.loads(line)
-                if "command" in entry:
+                if "command" in entry and f != out:
                     entry["command"] = re.sub(r"--out \S+", f"--out build/{f.name}", entry["command"])
                 lines.append(json.dumps(entry))
         atomic_write(out / "control_quality_runs.jsonl", ("\n".join(lines) + "\n").encode(), overwrite=True)
@@ -128,6 +128,16 @@ def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
                                for i in infos)
             horizon = ", ".join(f"{i['horizon_s']:.2f}" for i in infos) if "horizon_s" in infos[0] else "–"
             lines.append(f"| `{m}` | {p} | {kept} of {len(infos)} | {ratios} | {horizon} |")
+    rows = d[(d.method == "pi_ff") & (d.status == "ok")]
+    if len(rows):
+        lines += ["", "`pi_ff` (the tuned PI plus the static map's inverse, read ahead by the dead time, both measured with the PI "
+                  "in the loop on two staircase trials, `anodec.feedforward.fit_static_inverse`): levels that settled (of 9), and "
+                  "the dead time, per seed:", "", "| plant | levels settled | dead time (s) |", "|---|---|---|"]
+        for p in plants:
+            infos = [json.loads(i) for i in rows[rows.plant == p].sort_values("seed")["info"]]
+            if infos:
+                lines.append(f"| {p} | " + ", ".join(str(len(i["static_map"]["levels"])) for i in infos) + " | "
+                             + ", ".join(f"{i['static_map']['delay_s']:.2f}" for i in infos) + " |")
     return "\n".join(lines) + "\n"
 
 

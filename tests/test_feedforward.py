@@ -376,3 +376,71 @@ def test_the_design_report_shows_a_kept_feedforward(tmp_path, kind):
     html = path.read_text()
     assert "plus a reference feedforward" in html or "plus a feedforward of the reference" in html
     assert "kept <b>feedforward</b>" in html and "kept: PI + " in html
+
+
+class _DelayTank(Tank):
+    """The tank with a dead time of ``delay`` samples on its command."""
+
+    def __init__(self, delay: int = 15) -> None:
+        super().__init__()
+        self.delay = delay
+
+    def reset(self) -> float:
+        self.queue = [0.0] * self.delay
+        return super().reset()
+
+    def step(self, u: float) -> float:
+        self.queue.append(u)
+        return super().step(self.queue.pop(0))
+
+
+def test_the_static_inverse_is_the_plants_steady_map_and_its_dead_time():
+    pid = PID(kp=3.0, ki=20.0, u_min=Tank.u_min, u_max=Tank.u_max)
+    ff, info = F.fit_static_inverse(Tank(), pid, duration=5.0)
+    assert ff is not None and info["rig_time_s"] == pytest.approx(10.0) and sum(info["settled"]) >= 6
+    assert set(np.round(ff.levels, 9)) <= set(np.round(-0.8 + 0.2 * np.arange(9), 9))  # levels 0.1 .. 0.9 of the rig's range
+    assert np.abs(np.tanh(ff.commands / 3.0) - ff.levels).max() < 0.05  # the plant's steady map is phi = tanh(u / 3)
+    assert info["delay"] <= 5  # no dead time: the tenth of each step is reached within the lag's first samples
+    gentle = PID(kp=1.5, ki=8.0, u_min=Tank.u_min, u_max=Tank.u_max)  # the dead time would make the first PI ring
+    slow, info = F.fit_static_inverse(_DelayTank(15), gentle, duration=5.0)
+    assert slow is not None and 15 <= info["delay"] <= 22 and info["delay_s"] == pytest.approx(0.01 * info["delay"])
+
+
+def test_the_static_inverse_reads_the_reference_ahead_and_beats_its_pi():
+    pid = PID(kp=3.0, ki=20.0, u_min=Tank.u_min, u_max=Tank.u_max)
+    ff = F.StaticInversePI(pid, [-0.9, 0.0, 0.9], [-4.0, 0.0, 4.0], delay=5, dt=0.01)
+    ref = np.linspace(-0.5, 0.5, 50)
+    expect = np.interp(ref[np.minimum(np.arange(50) + 5, 49)], ff.levels, ff.commands)
+    assert np.array_equal(ff.feedforward(ref), expect)
+    rt = ff.runtime(0.01)
+    rt.reset()
+    assert rt.step(0.2, 0.45) == pytest.approx(pid.runtime(0.01).step(0.2, 0.45, offset=2.0))  # no plan: the present reference
+    rt.reset()
+    rt.plan(ref)
+    assert rt.step(-0.5, -0.5) == pytest.approx(pid.runtime(0.01).step(-0.5, -0.5, offset=float(expect[0])))
+    with pytest.raises(ValueError, match="measured at dt=0.01"):
+        ff.runtime(0.02)
+    t = np.arange(300) * 0.01
+    spline = 0.5 * np.sin(2 * t)
+    fitted, _ = F.fit_static_inverse(Tank(), pid)
+    assert fitted is not None
+    assert anodec.evaluate(Tank(), fitted, spline).rmse_deg < 0.8 * anodec.evaluate(Tank(), pid, spline).rmse_deg
+
+
+def test_static_inverse_bad_values_are_named_and_a_stuck_plant_gives_none():
+    pid = PID(kp=3.0, ki=20.0, u_min=-6.0, u_max=6.0)
+    with pytest.raises(ValueError, match="levels must be finite and increasing"):
+        F.StaticInversePI(pid, [0.2, 0.1], [0.0, 1.0], delay=0, dt=0.01)
+    with pytest.raises(ValueError, match="two 1-D arrays of one length >= 2"):
+        F.StaticInversePI(pid, [0.2], [0.0], delay=0, dt=0.01)
+    with pytest.raises(ValueError, match="delay must be an integer >= 0"):
+        F.StaticInversePI(pid, [0.1, 0.2], [0.0, 1.0], delay=-1, dt=0.01)
+    with pytest.raises(ValueError, match="band must be"):
+        F.fit_static_inverse(Tank(), pid, band=(0.5, 0.5))
+
+    class Stuck(Tank):  # sits at 0.9: only the level nearest it (0.8) looks settled
+        def step(self, u: float) -> float:
+            return self.phi
+
+    ff, info = F.fit_static_inverse(Stuck(), pid, duration=1.0)
+    assert ff is None and sum(info["settled"]) == 1 and len(info["levels"]) == 1 and info["rig_time_s"] == pytest.approx(2.0)

@@ -31,6 +31,10 @@ ARTEFACTS: dict[str, str] = {
     "default_recipe_table": "default_recipe_table1.md",  # 08_default_recipe
     "default_recipe_figure": "fig5_setup{setup}_default_recipe",  # 08_default_recipe
     "default_recipe_ensemble_figure": "ensemble_fit_setup{setup}",  # 08_default_recipe
+    "preview_recipe_per_reference": "preview_recipe_per_reference.csv",  # 09_preview_recipe
+    "preview_recipe_table": "preview_recipe_table1.md",  # 09_preview_recipe
+    "preview_recipe_figure": "fig5_setup{setup}_preview_recipe",  # 09_preview_recipe
+    "preview_split_figure": "preview_split_setup{setup}",  # 09_preview_recipe
     "timings": "reproduce_timings.json",  # python -m anodec reproduce
 }
 

@@ -67,7 +67,8 @@ TOLERANCES: dict[str, Tolerance] = {
 
 #: the result tables compared (glob patterns in ``figures/``)
 CHECKED = ("rmse_setup*.csv", "rmse_per_reference.csv", "table1.csv", "model_fit_setup*.csv", "model_closed_loop_setup*.csv",
-           "disturbances_setup*.csv", "more_probing_setup*.csv", "default_recipe_per_reference.csv", "headline.json")
+           "disturbances_setup*.csv", "more_probing_setup*.csv", "default_recipe_per_reference.csv", "preview_recipe_per_reference.csv",
+           "headline.json")
 
 #: (a, b) column pairs whose order is a conclusion: which controller has the lower RMSE
 _WINNERS = (("anodec_rmse", "pid_rmse"), ("anodec_mean", "pid_mean"), ("mean_rmse_anodec", "mean_rmse_pid"))

@@ -16,6 +16,7 @@ least one. :func:`update_readme` rewrites them from the committed results
 | ``disturbances`` | ``figures/disturbances_setup{1,2}.csv`` | ``notebooks/05_disturbances.ipynb`` |
 | ``more-probing`` | ``figures/more_probing_setup{1,2}.csv`` | ``notebooks/07_more_probing_data.ipynb`` |
 | ``default-recipe`` | ``figures/default_recipe_table1.md`` | ``notebooks/08_default_recipe.ipynb`` |
+| ``preview-recipe`` | ``figures/preview_recipe_table1.md`` | ``notebooks/09_preview_recipe.ipynb`` |
 | ``robust-scoreboard`` | ``benchmarks/robust/summary.md`` | ``python benchmarks/robust_report.py`` |
 | ``timings`` | ``figures/reproduce_timings.json`` | ``python -m anodec reproduce`` |
 | ``calibration`` | ``docs/twin.md`` | ``python -m anodec.paper.calibration --calibration-table`` |
@@ -138,6 +139,10 @@ def _default_recipe() -> str:
     return _read(repo_root() / "figures" / artefact("default_recipe_table"))
 
 
+def _preview_recipe() -> str:
+    return _read(repo_root() / "figures" / artefact("preview_recipe_table"))
+
+
 def _robust_scoreboard() -> str:
     text = _read(repo_root() / "benchmarks" / "robust" / "summary.md")
     return text.split("\n", 2)[2] if text.startswith("# ") else text  # without its title
@@ -174,6 +179,7 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "disturbances": _disturbances,
     "more-probing": _more_probing,
     "default-recipe": _default_recipe,
+    "preview-recipe": _preview_recipe,
     "robust-scoreboard": _robust_scoreboard,
     "timings": _timings,
     "calibration": _calibration,

@@ -90,6 +90,9 @@ __all__ = [
     "robust_design",
     "robust_ensemble",
     "run_robust_evaluation",
+    "feedforward_recipe",
+    "feedforward_design",
+    "run_feedforward_evaluation",
     # the paper's constants, defined in anodec.paper.setups (re-exported for the notebooks)
     "SETUPS",
     "SETUP_NAMES",
@@ -648,12 +651,12 @@ def robust_recipe():
     return ROBUST
 
 
-def _robust_cache(setup: int, seed: int, recipe) -> tuple[dict, Path]:
-    """Cache key and path stem of a robust-recipe design of the twin."""
-    key = {"kind": "robust", "setup": setup, "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
+def _robust_cache(setup: int, seed: int, recipe, kind: str = "robust") -> tuple[dict, Path]:
+    """Cache key and path stem of a design of the twin with ``recipe`` (``kind``: ``"robust"`` or ``"feedforward"``)."""
+    key = {"kind": kind, "setup": setup, "seed": int(seed), "recipe": asdict(recipe), "twin_seed": TWIN_SEED,
            "first_trial": ROBUST_TRIAL_BASE, "version": __version__}
     key = json.loads(json.dumps(key))  # as the sidecar stores it (tuples become lists), so a stored key compares equal
-    return key, _cache_paths("robust", key)[0]
+    return key, _cache_paths(kind, key)[0]
 
 
 def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True,
@@ -674,21 +677,26 @@ def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: b
     cached : bool
         Whether it came from the cache.
     """
+    recipe = robust_recipe() if recipe is None else recipe
+    return _cached_design("robust", setup, seed, recipe, recipe.ensemble, force=force, progress=progress)
+
+
+def _cached_design(kind: str, setup: int, seed: int, recipe, ensemble: int, *, force: bool, progress: bool) -> tuple[Any, dict, bool]:
+    """``design(twin, recipe=recipe)`` for :func:`robust_design` and :func:`feedforward_design`, cached under ``cache/``."""
     from .. import PID, design
     from .._io import atomic_write
 
     setup = check_setup(setup)
-    recipe = robust_recipe() if recipe is None else recipe
-    key, path = _robust_cache(setup, seed, recipe)
+    key, path = _robust_cache(setup, seed, recipe, kind)
     sidecar = path.with_suffix(".design.json")
     if not force and sidecar.exists():
         meta = json.loads(sidecar.read_text())
-        members = [path.with_name(f"{path.name}-model{k}.json") for k in range(recipe.ensemble)]
+        members = [path.with_name(f"{path.name}-model{k}.json") for k in range(ensemble)]
         if meta.get("key") == key and all(m.exists() for m in members):
             c = meta["controller"]
             controller = PID(**c["pid"]) if c["type"] == "pid" else checkpoint.load(path)
             return controller, meta["config"], True
-    print(f"Not in the cache: designing Setup {setup} with the robust recipe now "
+    print(f"Not in the cache: designing Setup {setup} with the {kind} recipe now "
           f"({'quick mode' if quick_mode() else 'its default budget, a few minutes on one core'}).", flush=True)
     rig = twin(setup, first_trial=ROBUST_TRIAL_BASE)
     duration = float(TRIAL_DURATION[setup])
@@ -698,7 +706,7 @@ def robust_design(setup: int, seed: int = 0, *, force: bool = False, progress: b
         record = {"type": "pid", "pid": {"kp": controller.kp, "ki": controller.ki, "kd": controller.kd,
                                          "u_min": controller.u_min, "u_max": controller.u_max}}
     else:
-        record = {"type": "neural"}
+        record = {"type": type(controller).__name__}
         checkpoint.save(controller, path, seed=int(seed), extra={"key": key}, dt=float(rig.dt), overwrite=True)
     for k, member in enumerate(result.ensemble):
         checkpoint.save(member, path.with_name(f"{path.name}-model{k}"), seed=int(seed), extra={"key": key}, dt=float(rig.dt),
@@ -735,3 +743,37 @@ def run_robust_evaluation(setup: int, seed: int = 0, *, force: bool = False, pro
     rmse, trials = evaluate_references(setup, {"pid": baseline_pid(), "anodec": controller})
     return wide_rmse(rmse), trials, config
 
+
+
+def feedforward_recipe():
+    """The recipe of notebook 09: :data:`anodec.recipes.FEEDFORWARD` on notebook 08's robust recipe (the preview
+    controller), or a tiny one in quick mode."""
+    from dataclasses import replace
+
+    from ..recipes import FEEDFORWARD
+
+    if quick_mode():
+        return replace(FEEDFORWARD, base=robust_recipe(), preview=replace(FEEDFORWARD.preview, iterations=5), pool_size=8)
+    return replace(FEEDFORWARD, base=robust_recipe())
+
+
+def feedforward_design(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True) -> tuple[Any, dict, bool]:
+    """Design a controller for the twin of ``setup`` with :func:`feedforward_recipe`, cached under ``cache/``.
+
+    As :func:`robust_design` (the same twin trials: its base design is notebook 08's), then the recipe's
+    preview controller, kept if the rig says so. Returns ``(controller, config, cached)``: a
+    :class:`~anodec.feedforward.PreviewPI` when the preview was kept, else what the base kept.
+    """
+    recipe = feedforward_recipe()
+    return _cached_design("feedforward", setup, seed, recipe, recipe.base.ensemble, force=force, progress=progress)
+
+
+def run_feedforward_evaluation(setup: int, seed: int = 0, *, force: bool = False, progress: bool = True):
+    """The feedforward recipe's controller and the PI (2, 30) on every committed reference of ``setup``.
+
+    Returns ``(wide, trials, config, controller)``: as :func:`run_robust_evaluation` (``anodec_rmse``: the
+    feedforward recipe), and the controller.
+    """
+    controller, config, _ = feedforward_design(setup, seed, force=force, progress=progress)
+    rmse, trials = evaluate_references(setup, {"pid": baseline_pid(), "anodec": controller})
+    return wide_rmse(rmse), trials, config, controller
