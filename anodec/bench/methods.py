@@ -521,21 +521,38 @@ def _pi_tuned_ff(task: Task) -> Design:
 @register_method("pi_ff", check=_robust_check({}))
 def _pi_ff(task: Task) -> Design:
     """The tuned PI plus a lab engineer's feedforward (:class:`~anodec.feedforward.StaticInversePI`), in the rig time
-    of ``anodec_preview``: :func:`anodec.tune_pid` with that budget less the two staircase trials, then
-    :func:`~anodec.feedforward.fit_static_inverse` with the tuned PI (the PI alone where no static map settles)."""
+    of ``anodec_preview``: :func:`anodec.tune_pid` with that budget less six trials, then
+    :func:`~anodec.feedforward.fit_static_inverse` with the tuned PI (two staircase trials), then the PI with and
+    without the feedforward on a step and a spline (training references in the staircase's band, never evaluation
+    ones): the feedforward is kept if 5 % better on their mean, as the feedforward recipe keeps its own."""
     from ..feedforward import STATIC_LEVELS, fit_static_inverse
+    from ..pipeline import run_trial
     from ..plants.suite import PLANTS, make_plant
+    from ..recipes._robust_parts import reference_pool
+    from ..signals import time_grid
     from ..tuning import tune_pid
 
     spec = PLANTS[task.plant]
-    budget_s = feedforward_rig_time(task.plant, task.budget) - len(STATIC_LEVELS) * spec.duration
+    check_trials = 4
+    budget_s = feedforward_rig_time(task.plant, task.budget) - (len(STATIC_LEVELS) + check_trials) * spec.duration
     rig = make_plant(task.plant, task.seed)
     start = time.perf_counter()
     pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)
     r = pid.tuning
     assert r is not None, "tune_pid attaches its TuneResult"
     ff, measured = fit_static_inverse(rig, pid, duration=spec.duration)
-    info = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "rule": r.rule, "static_map": measured,
-            "feedforward": ff is not None}
-    return Design(pid if ff is None else ff, rig_time_s=r.rig_time_s + measured["rig_time_s"],
-                  design_time_s=time.perf_counter() - start, info=info)
+    rig_time = r.rig_time_s + measured["rig_time_s"]
+    info: dict[str, Any] = {"kp": pid.kp, "ki": pid.ki, "budget_s": budget_s, "rule": r.rule, "static_map": measured}
+    kept: Controller = pid
+    if ff is not None:
+        lo, hi = float(rig.phi_min), float(rig.phi_max)
+        n = time_grid(spec.duration, float(rig.dt)).size
+        refs = reference_pool(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo), n, 3, dt=float(rig.dt), seed=task.seed ^ 0x7069_6666)[1:]
+        pi_rmse = [run_trial(rig, controller=pid, reference=ref).rmse_deg for ref in refs]
+        ff_rmse = [run_trial(rig, controller=ff, reference=ref).rmse_deg for ref in refs]
+        rig_time += 2 * len(refs) * n * float(rig.dt)
+        info.update(check_pi_rmse_deg=pi_rmse, check_ff_rmse_deg=ff_rmse)
+        if np.mean(ff_rmse) < 0.95 * np.mean(pi_rmse):
+            kept = ff
+    info["feedforward"] = kept is not pid
+    return Design(kept, rig_time_s=rig_time, design_time_s=time.perf_counter() - start, info=info)
