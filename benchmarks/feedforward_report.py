@@ -3,11 +3,13 @@
     python benchmarks/feedforward_report.py --inputs build/ff_a build/ff_b --out benchmarks/feedforward
 
 Each input folder is the ``--out`` of one ``python -m anodec.bench --methods anodec_ff anodec_preview
-pi_tuned_anodec_ff`` invocation (split by plants across processes); their CSVs are merged into
+pi_tuned_anodec_ff`` invocation (split by plants across processes), or of ``--methods pi_ff``; their CSVs are merged into
 ``OUT/control_quality.csv`` / ``OUT/control_quality_designs.csv`` (and the run logs into
 ``OUT/control_quality_runs.jsonl``), and the summary goes to ``OUT/summary.md``. The rows of
 ``pi_tuned``, ``pi_tuned_robust``, ``anodec_robust`` and ``pi_oracle`` come from ``--robust``
-(default ``benchmarks/robust``: the PI-loop recipe's sweep, same plants, seeds and references).
+(default ``benchmarks/robust``: the PI-loop recipe's sweep, same plants, seeds and references). A cell in more than one
+input keeps the last one's rows, so a new method's sweep is merged into the committed folder with
+``--inputs benchmarks/feedforward build/pi_ff``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,10 @@ def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     qs = [pd.read_csv(f / "control_quality.csv") for f in inputs]
     ds = [pd.read_csv(f / "control_quality_designs.csv") for f in inputs]
     q, d = pd.concat(qs, ignore_index=True), pd.concat(ds, ignore_index=True)
+    # a cell run again (a later input, e.g. a new method's sweep merged into the committed folder) replaces the earlier one
+    d = d.drop_duplicates(subset=["plant", "seed", "method"], keep="last")
+    q = q.merge(d[["plant", "seed", "method"]], how="inner").drop_duplicates(
+        subset=["plant", "seed", "method", "references", "index"], keep="last")
     if inputs != [out]:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write(out / "control_quality.csv", q.to_csv(index=False).encode(), overwrite=True)

@@ -140,7 +140,7 @@ def test_bad_options_and_feedback_are_named():
         F.predict_closed_loop(_models(1), PI, np.zeros((2, 2, 2)), 0.01)
     with pytest.raises(ValueError, match="share one latent size"):
         F.FeedforwardPI(PI, [NeuralODEModel(3), NeuralODEModel(4)], 0.01, (-1.0, 1.0))
-    with pytest.raises(ValueError, match="FeedforwardRecipe.keep_rule must be 'every', 'mean' or 'always', got 'all'"):
+    with pytest.raises(ValueError, match="FeedforwardRecipe.keep_rule must be one of 'every', 'mean', 'families', 'always', got 'all'"):
         FeedforwardRecipe(keep_rule="all")
     with pytest.raises(ValueError, match="integral=True"):
         FeedforwardRecipe(base=RobustRecipe(integral=False))
@@ -444,3 +444,26 @@ def test_static_inverse_bad_values_are_named_and_a_stuck_plant_gives_none():
 
     ff, info = F.fit_static_inverse(Stuck(), pid, duration=1.0)
     assert ff is None and sum(info["settled"]) == 1 and len(info["levels"]) == 1 and info["rig_time_s"] == pytest.approx(2.0)
+
+
+def test_the_families_rule_checks_a_constant_and_a_step_too():
+    from anodec.recipes.feedforward import family_references
+    from anodec.recipes.robust import loop_references
+
+    preview = F.PreviewOptions(iterations=5, batch_size=2)
+    mean = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, preview=preview, pool_size=4), trial_duration=0.5,
+                  progress=False)
+    fam = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, preview=preview, pool_size=4, keep_rule="families"),
+                 trial_duration=0.5, progress=False)
+    s = fam.config["feedforward"]
+    assert s["check_families"] == ["constant", "step"] + ["spline"] * TINY.loop_references
+    assert fam.config["rig_time_s"] == pytest.approx(mean.config["rig_time_s"] + 4 * 0.5)  # base and preview on two more
+    ratios = [r / r0 for r, r0 in zip(s["feedforward_rig_rmse_per_reference_deg"], s["base_rig_rmse_per_reference_deg"], strict=True)]
+    assert s["family_ratios"]["constant"] == pytest.approx(ratios[0]) and s["family_ratios"]["step"] == pytest.approx(ratios[1])
+    assert s["family_ratios"]["spline"] == pytest.approx(np.mean(ratios[2:]))
+    wins = max(s["family_ratios"].values()) <= 1.0 and np.mean(list(s["family_ratios"].values())) < 0.95
+    assert (s["kept"] == "feedforward") == wins == isinstance(fam.controller, F.PreviewPI)
+    # the splines are the loop references; the constant and the step come from the same draw, before them
+    refs = family_references(TINY, -0.5, 0.5, 50, 0.01, 3)
+    assert np.ptp(refs[0]) == 0 and len(np.unique(refs[1])) > 1
+    assert not np.isin(refs, loop_references(TINY, -0.5, 0.5, 50, 0.01, 3)).all(axis=1).any()

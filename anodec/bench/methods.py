@@ -436,12 +436,14 @@ def feedforward_recipe(task: Task, **plan_changes):
     return replace(FEEDFORWARD, base=robust_recipe(task), plan=plan, preview=preview, pool_size=pool)
 
 
-def feedforward_rig_time(plant: str, budget: Budget) -> float:
-    """Nominal rig time (s) of ``anodec_ff`` on ``plant``: ``anodec_robust``'s and the feedforward's loop trials."""
+def feedforward_rig_time(plant: str, budget: Budget, keep_rule: str = "mean") -> float:
+    """Nominal rig time (s) of ``anodec_ff`` on ``plant``: ``anodec_robust``'s and the feedforward's loop trials
+    (``keep_rule="families"``: and the base's and the feedforward's trials on its constant and step reference)."""
     from ..plants.suite import PLANTS
 
     r = robust_recipe(Task(plant, 0, "anodec_ff", budget))
     extra = r.loop_references * (1 if r.loop_rounds > 0 else 2)  # without rounds the base's pick is scored too
+    extra += 4 if keep_rule == "families" else 0
     return robust_rig_time(plant, budget) + extra * PLANTS[plant].duration
 
 
@@ -504,6 +506,19 @@ def _ff_design(task: Task, **recipe_changes) -> Design:
 def _anodec_preview(task: Task) -> Design:
     """The feedforward recipe with ``kind="preview"``: a feedforward of the reference window trained on the models."""
     return _ff_design(task, kind="preview")
+
+
+@register_method("anodec_preview_families", check=_robust_check({}))
+def _anodec_preview_families(task: Task) -> Design:
+    """``anodec_preview`` with ``keep_rule="families"``: the rig check adds a constant and a step reference, and the
+    preview must be no worse on any family."""
+    return _ff_design(task, kind="preview", keep_rule="families")
+
+
+@register_method("pi_tuned_anodec_preview_families", check=_robust_check({}))
+def _pi_tuned_preview_families(task: Task) -> Design:
+    """:func:`anodec.tune_pid` given the rig time of ``anodec_preview_families`` (its fair baseline)."""
+    return _tuned_design(task, feedforward_rig_time(task.plant, task.budget, "families"))
 
 
 @register_method("anodec_ff_always", check=_robust_check({}))

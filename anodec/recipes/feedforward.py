@@ -8,9 +8,12 @@ starts (:class:`~anodec.protocols.PreviewRuntime`).
 
 The plant decides, as in the PI-loop recipe: the feedforward controller runs on the PI-loop
 recipe's loop references (training references, never evaluation ones), and replaces what that
-recipe kept only if it beats it by ``keep_margin`` on their mean (``keep_rule="mean"``, the default:
-the PI stays in the loop, so the feedforward is not the all-or-nothing bet a trained controller is),
-or on every loop reference (``"every"``, the PI-loop recipe's own rule for its trained candidates). Each candidate's RMSE predicted by the models is logged beside the
+recipe kept only if it beats it by ``keep_margin`` on their mean (``keep_rule="mean"``: the PI stays
+in the loop, so the feedforward is not the all-or-nothing bet a trained controller is), or on every
+loop reference (``"every"``, the PI-loop recipe's own rule for its trained candidates). The loop
+references are splines; ``keep_rule="families"`` adds a constant and a step reference (drawn with
+them, from the same training stream) and keeps the feedforward only if it is no worse on any family
+and better by ``keep_margin`` on the mean of the three families' ratios. Each candidate's RMSE predicted by the models is logged beside the
 measured one (``config["history"]``), so the models' closed-loop fidelity can be read off every
 design.
 """
@@ -29,10 +32,19 @@ from ..pipeline import DesignResult
 from ..protocols import Rig, RigLimits
 from ..signals import time_grid
 from ._base import DesignRun
-from ._robust_parts import reference_pool
+from ._robust_parts import _LOOP_TAG, reference_pool
 from .robust import ROBUST, RobustRecipe, _rig_trials, loop_references
 
-__all__ = ["FeedforwardRecipe", "FEEDFORWARD"]
+__all__ = ["FeedforwardRecipe", "FEEDFORWARD", "KEEP_RULES", "family_references"]
+
+#: the feedforward recipe's keep rules (:attr:`FeedforwardRecipe.keep_rule`)
+KEEP_RULES = ("every", "mean", "families", "always")
+
+
+def family_references(base: RobustRecipe, lo: float, hi: float, n: int, dt: float, seed: int) -> np.ndarray:
+    """The constant and the step reference ``keep_rule="families"`` adds: the two references of the loop pool's draw
+    that precede :func:`~anodec.recipes.robust.loop_references` (training references, never evaluation ones)."""
+    return reference_pool(lo, hi, n, base.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[:2]
 
 
 def _predicted_rmse_deg(models, pid: PID, refs: np.ndarray, dt: float, plans: np.ndarray | None) -> float:
@@ -65,9 +77,12 @@ class FeedforwardRecipe:
     keep_margin : float
         The feedforward controller replaces the PI-loop recipe's pick only if its rig RMSE is lower by
         more than this fraction (on each loop reference or on their mean, ``keep_rule``).
-    keep_rule : {"every", "mean", "always"}
-        ``"always"``: the feedforward controller is returned whatever the rig says (its loop trials still
-        run and are logged): the ablation that shows what the rig check buys.
+    keep_rule : {"every", "mean", "families", "always"}
+        ``"families"``: a constant and a step reference join the loop references (what the base kept runs
+        on them too: four more trials), and the feedforward is kept if, per family (constant, step,
+        spline), its mean RMSE ratio to the base's is at most 1, and the mean of those ratios is below
+        ``1 - keep_margin``. ``"always"``: the feedforward controller is returned whatever the rig says
+        (its loop trials still run and are logged): the ablation that shows what the rig check buys.
     """
 
     base: RobustRecipe = ROBUST
@@ -95,8 +110,8 @@ class FeedforwardRecipe:
             raise ValueError(f"FeedforwardRecipe.plan must be a FeedforwardOptions, got {type(self.plan).__name__}")
         if not (math.isfinite(self.keep_margin) and 0 <= self.keep_margin < 1):
             raise ValueError(f"FeedforwardRecipe.keep_margin must be in [0, 1), got {self.keep_margin!r}")
-        if self.keep_rule not in ("every", "mean", "always"):
-            raise ValueError(f"FeedforwardRecipe.keep_rule must be 'every', 'mean' or 'always', got {self.keep_rule!r}")
+        if self.keep_rule not in KEEP_RULES:
+            raise ValueError(f"FeedforwardRecipe.keep_rule must be one of {', '.join(map(repr, KEEP_RULES))}, got {self.keep_rule!r}")
 
     def design(self, rig: Rig, *, seed: int, trial_duration: float, run: DesignRun) -> DesignResult:
         """Design with :attr:`base`, then plan and rig-check the feedforward (module docstring).
@@ -151,6 +166,12 @@ class FeedforwardRecipe:
             if kept is None:  # the base ran no loop rounds: score its controller here
                 _rig_trials(rig, result.controller, refs, None, history, "kept", rig_time, run)
                 kept = history[-1]
+            base_rmses = list(kept["rig_rmse_per_reference_deg"])
+            families = ["spline"] * len(refs)
+            if self.keep_rule == "families":  # a constant and a step, drawn with the loop references, run first
+                extra = family_references(self.base, lo, hi, n, dt, seed)
+                base_extra = _rig_trials(rig, result.controller, extra, None, history, "kept (families)", rig_time, run)[1]
+                refs, families, base_rmses = np.concatenate([extra, refs]), ["constant", "step", *families], base_extra + base_rmses
             _, ff_rmses = _rig_trials(rig, ff, refs, None, history, "feedforward", rig_time, run)
         except KeyboardInterrupt:
             if run.on_interrupt == "continue":
@@ -159,11 +180,14 @@ class FeedforwardRecipe:
                                     ensemble=result.ensemble)
             raise run.interrupted(dataset=result.dataset, model=result.model, model_fit=result.model_fit,
                                   controller=result.controller, controller_fit=result.controller_fit) from None
-        base_rmses = kept["rig_rmse_per_reference_deg"]
+        family_ratios = {f: float(np.mean([r / r0 for r, r0, g in zip(ff_rmses, base_rmses, families, strict=True) if g == f]))
+                         for f in dict.fromkeys(families)}
         if self.keep_rule == "always":
             wins = True
         elif self.keep_rule == "every":
             wins = all(r < (1.0 - self.keep_margin) * r0 for r, r0 in zip(ff_rmses, base_rmses, strict=True))
+        elif self.keep_rule == "families":
+            wins = max(family_ratios.values()) <= 1.0 and float(np.mean(list(family_ratios.values()))) < 1.0 - self.keep_margin
         else:
             wins = float(np.mean(ff_rmses)) < (1.0 - self.keep_margin) * float(np.mean(base_rmses))
         plans = np.stack([ff.plan(r) if isinstance(ff, FeedforwardPI) else ff.feedforward(r) for r in refs])
@@ -174,6 +198,7 @@ class FeedforwardRecipe:
             "kept": "feedforward" if wins else f"base ({kept_label or 'its pick'})",
             "base_rig_rmse_per_reference_deg": [float(r) for r in base_rmses],
             "feedforward_rig_rmse_per_reference_deg": [float(r) for r in ff_rmses],
+            "check_families": families, "family_ratios": family_ratios,
             "pi_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, feedback, refs, dt, None),
             "feedforward_predicted_rmse_deg": _predicted_rmse_deg(result.ensemble, feedback, refs, dt, plans),
             "trials": history,
