@@ -16,6 +16,7 @@ from . import checkpoint, errors
 from ._version import __version__
 from .controllers import PID, NeuralODEController
 from .design_report import report
+from .errors import PoorDesignWarning, PoorTuningError, TuningWarning
 from .export import export
 from .loop import UnstableControllerWarning
 from .metrics import FamilyMetrics, StepMetrics, TrialMetrics, family_metrics, mean_std, rmse_deg, step_metrics, trial_metrics
@@ -71,6 +72,9 @@ __all__ = [
     "trial_metrics",
     "family_metrics",
     "UnstableControllerWarning",
+    "TuningWarning",
+    "PoorTuningError",
+    "PoorDesignWarning",
     "report",
     "tune_pid",
 ]

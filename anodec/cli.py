@@ -528,11 +528,17 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _tune_pid(args: argparse.Namespace) -> int:
+    from .errors import PoorTuningError
+
     tune = _tune_pid_function()
     rig, where, _ = _plant(args)
     try:
         _log(f"tune-pid: {where}, seed {args.seed}, budget {args.budget_s:g} s of rig time")
-        pid = tune(rig, seed=args.seed, budget_s=args.budget_s)
+        try:
+            pid = tune(rig, seed=args.seed, budget_s=args.budget_s, on_poor=args.on_poor)
+        except PoorTuningError as exc:
+            print(f"anodec tune-pid: {exc}", file=sys.stderr)
+            return 1
     finally:
         _close(rig)
     gains = {k: float(getattr(pid, k)) for k in ("kp", "ki", "kd", "u_min", "u_max") if hasattr(pid, k)}
@@ -790,6 +796,9 @@ def build_parser() -> argparse.ArgumentParser:
     _plant_options(tp, data=False)
     tp.add_argument("--seed", type=int, default=0, help="seed of the tuner's experiments")
     tp.add_argument("--budget-s", type=float, default=120.0, help="rig time the tuner may use, in s")
+    tp.add_argument("--on-poor", choices=("warn", "raise"), default="warn",
+                    help="gains that track no better than holding the start angle: warn and still print them, or fail "
+                         "with exit status 1 and write no pid.json")
     tp.add_argument("--out", default=None, help="folder for pid.json (default: print only)")
     tp.add_argument("--overwrite", action="store_true", help="replace a pid.json already in --out (default: refuse)")
     tp.set_defaults(func=_tune_pid)

@@ -10,6 +10,7 @@
 :class:`UnstableControllerWarning`  a controller unstable on its own (:mod:`anodec.loop`, :func:`anodec.export`)
 :class:`TuningWarning`         :func:`anodec.tune_pid`'s gains track no better than holding the start angle
 :class:`PoorTuningError`       the same, with ``tune_pid(..., on_poor="raise")``
+:class:`PoorDesignWarning`     :func:`anodec.design` returns a controller no better than holding the start angle
 =============================  ====================================================================================
 
 The rig driver's own (``SafeStop``, ``RigKeyError``, ``StopNotAcknowledged``, ...) are in :mod:`anodec.rig`.
@@ -18,7 +19,8 @@ The rig driver's own (``SafeStop``, ``RigKeyError``, ``StopNotAcknowledged``, ..
 from __future__ import annotations
 
 __all__ = ["RigError", "DesignInterrupted", "RecordingError", "RecordingExistsError", "CheckpointError", "ExportError",
-           "UnstableControllerWarning", "TuningWarning", "PoorTuningError"]
+           "UnstableControllerWarning", "TuningWarning", "PoorTuningError",
+           "PoorDesignWarning"]
 
 
 class RigError(RuntimeError):
@@ -102,3 +104,12 @@ class PoorTuningError(RuntimeError):
     def __init__(self, message: str, *, pid) -> None:
         super().__init__(message)
         self.pid = pid
+
+
+class PoorDesignWarning(UserWarning):
+    """:func:`anodec.design` returns a controller that tracks no better than holding the start angle.
+
+    The recipes that run rig trials compare the kept controller's RMSE on them with holding the angle each trial
+    started at (no extra rig time); the paper recipe, which runs none, compares on its own learned model. The
+    message gives both numbers and where they were measured; ``DesignResult.config["hold_still"]`` has them too.
+    """

@@ -91,6 +91,25 @@ def test_tune_pid_prints_and_saves_the_gains(capsys, tmp_path):
     assert "pid.json" in capsys.readouterr().err
 
 
+def test_tune_pid_on_poor_raise_fails_with_the_tuners_numbers_and_writes_nothing(capsys, tmp_path, monkeypatch):
+    from anodec import PID
+    from anodec.errors import PoorTuningError
+
+    seen = {}
+
+    def poor_tuner(rig, *, seed, budget_s, on_poor):
+        seen["on_poor"] = on_poor
+        if on_poor == "raise":
+            raise PoorTuningError("tune_pid: the tuned PI (kp=0.03, ki=0.016) tracks ... no better than holding", pid=None)
+        return PID(kp=0.03, ki=0.016, kd=0.0, u_min=-6.0, u_max=6.0)
+
+    monkeypatch.setattr(cli, "_tune_pid_function", lambda: poor_tuner)
+    assert cli.main(["tune-pid", "--budget-s", "15", "--on-poor", "raise", "--out", str(tmp_path)]) == 1
+    assert seen["on_poor"] == "raise" and "no better than holding" in capsys.readouterr().err
+    assert not (tmp_path / "pid.json").exists()
+    assert cli.main(["tune-pid", "--budget-s", "15", "--out", str(tmp_path)]) == 0 and seen["on_poor"] == "warn"
+
+
 def test_reproduce_outside_a_checkout_says_how_to_point_at_one(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv(paths.ROOT_ENV, raising=False)

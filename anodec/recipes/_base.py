@@ -19,10 +19,34 @@ from typing import Any, Iterator, Protocol, runtime_checkable
 from ..pipeline import DesignInterrupted, DesignResult, Trial, run_trial
 from ..protocols import Rig
 
-__all__ = ["Recipe", "DesignRun", "ON_INTERRUPT"]
+__all__ = ["Recipe", "DesignRun", "ON_INTERRUPT", "hold_still_rmse_deg", "check_hold_still"]
 
 #: what an interrupted design does: raise :class:`~anodec.pipeline.DesignInterrupted`, or keep the best so far and return
 ON_INTERRUPT = ("raise", "continue")
+
+
+def hold_still_rmse_deg(trial: Trial) -> float:
+    """RMSE (deg) of holding the angle ``trial`` started at, on its reference: what a controller must beat."""
+    import numpy as np
+
+    assert trial.reference is not None
+    return float(np.degrees(np.sqrt(np.mean((trial.reference - trial.phi[0]) ** 2))))
+
+
+def check_hold_still(config: dict, rmses: Any, holds: Any, where: str) -> None:
+    """Record the kept controller's mean RMSE beside holding still's in ``config["hold_still"]``, and warn
+    (:class:`~anodec.errors.PoorDesignWarning`) if it is not below it. ``where`` says on what it was measured."""
+    import warnings
+
+    import numpy as np
+
+    from ..errors import PoorDesignWarning
+
+    rmse, hold = float(np.mean(rmses)), float(np.mean(holds))
+    config["hold_still"] = {"controller_rmse_deg": rmse, "hold_still_rmse_deg": hold, "where": where, "better": rmse < hold}
+    if not rmse < hold:
+        warnings.warn(f"design: the controller returned tracks no better than holding the start angle, {where}: "
+                      f"RMSE {rmse:.4g} deg against {hold:.4g} deg", PoorDesignWarning, stacklevel=4)
 
 
 @runtime_checkable

@@ -31,7 +31,7 @@ from ..feedforward import FeedforwardOptions, FeedforwardPI, PreviewOptions, Pre
 from ..pipeline import DesignResult
 from ..protocols import Rig, RigLimits
 from ..signals import time_grid
-from ._base import DesignRun
+from ._base import DesignRun, check_hold_still
 from ._robust_parts import _LOOP_TAG, reference_pool
 from .robust import ROBUST, RobustRecipe, _rig_trials, loop_references
 
@@ -204,6 +204,9 @@ class FeedforwardRecipe:
             "trials": history,
         }
         config.update(recipe="feedforward", feedforward=summary, rig_time_s=config["rig_time_s"] + rig_time[0])
+        if wins:  # else the base's own check stands (config["hold_still"])
+            check_hold_still(config, ff_rmses, history[-1]["hold_still_rmse_per_reference_deg"],
+                             "on the rig, on the feedforward's check references")
         controller = ff if wins else result.controller
         return DesignResult(result.model, controller, result.dataset, result.model_fit, result.controller_fit, config,
                             ensemble=result.ensemble)

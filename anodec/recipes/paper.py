@@ -23,7 +23,7 @@ from ..pipeline import DesignResult, ProbingData, Trial, run_trial
 from ..protocols import Rig, RigLimits
 from ..signals import probing_inputs
 from ..training import LOSSES, fit_controller, fit_model
-from ._base import DesignRun, _recording
+from ._base import DesignRun, _recording, check_hold_still, hold_still_rmse_deg
 
 __all__ = ["PaperRecipe", "PAPER", "PAPER_TEXT"]
 
@@ -208,7 +208,30 @@ class PaperRecipe:
         }
         if "interrupted" in (model_fit.stopped, controller_fit.stopped):
             config["interrupted"] = "model" if model_fit.stopped == "interrupted" else "controller"
+        _check_on_model(config, model, controller, dataset)
         return DesignResult(model, controller, dataset, model_fit, controller_fit, config)
+
+
+#: constant references (fractions of the angle range) the paper recipe's controller is checked on, on its model
+HOLD_CHECK_LEVELS = (0.1, 0.3, 0.5, 0.7, 0.9)
+
+
+def _check_on_model(config: dict, model, controller, dataset: ProbingData) -> None:
+    """The paper recipe runs no closed-loop rig trial: its controller is checked against holding still on its own
+    model (:data:`HOLD_CHECK_LEVELS`, one trial length each), which catches a training that failed, not a wrong model."""
+    from ..pipeline import evaluate
+    from ..plants.model_rig import ModelRig
+
+    span = dataset.phi_max - dataset.phi_min
+    wide = (dataset.phi_min - 10.0 * span, dataset.phi_max + 10.0 * span)  # a model that drifts is the check's finding
+    n = dataset.u.shape[1]
+    rmses, holds = [], []
+    for level in HOLD_CHECK_LEVELS:
+        trial = evaluate(ModelRig(model, dataset.dt, dataset.u_min, dataset.u_max, *wide), controller,
+                         np.full(n, dataset.phi_min + level * span))
+        rmses.append(trial.rmse_deg)
+        holds.append(hold_still_rmse_deg(trial))
+    check_hold_still(config, rmses, holds, "on the learned model, on constant references across the angle range")
 
 
 #: the paper's recipe as its authors ran it

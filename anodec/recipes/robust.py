@@ -58,7 +58,7 @@ from ..pipeline import DesignInterrupted, DesignResult, ProbingData, run_trial
 from ..protocols import Rig, RigLimits
 from ..signals import draw_spline, probing_inputs, time_grid
 from ..training import FitResult, _snapshot_controllers, fit_controller_ensemble
-from ._base import DesignRun
+from ._base import DesignRun, check_hold_still, hold_still_rmse_deg
 from ._robust_parts import (
     _CLID_TAG,
     _LOOP_TAG,
@@ -325,17 +325,31 @@ def loop_references(recipe: "RobustRecipe", lo: float, hi: float, n: int, dt: fl
     return reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
 
 
+def _tuning_summary(pid) -> dict | None:
+    """The tuner's own check against holding still (``tune_pid`` warned if it failed), as ``config["pi_tuning"]``."""
+    from ..tuning import HOLD_MARGIN
+
+    r = getattr(pid, "tuning", None)
+    if r is None:
+        return None
+    poor = not (r.best_cost < HOLD_MARGIN * r.hold_still_cost or r.best_median < HOLD_MARGIN * r.hold_still_median)
+    return {"rule": r.rule, "rig_time_s": r.rig_time_s, "best_cost_deg": r.best_cost, "hold_still_cost_deg": r.hold_still_cost,
+            "best_median_deg": r.best_median, "hold_still_median_deg": r.hold_still_median, "poor": bool(poor)}
+
+
 def _rig_trials(rig, controller, refs: np.ndarray, data, log: list, label: str, rig_time: list, run: DesignRun | None = None):
-    rmses = []
+    rmses, holds = [], []
     for ref in refs:
         trial = run_trial(rig, controller=controller, reference=ref) if run is None else \
             run.trial(rig, controller=controller, reference=ref, label=label)
         rig_time[0] += ref.size * float(rig.dt)
         rmses.append(trial.rmse_deg)
+        holds.append(hold_still_rmse_deg(trial))
         if data is not None:
             data.add(trial.u, trial.phi)
     rmse = float(np.mean(rmses))
-    log.append({"candidate": label, "rig_rmse_deg": rmse, "rig_rmse_per_reference_deg": [float(r) for r in rmses]})
+    log.append({"candidate": label, "rig_rmse_deg": rmse, "rig_rmse_per_reference_deg": [float(r) for r in rmses],
+                "hold_still_rmse_per_reference_deg": holds})
     return rmse, rmses
 
 
@@ -575,6 +589,12 @@ def _steps(recipe: "RobustRecipe", rig: Rig, *, seed: int, trial_duration: float
               "rig_time_s": rig_time[0], "identification": identification,
               "pi_start": None if pi_gains is None else {"kp": pi_gains[0], "ki": pi_gains[1]},
               "pi_tuned": pid is not None,  # pi_start's gains come from tune_pid on the rig (else from the models)
+              "pi_tuning": _tuning_summary(pid),
               "reachable_band": [lo, hi], "loop_stopped": stopped, "history": history,
               "train_time_s": time.perf_counter() - start}
+    chosen_label = next((h["chosen"] for h in history if "chosen" in h), None)
+    entry = next((h for h in reversed(history) if h.get("candidate") == chosen_label and "hold_still_rmse_per_reference_deg" in h), None)
+    if entry is not None:
+        check_hold_still(config, entry["rig_rmse_per_reference_deg"], entry["hold_still_rmse_per_reference_deg"],
+                         "on the rig, on the loop references")
     return DesignResult(models[0], controller, dataset, model_fits[0], controller_fit, config, ensemble=models)
