@@ -28,7 +28,8 @@ from anodec.bench.floor import _cell, excess_ratio_seeds, plant_floors
 
 BASELINE = "pi_tuned_anodec_ff"
 FROM_ROBUST = ["pi_tuned", "pi_tuned_robust", "anodec_robust", "pi_oracle"]
-ORDER = ["pi_tuned", "pi_tuned_robust", BASELINE, "pi_oracle", "pi_ff", "anodec_robust", "anodec_ff", "anodec_preview", "anodec_ff_always"]
+ORDER = ["pi_tuned", "pi_tuned_robust", BASELINE, "pi_tuned_anodec_preview_families", "pi_oracle", "pi_ff", "anodec_robust", "anodec_ff",
+         "anodec_preview", "anodec_preview_families", "anodec_ff_always"]
 
 
 def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -123,7 +124,7 @@ def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
               "PI-loop recipe's pick only when 5 % better on their mean), and the preview horizon:", "",
               "| method | plant | kept the feedforward | loop references: feedforward / base pick (mean RMSE ratio, per seed) "
               "| preview horizon (s) |", "|---|---|---|---|---|"]
-    for m in ("anodec_ff", "anodec_preview", "anodec_ff_always"):
+    for m in ("anodec_ff", "anodec_preview", "anodec_preview_families", "anodec_ff_always"):
         rows = d[(d.method == m) & (d.status == "ok")]
         for p in plants:
             infos = [json.loads(i)["feedforward"] for i in rows[rows.plant == p].sort_values("seed")["info"]]

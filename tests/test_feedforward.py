@@ -148,7 +148,7 @@ def test_bad_options_and_feedback_are_named():
 
 def test_the_feedforward_recipe_designs_checks_on_the_rig_and_logs_the_prediction():
     assert recipe_named("feedforward") is RECIPES["feedforward"] is FEEDFORWARD
-    recipe = FeedforwardRecipe(base=TINY, kind="plan", plan=F.FeedforwardOptions(iterations=5))
+    recipe = FeedforwardRecipe(base=TINY, kind="plan", plan=F.FeedforwardOptions(iterations=5), keep_rule="mean")
     rig = Tank()
     result = design(rig, seed=0, recipe=recipe, trial_duration=0.5, progress=False)
     c = result.config
@@ -159,7 +159,7 @@ def test_the_feedforward_recipe_designs_checks_on_the_rig_and_logs_the_predictio
     kept_ff = isinstance(result.controller, F.FeedforwardPI)
     assert ff["kept"].startswith("feedforward" if kept_ff else "base")
     ff_mean, base_mean = np.mean(ff["feedforward_rig_rmse_per_reference_deg"]), np.mean(ff["base_rig_rmse_per_reference_deg"])
-    assert kept_ff == (ff_mean < 0.95 * base_mean)  # the default rule: the margin on the mean of the loop references
+    assert kept_ff == (ff_mean < 0.95 * base_mean)  # the mean rule: the margin on the mean of the loop references
     always = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, kind="plan", plan=recipe.plan, keep_rule="always"),
                     trial_duration=0.5, progress=False)
     assert isinstance(always.controller, F.FeedforwardPI) and always.config["feedforward"]["kept"] == "feedforward"
@@ -356,7 +356,7 @@ def test_the_scoreboard_shares_one_base_design_and_gets_the_same_bits():
     M.METHODS["anodec_ff"](task)
     assert len(M._BASE_DESIGNS) == 1
     shared = M.METHODS["anodec_preview"](replace(task, method="anodec_preview"))
-    direct = design(make_plant("dead_time", 0), seed=0, recipe=replace(M.feedforward_recipe(task), kind="preview"),
+    direct = design(make_plant("dead_time", 0), seed=0, recipe=replace(M.feedforward_recipe(task), kind="preview", keep_rule="mean"),
                     trial_duration=PLANTS["dead_time"].duration, progress=False)
     assert shared.info["feedforward"] == {k: v for k, v in direct.config["feedforward"].items() if k != "trials"}
     assert shared.rig_time_s == direct.config["rig_time_s"]
@@ -451,10 +451,11 @@ def test_the_families_rule_checks_a_constant_and_a_step_too():
     from anodec.recipes.robust import loop_references
 
     preview = F.PreviewOptions(iterations=5, batch_size=2)
-    mean = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, preview=preview, pool_size=4), trial_duration=0.5,
-                  progress=False)
-    fam = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, preview=preview, pool_size=4, keep_rule="families"),
-                 trial_duration=0.5, progress=False)
+    assert FEEDFORWARD.keep_rule == "families"  # the default
+    mean = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, preview=preview, pool_size=4, keep_rule="mean"),
+                  trial_duration=0.5, progress=False)
+    fam = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, preview=preview, pool_size=4), trial_duration=0.5,
+                 progress=False)
     s = fam.config["feedforward"]
     assert s["check_families"] == ["constant", "step"] + ["spline"] * TINY.loop_references
     assert fam.config["rig_time_s"] == pytest.approx(mean.config["rig_time_s"] + 4 * 0.5)  # base and preview on two more

@@ -12,8 +12,9 @@ import anodec
 import anodec.pipeline
 import anodec.robust
 from anodec.data import load_recording
+from anodec.feedforward import PreviewOptions
 from anodec.pipeline import DesignInterrupted
-from anodec.recipes import RECIPES, PaperRecipe, Recipe, RobustRecipe, design, recipe_named
+from anodec.recipes import RECIPES, FeedforwardRecipe, PaperRecipe, Recipe, RobustRecipe, design, recipe_named
 
 TINY = RobustRecipe(ensemble=2, n_trials=3, model_steps=15, refit_steps=5, controller_steps=6, retrain_steps=3, pool_size=32,
                     tune_trials=2.0)
@@ -101,15 +102,15 @@ def test_record_to_keeps_every_trial_of_the_pi_loop_recipe(tmp_path):
 def test_design_without_a_recipe_runs_the_recommended_one(monkeypatch):
     from anodec.recipes import RECOMMENDED
 
-    assert RECOMMENDED == "pi-loop"
+    assert RECOMMENDED == "feedforward" and RECIPES[RECOMMENDED].keep_rule == "families"
     seen = []
 
-    class Spy(RobustRecipe):
+    class Spy(FeedforwardRecipe):
         def design(self, rig, **kw):
             seen.append(self)
             return super().design(rig, **kw)
 
-    spy = Spy(**{f: getattr(TINY, f) for f in TINY.__dataclass_fields__})
+    spy = Spy(base=TINY, preview=PreviewOptions(iterations=5, batch_size=2), pool_size=4)
     monkeypatch.setitem(RECIPES, RECOMMENDED, spy)
     result = design(Tank(), seed=0, trial_duration=0.5, progress=False)
     assert seen == [spy] and "history" in result.config

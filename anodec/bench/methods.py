@@ -451,7 +451,7 @@ def feedforward_rig_time(plant: str, budget: Budget, keep_rule: str = "mean") ->
 def _anodec_ff(task: Task) -> Design:
     """The feedforward recipe (:mod:`anodec.recipes.feedforward`) with ``kind="plan"``: ``anodec_robust``, then a
     feedforward planned per reference through its models."""
-    return _ff_design(task, kind="plan")
+    return _ff_design(task, kind="plan", keep_rule="mean")
 
 
 #: the latest base design of the feedforward methods, ``key -> (result, rig after it, wall time)``: the methods of
@@ -504,14 +504,15 @@ def _ff_design(task: Task, **recipe_changes) -> Design:
 
 @register_method("anodec_preview", check=_robust_check({}))
 def _anodec_preview(task: Task) -> Design:
-    """The feedforward recipe with ``kind="preview"``: a feedforward of the reference window trained on the models."""
-    return _ff_design(task, kind="preview")
+    """The feedforward recipe with ``kind="preview"`` and ``keep_rule="mean"`` (its default before the families rule):
+    a feedforward of the reference window trained on the models."""
+    return _ff_design(task, kind="preview", keep_rule="mean")
 
 
 @register_method("anodec_preview_families", check=_robust_check({}))
 def _anodec_preview_families(task: Task) -> Design:
-    """``anodec_preview`` with ``keep_rule="families"``: the rig check adds a constant and a step reference, and the
-    preview must be no worse on any family."""
+    """``anodec_preview`` with ``keep_rule="families"`` (the feedforward recipe's default, and so ``design(rig)``'s):
+    the rig check adds a constant and a step reference, and the preview must be no worse on any family."""
     return _ff_design(task, kind="preview", keep_rule="families")
 
 
@@ -536,7 +537,7 @@ def _pi_tuned_ff(task: Task) -> Design:
 @register_method("pi_ff", check=_robust_check({}))
 def _pi_ff(task: Task) -> Design:
     """The tuned PI plus a lab engineer's feedforward (:class:`~anodec.feedforward.StaticInversePI`), in the rig time
-    of ``anodec_preview``: :func:`anodec.tune_pid` with that budget less six trials, then
+    of ``anodec_preview_families`` (the recommended recipe): :func:`anodec.tune_pid` with that budget less six trials, then
     :func:`~anodec.feedforward.fit_static_inverse` with the tuned PI (two staircase trials), then the PI with and
     without the feedforward on a step and a spline (training references in the staircase's band, never evaluation
     ones): the feedforward is kept if 5 % better on their mean, as the feedforward recipe keeps its own."""
@@ -549,7 +550,7 @@ def _pi_ff(task: Task) -> Design:
 
     spec = PLANTS[task.plant]
     check_trials = 4
-    budget_s = feedforward_rig_time(task.plant, task.budget) - (len(STATIC_LEVELS) + check_trials) * spec.duration
+    budget_s = feedforward_rig_time(task.plant, task.budget, "families") - (len(STATIC_LEVELS) + check_trials) * spec.duration
     rig = make_plant(task.plant, task.seed)
     start = time.perf_counter()
     pid = tune_pid(rig, seed=task.seed, budget_s=budget_s)

@@ -6,9 +6,10 @@
 ``"pi-loop"``             :class:`RobustRecipe`: a tuned PI start with integral action, a model
 (alias ``"robust"``)      ensemble, references like the tracked ones, rig trials in the loop
                           that pick the controller kept (:mod:`anodec.recipes.robust`).
-``"feedforward"``         :class:`FeedforwardRecipe`: the PI-loop recipe, then a reference
-                          feedforward planned through its models in closed loop with the tuned
-                          PI, kept if the rig says it is better (:mod:`anodec.recipes.feedforward`).
+``"feedforward"``         :class:`FeedforwardRecipe`: the PI-loop recipe, then a feedforward of the
+                          reference window trained on its models in closed loop with the tuned PI,
+                          kept if the rig says it is better on every family of reference
+                          (:mod:`anodec.recipes.feedforward`); what :func:`design` runs by default.
 ========================  ======================================================================
 
 A recipe is a frozen dataclass of options with one method, ``design(rig, *, seed, trial_duration,
@@ -40,10 +41,10 @@ __all__ = ["design", "Recipe", "DesignRun", "PaperRecipe", "RobustRecipe", "Feed
 RECIPES: dict[str, Recipe] = {"paper": PAPER, "paper-text": PAPER_TEXT, "pi-loop": ROBUST, "robust": ROBUST, "feedforward": FEEDFORWARD}
 
 #: the recipe :func:`design` runs when none is named: the one the plant-suite scoreboard recommends for a user's plant
-#: (``docs/results.md``: lower RMSE than a PI tuned with the same rig time on 7 of 8 plants over 3 seeds, where the
-#: paper's recipe loses to that PI on 7 of 8; the feedforward recipe has the lower mean but is worse than this one on
-#: the resonant link, so it is not the recommendation)
-RECOMMENDED = "pi-loop"
+#: (``benchmarks/feedforward/summary.md``, 8 plants x 3 seeds: the feedforward recipe with its ``keep_rule="families"``
+#: check has the lower excess ratio over the transient floor, 0.56 against the PI-loop recipe's 0.69, and no plant
+#: worse than the PI-loop recipe; it beats a PI tuned with the same rig time on 8 of 8 plants)
+RECOMMENDED = "feedforward"
 
 #: :func:`design`'s keywords that set a :class:`PaperRecipe` option
 _PAPER_OPTIONS = ("model_steps", "controller_steps", "n_trials", "model_lr", "controller_lr", "backend", "dtype", "hold")
@@ -94,8 +95,8 @@ def design(
     seed : int
         Seed of every draw (probing inputs, initialisations, reference draws).
     recipe : str or Recipe
-        None (default): :data:`RECOMMENDED`, the recipe the scoreboard recommends for a user's plant
-        (``docs/results.md``). ``"paper"``: :data:`PAPER`, the paper's Algorithm as its authors ran it
+        None (default): :data:`RECOMMENDED` (``"feedforward"``), the recipe the scoreboard recommends for a
+        user's plant (``docs/results.md``). ``"paper"``: :data:`PAPER`, the paper's Algorithm as its authors ran it
         (``"paper-text"``: :data:`PAPER_TEXT`, as its text reads). ``"pi-loop"`` (alias
         ``"robust"``): :class:`RobustRecipe`. ``"feedforward"``: :class:`FeedforwardRecipe`. Or a recipe value with its own options, e.g.
         ``RobustRecipe(ensemble=5)`` or ``PaperRecipe(hold="zoh")``.

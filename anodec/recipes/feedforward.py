@@ -8,12 +8,15 @@ starts (:class:`~anodec.protocols.PreviewRuntime`).
 
 The plant decides, as in the PI-loop recipe: the feedforward controller runs on the PI-loop
 recipe's loop references (training references, never evaluation ones), and replaces what that
-recipe kept only if it beats it by ``keep_margin`` on their mean (``keep_rule="mean"``: the PI stays
-in the loop, so the feedforward is not the all-or-nothing bet a trained controller is), or on every
-loop reference (``"every"``, the PI-loop recipe's own rule for its trained candidates). The loop
-references are splines; ``keep_rule="families"`` adds a constant and a step reference (drawn with
-them, from the same training stream) and keeps the feedforward only if it is no worse on any family
-and better by ``keep_margin`` on the mean of the three families' ratios. Each candidate's RMSE predicted by the models is logged beside the
+recipe kept only if it beats it. The loop references are splines; the default rule,
+``keep_rule="families"``, adds a constant and a step reference (drawn with them, from the same
+training stream) and keeps the feedforward only if it is no worse on any family and better by
+``keep_margin`` on the mean of the three families' ratios. ``"mean"`` (the default before: the PI
+stays in the loop, so the feedforward is not the all-or-nothing bet a trained controller is) asks
+for the margin on the loop references' mean, ``"every"`` (the PI-loop recipe's own rule for its
+trained candidates) on each of them. On the plant suite the mean rule kept a preview that was
+worse on the resonant link's evaluation steps and splines on every seed
+(``benchmarks/feedforward/README.md``). Each candidate's RMSE predicted by the models is logged beside the
 measured one (``config["history"]``), so the models' closed-loop fidelity can be read off every
 design.
 """
@@ -91,7 +94,7 @@ class FeedforwardRecipe:
     preview: PreviewOptions = PreviewOptions()
     pool_size: int = 128
     keep_margin: float = 0.05
-    keep_rule: str = "mean"
+    keep_rule: str = "families"
 
     name = "feedforward"
 
