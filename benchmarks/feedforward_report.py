@@ -120,9 +120,13 @@ def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
         suite = np.mean([np.mean(list(ex[m][p].values())) for p in ex[m]])
         lines.append(f"| `{m}` | " + " | ".join(cells) + f" | {suite:.2f} |")
 
-    lines += ["", "What each feedforward design kept (the rig check on the two loop references: the feedforward replaces the "
-              "PI-loop recipe's pick only when 5 % better on their mean), and the preview horizon:", "",
-              "| method | plant | kept the feedforward | loop references: feedforward / base pick (mean RMSE ratio, per seed) "
+    lines += ["", "What each feedforward design kept, and the preview horizon. The rig check: `keep_rule=\"mean\"` (`anodec_ff`, "
+              "`anodec_preview`): on the two loop references (splines), the feedforward replaces the PI-loop recipe's pick only "
+              "when 5 % better on their mean; `\"families\"` (`anodec_preview_families`, the default): on a constant, a step and "
+              "the two loop references, only when no family's mean RMSE ratio is above 1 and their mean is below 0.95. The "
+              "ratio column is the mean over the check references (families: the mean of the families' ratios, the largest "
+              "in brackets):", "",
+              "| method | plant | kept the feedforward | check: feedforward / base pick (RMSE ratio, per seed) "
               "| preview horizon (s) |", "|---|---|---|---|---|"]
     for m in ("anodec_ff", "anodec_preview", "anodec_preview_families", "anodec_ff_always"):
         rows = d[(d.method == m) & (d.status == "ok")]
@@ -131,20 +135,25 @@ def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
             if not infos:
                 continue
             kept = sum(i["kept"] == "feedforward" for i in infos)
-            ratios = ", ".join(f"{np.mean(i['feedforward_rig_rmse_per_reference_deg']) / np.mean(i['base_rig_rmse_per_reference_deg']):.2f}"
+            ratios = ", ".join(f"{np.mean(list(i['family_ratios'].values())):.2f} ({max(i['family_ratios'].values()):.2f})"
+                               if i.get("keep_rule") == "families" else
+                               f"{np.mean(i['feedforward_rig_rmse_per_reference_deg']) / np.mean(i['base_rig_rmse_per_reference_deg']):.2f}"
                                for i in infos)
             horizon = ", ".join(f"{i['horizon_s']:.2f}" for i in infos) if "horizon_s" in infos[0] else "–"
             lines.append(f"| `{m}` | {p} | {kept} of {len(infos)} | {ratios} | {horizon} |")
     rows = d[(d.method == "pi_ff") & (d.status == "ok")]
     if len(rows):
         lines += ["", "`pi_ff` (the tuned PI plus the static map's inverse, read ahead by the dead time, both measured with the PI "
-                  "in the loop on two staircase trials, `anodec.feedforward.fit_static_inverse`): levels that settled (of 9), and "
-                  "the dead time, per seed:", "", "| plant | levels settled | dead time (s) |", "|---|---|---|"]
+                  "in the loop on two staircase trials, `anodec.feedforward.fit_static_inverse`, in the rig time of "
+                  "`anodec_preview_families`, kept if 5 % better than the PI alone on the mean of a step and a spline): levels "
+                  "that settled (of 9), the dead time, and whether the feedforward was kept, per seed:", "",
+                  "| plant | levels settled | dead time (s) | feedforward kept |", "|---|---|---|---|"]
         for p in plants:
             infos = [json.loads(i) for i in rows[rows.plant == p].sort_values("seed")["info"]]
             if infos:
                 lines.append(f"| {p} | " + ", ".join(str(len(i["static_map"]["levels"])) for i in infos) + " | "
-                             + ", ".join(f"{i['static_map']['delay_s']:.2f}" for i in infos) + " |")
+                             + ", ".join(f"{i['static_map']['delay_s']:.2f}" for i in infos) + " | "
+                             + ", ".join("yes" if i["feedforward"] else "no" for i in infos) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -154,8 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/feedforward"))
     ap.add_argument("--robust", type=Path, default=Path("benchmarks/robust"))
     args = ap.parse_args(argv)
+    commit = source_commit()  # before the merge rewrites the committed CSVs
     q, d = _merge(list(args.inputs), args.out)
-    text = summary(q, d, args.robust, source_commit())
+    text = summary(q, d, args.robust, commit)
     atomic_write(args.out / "summary.md", text.encode(), overwrite=True)
     print(text)
     return 0
