@@ -717,4 +717,4 @@ def fit_static_inverse(rig: Any, pid: PID, *, band: tuple[float, float] | None =
     if len(found) < 2:
         return None, info
     found.sort()
-    return StaticInversePI(pid, [f[0] for f in found], [f[1] for f in found], delay, dt), info
+    return StaticInversePI(pid, np.array([f[0] for f in found]), np.array([f[1] for f in found]), delay, dt), info
