@@ -516,6 +516,13 @@ def _anodec_preview_families(task: Task) -> Design:
     return _ff_design(task, kind="preview", keep_rule="families")
 
 
+@register_method("anodec_preview_families_slack", check=_robust_check({}))
+def _anodec_preview_families_slack(task: Task) -> Design:
+    """``anodec_preview_families`` with ``family_slack=0.05`` (a family may be up to 5 % worse; chosen after the
+    families sweep refused previews whose largest family ratio was 1.00 to 1.01): the same rig time."""
+    return _ff_design(task, kind="preview", keep_rule="families", family_slack=0.05)
+
+
 @register_method("pi_tuned_anodec_preview_families", check=_robust_check({}))
 def _pi_tuned_preview_families(task: Task) -> Design:
     """:func:`anodec.tune_pid` given the rig time of ``anodec_preview_families`` (its fair baseline)."""

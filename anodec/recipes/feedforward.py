@@ -86,6 +86,8 @@ class FeedforwardRecipe:
         spline), its mean RMSE ratio to the base's is at most 1, and the mean of those ratios is below
         ``1 - keep_margin``. ``"always"``: the feedforward controller is returned whatever the rig says
         (its loop trials still run and are logged): the ablation that shows what the rig check buys.
+    family_slack : float
+        ``keep_rule="families"``: a family's ratio may be up to ``1 + family_slack`` (default 0: no family worse).
     """
 
     base: RobustRecipe = ROBUST
@@ -95,6 +97,7 @@ class FeedforwardRecipe:
     pool_size: int = 128
     keep_margin: float = 0.05
     keep_rule: str = "families"
+    family_slack: float = 0.0
 
     name = "feedforward"
 
@@ -113,6 +116,8 @@ class FeedforwardRecipe:
             raise ValueError(f"FeedforwardRecipe.plan must be a FeedforwardOptions, got {type(self.plan).__name__}")
         if not (math.isfinite(self.keep_margin) and 0 <= self.keep_margin < 1):
             raise ValueError(f"FeedforwardRecipe.keep_margin must be in [0, 1), got {self.keep_margin!r}")
+        if not (math.isfinite(self.family_slack) and 0 <= self.family_slack < 1):
+            raise ValueError(f"FeedforwardRecipe.family_slack must be in [0, 1), got {self.family_slack!r}")
         if self.keep_rule not in KEEP_RULES:
             raise ValueError(f"FeedforwardRecipe.keep_rule must be one of {', '.join(map(repr, KEEP_RULES))}, got {self.keep_rule!r}")
 
@@ -190,7 +195,8 @@ class FeedforwardRecipe:
         elif self.keep_rule == "every":
             wins = all(r < (1.0 - self.keep_margin) * r0 for r, r0 in zip(ff_rmses, base_rmses, strict=True))
         elif self.keep_rule == "families":
-            wins = max(family_ratios.values()) <= 1.0 and float(np.mean(list(family_ratios.values()))) < 1.0 - self.keep_margin
+            wins = (max(family_ratios.values()) <= 1.0 + self.family_slack
+                    and float(np.mean(list(family_ratios.values()))) < 1.0 - self.keep_margin)
         else:
             wins = float(np.mean(ff_rmses)) < (1.0 - self.keep_margin) * float(np.mean(base_rmses))
         plans = np.stack([ff.plan(r) if isinstance(ff, FeedforwardPI) else ff.feedforward(r) for r in refs])
