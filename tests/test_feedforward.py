@@ -464,6 +464,13 @@ def test_the_families_rule_checks_a_constant_and_a_step_too():
     assert s["family_ratios"]["spline"] == pytest.approx(np.mean(ratios[2:]))
     wins = max(s["family_ratios"].values()) <= 1.0 and np.mean(list(s["family_ratios"].values())) < 0.95
     assert (s["kept"] == "feedforward") == wins == isinstance(fam.controller, F.PreviewPI)
+    with pytest.raises(ValueError, match=r"family_slack must be in \[0, 1\), got 1.5"):
+        FeedforwardRecipe(family_slack=1.5)
+    with pytest.raises(ValueError, match="horizon must be None or an integer >= 1"):
+        FeedforwardRecipe(horizon=0)
+    one = design(Tank(), seed=0, recipe=FeedforwardRecipe(base=TINY, preview=preview, pool_size=4, horizon=1, keep_rule="always"),
+                 trial_duration=0.5, progress=False)
+    assert isinstance(one.controller, F.PreviewPI) and one.controller.horizon == 1
     # the splines are the loop references; the constant and the step come from the same draw, before them
     refs = family_references(TINY, -0.5, 0.5, 50, 0.01, 3)
     assert np.ptp(refs[0]) == 0 and len(np.unique(refs[1])) > 1

@@ -523,6 +523,12 @@ def _anodec_preview_families_slack(task: Task) -> Design:
     return _ff_design(task, kind="preview", keep_rule="families", family_slack=0.05)
 
 
+@register_method("anodec_no_window", check=_robust_check({}))
+def _anodec_no_window(task: Task) -> Design:
+    """Ablation of the recommended recipe: ``horizon=1``, a feedforward of the present reference only (no preview)."""
+    return _ff_design(task, kind="preview", keep_rule="families", horizon=1)
+
+
 @register_method("pi_tuned_anodec_preview_families", check=_robust_check({}))
 def _pi_tuned_preview_families(task: Task) -> Design:
     """:func:`anodec.tune_pid` given the rig time of ``anodec_preview_families`` (its fair baseline)."""

@@ -88,6 +88,9 @@ class FeedforwardRecipe:
         (its loop trials still run and are logged): the ablation that shows what the rig check buys.
     family_slack : float
         ``keep_rule="families"``: a family's ratio may be up to ``1 + family_slack`` (default 0: no family worse).
+    horizon : int, optional
+        The preview's window in samples; None (default): from the models (:func:`~anodec.feedforward.preview_horizon`).
+        ``horizon=1`` is the no-preview ablation: a feedforward of the present reference only.
     """
 
     base: RobustRecipe = ROBUST
@@ -98,6 +101,7 @@ class FeedforwardRecipe:
     keep_margin: float = 0.05
     keep_rule: str = "families"
     family_slack: float = 0.0
+    horizon: int | None = None
 
     name = "feedforward"
 
@@ -116,6 +120,8 @@ class FeedforwardRecipe:
             raise ValueError(f"FeedforwardRecipe.plan must be a FeedforwardOptions, got {type(self.plan).__name__}")
         if not (math.isfinite(self.keep_margin) and 0 <= self.keep_margin < 1):
             raise ValueError(f"FeedforwardRecipe.keep_margin must be in [0, 1), got {self.keep_margin!r}")
+        if self.horizon is not None and (isinstance(self.horizon, bool) or int(self.horizon) != self.horizon or self.horizon < 1):
+            raise ValueError(f"FeedforwardRecipe.horizon must be None or an integer >= 1 (samples), got {self.horizon!r}")
         if not (math.isfinite(self.family_slack) and 0 <= self.family_slack < 1):
             raise ValueError(f"FeedforwardRecipe.family_slack must be in [0, 1), got {self.family_slack!r}")
         if self.keep_rule not in KEEP_RULES:
@@ -162,7 +168,7 @@ class FeedforwardRecipe:
                 ff = FeedforwardPI(feedback, result.ensemble, dt, phi_range, self.plan)
                 ff.prepare(list(refs))
             else:
-                horizon = preview_horizon(result.ensemble, feedback, (lo, hi), dt, n)
+                horizon = preview_horizon(result.ensemble, feedback, (lo, hi), dt, n) if self.horizon is None else int(self.horizon)
                 pool = reference_pool(lo, hi, n, self.pool_size, dt=dt, seed=seed + 7919)
                 weights = fit_preview(result.ensemble, feedback, pool, dt, horizon=horizon, band=(lo, hi),
                                       phi_range=phi_range, options=self.preview, seed=seed)
