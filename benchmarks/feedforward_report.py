@@ -29,7 +29,7 @@ from anodec.bench.floor import _cell, excess_ratio_seeds, plant_floors
 BASELINE = "pi_tuned_anodec_ff"
 FROM_ROBUST = ["pi_tuned", "pi_tuned_robust", "anodec_robust", "pi_oracle"]
 ORDER = ["pi_tuned", "pi_tuned_robust", BASELINE, "pi_tuned_anodec_preview_families", "pi_oracle", "pi_ff", "anodec_robust", "anodec_ff",
-         "anodec_preview", "anodec_preview_families", "anodec_ff_always"]
+         "anodec_preview", "anodec_preview_families", "anodec_preview_families_slack", "anodec_no_window", "anodec_ff_always"]
 
 
 def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -128,7 +128,8 @@ def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
               "in brackets):", "",
               "| method | plant | kept the feedforward | check: feedforward / base pick (RMSE ratio, per seed) "
               "| preview horizon (s) |", "|---|---|---|---|---|"]
-    for m in ("anodec_ff", "anodec_preview", "anodec_preview_families", "anodec_ff_always"):
+    for m in ("anodec_ff", "anodec_preview", "anodec_preview_families", "anodec_preview_families_slack", "anodec_no_window",
+              "anodec_ff_always"):
         rows = d[(d.method == m) & (d.status == "ok")]
         for p in plants:
             infos = [json.loads(i)["feedforward"] for i in rows[rows.plant == p].sort_values("seed")["info"]]
