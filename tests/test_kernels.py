@@ -298,8 +298,9 @@ def _default_pipeline_makers():
 
 
 def _slp_cases(dtype, closed_loop_kwargs):
-    """Outputs and gradients of the entry points that use the SLP vectoriser: the model's (8 and 64 lanes)
-    and the 64-lane closed loop's."""
+    """Outputs and gradients of the entry points that use the SLP vectoriser: the model's and the closed loop's
+    (8 and 64 lanes; the closed loop with every gradient, and with the controller's only, as
+    ``fit_controller_ensemble`` and ``fit_controller`` train it: frozen model, references without gradient)."""
     g = torch.Generator().manual_seed(11)
     L, Lc, N = 9, 5, 150
     mp = [(0.4 * torch.randn(*s, generator=g, dtype=dtype)).requires_grad_() for s in ((L, L + 1), (L,), (1, L), (1,))]
@@ -310,14 +311,17 @@ def _slp_cases(dtype, closed_loop_kwargs):
         for hold in ("linear", "zoh"):
             phi = K.model_rollout(*mp, u, 0.01, hold=hold)
             out += [phi, *torch.autograd.grad((phi * torch.linspace(-1, 1, N, dtype=dtype)).sum(), [*mp, u])]
-    ref = torch.rand(50, N, generator=g, dtype=dtype).requires_grad_()
-    for kw in closed_loop_kwargs:
-        kw = dict(kw)
-        if kw.pop("feedthrough", False):
-            kw["cD"] = (0.1 * torch.randn(1, 2, generator=g, dtype=dtype)).requires_grad_()
-        phi, u = K.closed_loop_rollout(*mp, *cp, ref, 0.01, -1.0, 1.0, **kw)
-        ins = [*mp, *cp, ref] + ([kw["cD"]] if "cD" in kw else [])
-        out += [phi, u, *torch.autograd.grad((phi * 1.3 + u * torch.linspace(-1, 1, N, dtype=dtype)).sum(), ins)]
+    frozen = [p.detach() for p in mp]
+    for B, controller_only in ((50, False), (16, False), (16, True)):  # one 64-lane chunk; two 8-lane chunks
+        ref = torch.rand(B, N, generator=g, dtype=dtype).requires_grad_(not controller_only)
+        for kw in closed_loop_kwargs:
+            kw = dict(kw)
+            if kw.pop("feedthrough", False):
+                kw["cD"] = (0.1 * torch.randn(1, 2, generator=g, dtype=dtype)).requires_grad_()
+            m = frozen if controller_only else mp
+            phi, u = K.closed_loop_rollout(*m, *cp, ref, 0.01, -1.0, 1.0, **kw)
+            ins = ([] if controller_only else [*mp, ref]) + [*cp] + ([kw["cD"]] if "cD" in kw else [])
+            out += [phi, u, *torch.autograd.grad((phi * 1.3 + u * torch.linspace(-1, 1, N, dtype=dtype)).sum(), ins)]
     return [t.detach().numpy().copy() for t in out]
 
 
@@ -333,15 +337,21 @@ def _assert_slp_bits_equal_default(dtype, closed_loop_kwargs, monkeypatch):
 
 
 def test_slp_entry_points_give_the_default_pipelines_bits(monkeypatch):
-    """The model entry points and the 64-lane closed loop's, compiled with LLVM's SLP vectoriser
-    (``_compiler._SLPCompiler``), give bit for bit what numba's default pipeline gives (float32, the training dtype)."""
-    _assert_slp_bits_equal_default(torch.float32, [{}, {"hold": "zoh"}], monkeypatch)
+    """The model entry points and the closed loop's (8 and 64 lanes), compiled with LLVM's SLP vectoriser
+    (``_compiler._SLPCompiler``), give bit for bit what numba's default pipeline gives (float32, the training
+    dtype; the robust recipe's form: anti-windup and feedthrough)."""
+    _assert_slp_bits_equal_default(torch.float32, [{}, {"hold": "zoh", "anti_windup": 0.5, "feedthrough": True},
+                                                   {"anti_windup": 0.5, "feedthrough": True}], monkeypatch)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_slp_entry_points_give_the_default_pipelines_bits_all_forms(dtype, monkeypatch):
-    """The same in both dtypes and every closed-loop form (anti-windup, its leak-free zone, feedthrough)."""
+    """The same in both dtypes and every closed-loop form (each hold; anti-windup, its leak-free zone,
+    feedthrough, and their combinations)."""
     forms = [{}, {"hold": "zoh"}, {"anti_windup": 0.5}, {"anti_windup": 0.5, "anti_windup_zone": 0.8},
-             {"feedthrough": True}]
+             {"feedthrough": True}, {"anti_windup": 0.5, "feedthrough": True},
+             {"anti_windup": 0.5, "anti_windup_zone": 0.8, "feedthrough": True},
+             {"hold": "zoh", "anti_windup": 0.5, "feedthrough": True},
+             {"hold": "zoh", "anti_windup": 0.5, "anti_windup_zone": 0.8, "feedthrough": True}]
     _assert_slp_bits_equal_default(dtype, forms, monkeypatch)

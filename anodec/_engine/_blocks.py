@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 from numba import types
-from numba.extending import overload
+from numba.extending import intrinsic, overload
 
 from ._compiler import _INLINE, stamped_njit
 from .layout import _F0, _H, _H3, _H8, _H38, _ONE
@@ -60,6 +60,26 @@ def _tanh_impl(x):
     if x == types.float64:
         return _TANH64
     return None
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma``), for three floats of one dtype.
+
+    What LLVM's x86 backend makes of ``a * b + c`` under ``fastmath`` when the
+    product has no other use (it contracts the pair into one FMA instruction),
+    written out so that the SLP vectoriser cannot separate the two: where it
+    packs the lanes' products and sums into different vectors (a shuffle in
+    between), the backend leaves them unfused and the bits change (see
+    :mod:`anodec._engine.closed_loop`).
+    """
+    if not (isinstance(a, types.Float) and a == b == c):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return a(a, b, c), codegen
 
 
 @stamped_njit(cache=True, fastmath=True, error_model="numpy")

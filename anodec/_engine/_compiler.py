@@ -141,6 +141,15 @@ class _SLPNativeLowering(NativeLowering):
     default, so what is linked in does not depend on which entry point
     compiled first. numba compiles under one global lock, so no other
     compilation sees the setting.
+
+    On x86 the backend's machine combiner is off inside this pass too (LLVM's
+    ``-x86-machine-combiner``, set back to its default, on, afterwards; this
+    pass also emits the machine code). Under ``fastmath`` it reassociates
+    chains of multiplications and additions where that shortens the critical
+    path, which it judges per instruction: in the scalar code it leaves every
+    lane's arithmetic as the IR has it, in the vectorised code it reordered
+    the products of one group of lanes (two of the 8-lane closed loop's
+    backward), so their float32 gradients changed in the last bits.
     """
 
     _name = "anodec_slp_native_lowering"
@@ -149,25 +158,49 @@ class _SLPNativeLowering(NativeLowering):
         from numba.core import config
 
         previous, config.SLP_VECTORIZE = config.SLP_VECTORIZE, 1  # pyright: ignore[reportAttributeAccessIssue]
+        _machine_combiner(False)
         try:
             return super().run_pass(state)
         finally:
+            _machine_combiner(True)
             config.SLP_VECTORIZE = previous  # pyright: ignore[reportAttributeAccessIssue]
+
+
+def _machine_combiner(on: bool) -> None:
+    """Switch LLVM's x86 machine combiner (``-x86-machine-combiner``) on or off; nothing off x86.
+
+    The option exists only where LLVM's x86 backend does (an unknown option
+    would end the process), so it is set only for an x86 process triple.
+    """
+    import llvmlite.binding as llvm
+
+    if _X86:
+        llvm.set_option("", f"-x86-machine-combiner={'true' if on else 'false'}")
+
+
+def _is_x86() -> bool:
+    import llvmlite.binding as llvm
+
+    return llvm.get_process_triple().split("-", 1)[0] in ("x86_64", "i386", "i486", "i586", "i686")
+
+
+_X86 = _is_x86()
 
 
 class _SLPCompiler(_NoAliasCompiler):
     """The ``noalias`` pipeline with the SLP vectoriser on for the entry point's own optimisation.
 
-    Used for the model entry points and the 64-lane closed-loop ones: there
-    it makes the same bits as numba's default pipeline (the lanes are
-    independent, and the vectoriser packs the lanes' identical scalar
-    operations into vector ones; ``tests/test_kernels.py`` compares the two
-    pipelines' outputs and gradients bit for bit) and the model's 8-lane
-    backward kernel about twice as fast (``benchmarks/step_breakdown.md``).
-    The 8-lane closed-loop entry points (the robust recipe's) keep numba's
-    default: with the vectoriser on, some of their float32 results change in
-    the last bits, and with them every committed result of the robust
-    recipe.
+    Used for the model entry points and the closed-loop ones of the 8- and
+    64-lane layouts: there it makes the same bits as numba's default pipeline
+    (the lanes are independent, and the vectoriser packs the lanes' identical
+    scalar operations into vector ones; ``tests/test_kernels.py`` compares the
+    two pipelines' outputs and gradients bit for bit) and the model's 8-lane
+    backward kernel about twice as fast (``benchmarks/step_breakdown.md``),
+    the 8-lane closed loop (the robust recipe's) about 1.5 times
+    (``benchmarks/kernel_speed.md``). Where the vectoriser would put a shuffle
+    between a product and the sum the backend contracts it into (an FMA in
+    the scalar code, two roundings in the vector code), the kernel spells the
+    FMA out (:func:`~anodec._engine._blocks._fma`).
     """
 
     def define_pipelines(self):
@@ -179,7 +212,7 @@ class _SLPCompiler(_NoAliasCompiler):
 # pair inside the stage loop: measured ~45% of the time).
 _JIT = dict(cache=True, fastmath=True, nogil=True, error_model="numpy", boundscheck=False,
             pipeline_class=_NoAliasCompiler, _nrt=False)
-# The model entry points: the same, with the SLP vectoriser (see :class:`_SLPCompiler`).
+# The model entry points and the fixed-width closed-loop ones: the same, with the SLP vectoriser (see :class:`_SLPCompiler`).
 _JIT_SLP = dict(_JIT, pipeline_class=_SLPCompiler)
 # Helpers: inlined into the entry points at numba-IR level, never compiled on
 # their own (see the notes in :mod:`anodec._engine`: self-contained entry points).

@@ -12,13 +12,22 @@ The adjoint's body (about 240 lines) repeats the model adjoint's pattern for
 the model rows instead of sharing a helper with :mod:`anodec._engine.model`:
 factoring it out would re-order what LLVM sees, and every committed result
 depends on these bits.
+
+A few products and sums of the adjoint are written as :func:`~._blocks._fma`
+(the output cotangent ``c1 (1 - t^2)`` at the grid points and the
+feedthrough's terms): numba's default pipeline leaves the 8 lanes scalar and
+LLVM's x86 backend contracts each of these into one FMA instruction; the SLP
+vectoriser packs some lanes' products into one vector and their sums into
+another, with a shuffle in between, which the backend does not contract, so
+two of the eight lanes rounded twice. Written as FMAs they round once in both
+pipelines: the same bits as before, and the SLP vectoriser may pack them.
 """
 
 from __future__ import annotations
 
-from ._blocks import _interp, _interp_adj, _push, _rk4_combine, _seed_slopes, _stage_input, _tanh, _tanh_layer
+from ._blocks import _fma, _interp, _interp_adj, _push, _rk4_combine, _seed_slopes, _stage_input, _tanh, _tanh_layer
 from ._compiler import _INLINE, _JIT, _JIT_SLP, stamped_njit
-from .layout import _AW, _AWC, _AWT, _C0, _C1, _FT, _HOLD, _ONE, _WIDE, _ZERO
+from .layout import _AW, _AWC, _AWT, _C0, _C1, _FT, _HOLD, _ONE, _WIDE, _ZERO, LANES
 
 __all__: list[str] = []
 
@@ -56,9 +65,10 @@ def _cl_scalars(y, ma2, mb2, ca2, cb2, cd, rs, L, Lc, ph, tn, us, pv, cs, nl):
 
 
 def _cl_jit(fixed: int) -> dict:
-    """numba's options for a closed-loop entry point: the SLP vectoriser for the 64-lane layout, where it gives
-    the same bits (``tests/test_kernels.py``), not for the others (see :class:`~anodec._engine._compiler._SLPCompiler`)."""
-    return _JIT_SLP if fixed == _WIDE else _JIT
+    """numba's options for a closed-loop entry point: the SLP vectoriser for the fixed widths (the 8- and 64-lane
+    layouts), where it gives the same bits as numba's default pipeline (``tests/test_kernels.py``), not for the
+    runtime-width entry (see :class:`~anodec._engine._compiler._SLPCompiler`)."""
+    return _JIT_SLP if fixed in (LANES, _WIDE) else _JIT
 
 
 def _make_cl_fwd(fixed: int, zone: bool = False, jit: dict | None = None):
@@ -298,10 +308,10 @@ def _make_cl_bwd(fixed: int, zone: bool = False, jit: dict | None = None):
                                 gcb2c[b] += gs[b]
                         if use_ft:  # v also holds d0 phi + d1 r of this stage
                             for b in range(nl):
-                                gp[b] += d0 * gs[b]
-                                gr[b] += d1 * gs[b]
-                                gcdc[0, b] += gs[b] * PHc[k, s, b]
-                                gcdc[1, b] += gs[b] * rs[b]
+                                gp[b] = _fma(d0, gs[b], gp[b])
+                                gr[b] = _fma(d1, gs[b], gr[b])
+                                gcdc[0, b] = _fma(gs[b], PHc[k, s, b], gcdc[0, b])
+                                gcdc[1, b] = _fma(gs[b], rs[b], gcdc[1, b])
                         if want_r:
                             _interp_adj(grc, k, s, gr, cs, nl)
                         if held and s > 0:
@@ -372,16 +382,16 @@ def _make_cl_bwd(fixed: int, zone: bool = False, jit: dict | None = None):
                 # outputs at grid point k
                 for b in range(nl):
                     t = tg[k, b]
-                    gs[b] = guo[k, b] * c1 * (one - t * t)
+                    gs[b] = guo[k, b] * c1 * _fma(-t, t, one)
                     gcb2c[b] += gs[b]
                 if use_ft:  # u_k also sees phi_k and r_k
                     for b in range(nl):
-                        gq[b] = gpo[k, b] + d0 * gs[b]
-                        gcdc[0, b] += gs[b] * poc[k, b]
-                        gcdc[1, b] += gs[b] * rc[k, b]
+                        gq[b] = _fma(d0, gs[b], gpo[k, b])
+                        gcdc[0, b] = _fma(gs[b], poc[k, b], gcdc[0, b])
+                        gcdc[1, b] = _fma(gs[b], rc[k, b], gcdc[1, b])
                     if want_r:
                         for b in range(nl):
-                            grc[k, b] += d1 * gs[b]
+                            grc[k, b] = _fma(d1, gs[b], grc[k, b])
                 else:
                     for b in range(nl):
                         gq[b] = gpo[k, b]
