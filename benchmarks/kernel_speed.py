@@ -20,7 +20,7 @@ rounds alternate old and new, ``--calls`` calls each, and each keeps the minimum
 
 Usage::
 
-    python benchmarks/kernel_speed.py [--rounds 6] [--calls 20] [--out benchmarks/kernel_speed.md]
+    python benchmarks/kernel_speed.py [--rounds 10] [--calls 20] [--out benchmarks/kernel_speed.md]
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def make_steps() -> dict:
 
     def robust():
         losses = torch.stack([torch.mean((refs - simulate_closed_loop(m, pi, refs, dt=DT)[0]) ** 2) for m in models])
-        dist = torch.sqrt(sum(torch.sum((p - anchor[n]) ** 2) for n, p in pi.named_parameters()) + 1e-12)
+        dist = torch.sqrt(torch.stack([torch.sum((p - anchor[n]) ** 2) for n, p in pi.named_parameters()]).sum() + 1e-12)
         torch.autograd.grad(losses.mean() + 1e-3 * dist, pi_params)
 
     # model: fit_model's objective (loss and gradients straight from the kernels)
@@ -126,8 +126,8 @@ def _cpu_model() -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--rounds", type=int, default=6, help="alternating old/new rounds (default 6)")
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
+    ap.add_argument("--rounds", type=int, default=10, help="alternating old/new rounds (default 10)")
     ap.add_argument("--calls", type=int, default=20, help="calls per round and variant (default 20)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "kernel_speed.md"))
     args = ap.parse_args(argv)

@@ -37,10 +37,11 @@ Implementation notes
   helpers by LLVM, ``alwaysinline``) into the entry points (model
   forward/backward, closed loop forward/backward), which are built per lane
   width by a factory (the width is a closure constant, so the lane loops have
-  a compile-time trip count and are fully unrolled; the model's entry points
-  and the 64-lane closed loop's are compiled with LLVM's SLP vectoriser, which
-  numba leaves off by default, and which packs the unrolled lanes into vector
-  instructions with the same bits, see ``_compiler._SLPCompiler``). The
+  a compile-time trip count and are fully unrolled; the fixed-width entry
+  points, the model's and the closed loop's, are compiled with LLVM's SLP
+  vectoriser, which numba leaves off by default, and which packs the unrolled
+  lanes into vector instructions with the same bits, see
+  ``_compiler._SLPCompiler``). The
   compiled code calls no other numba function. This is what makes results
   independent of the compile state: with helpers compiled as separate numba
   functions, each caller's object code carried its own (``linkonce_odr``)
