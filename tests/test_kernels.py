@@ -12,7 +12,9 @@ import torch
 
 from anodec import kernels as K
 from anodec._engine import _blocks, _compiler, closed_loop, entries, model
-from anodec.integration import closed_loop_rollout_torchdiffeq, model_rollout_torchdiffeq
+from anodec.controllers import pi_controller
+from anodec.integration import closed_loop_rollout_torchdiffeq, model_rollout_torchdiffeq, simulate_closed_loop
+from anodec.models import NeuralODEModel
 
 DT = 0.01
 # relative tolerance on each gradient tensor (norm-wise) and on the outputs
@@ -319,9 +321,21 @@ def _slp_cases(dtype, closed_loop_kwargs):
             if kw.pop("feedthrough", False):
                 kw["cD"] = (0.1 * torch.randn(1, 2, generator=g, dtype=dtype)).requires_grad_()
             m = frozen if controller_only else mp
-            phi, u = K.closed_loop_rollout(*m, *cp, ref, 0.01, -1.0, 1.0, **kw)
+            phi, u = K.closed_loop_rollout(*m, *cp, ref, 0.01, -1.3, 2.1, **kw)  # c1 = 1.7: products by c1 round
             ins = ([] if controller_only else [*mp, ref]) + [*cp] + ([kw["cD"]] if "cD" in kw else [])
             out += [phi, u, *torch.autograd.grad((phi * 1.3 + u * torch.linspace(-1, 1, N, dtype=dtype)).sum(), ins)]
+    # the robust recipe's training: a PI start (anti-windup, feedthrough; as tuned, and perturbed) on a frozen
+    # model, constant references, u in [-6, 6] (the vectorised code's reordered products showed only here)
+    ref = (-0.4 + 0.8 * torch.rand(16, 1, generator=g, dtype=dtype)).expand(16, N).contiguous()
+    for noise, hold in ((0.0, "linear"), (0.3, "linear"), (0.3, "zoh")):
+        pi = pi_controller(2.0, 4.0, -6.0, 6.0, dtype=dtype, anti_windup=True, feedthrough=True)
+        with torch.no_grad():
+            for p in pi.parameters():
+                p.add_(noise * torch.randn(p.shape, generator=g, dtype=dtype))
+        pi.requires_grad_(True)
+        phi, u = simulate_closed_loop(NeuralODEModel(9, seed=1, dtype=dtype).requires_grad_(False), pi, ref, dt=0.01,
+                                      hold=hold)
+        out += [phi, u, *torch.autograd.grad(((ref - phi) ** 2).mean(), list(pi.parameters()))]
     return [t.detach().numpy().copy() for t in out]
 
 
