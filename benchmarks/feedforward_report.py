@@ -57,8 +57,10 @@ def _merge(inputs: list[Path], out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _ratio_table(plants, methods, seeds_of, baseline: str) -> list[str]:
-    what = ("the tuned PI given the same rig time as `anodec_ff`" if baseline == BASELINE
-            else "the tuned PI given the rig time of `anodec_robust`, 10 s less than the feedforward recipes'")
+    what = {BASELINE: "the tuned PI given the same rig time as `anodec_ff` and `anodec_preview`",
+            "pi_tuned_anodec_preview_families": "the tuned PI given the same rig time as `anodec_preview_families`, the "
+                                                "recommended recipe (and its variants)",
+            }.get(baseline, "the tuned PI given the rig time of `anodec_robust`, 10 s less than the mean-rule feedforward recipes'")
     lines = ["", f"Ratio to `{baseline}` ({what}; per seed, the method's mean RMSE over that seed's mean of the baseline), "
              "mean ± std over seeds; `suite`: the mean over the plants ± the std over seeds of the per-seed means; `better`: "
              "plants where the mean ratio is below 1:", "",
@@ -103,7 +105,7 @@ def summary(q: pd.DataFrame, d: pd.DataFrame, robust: Path, commit: str) -> str:
     for m in methods:
         lines.append(f"| `{m}` | " + " | ".join(_cell(seeds_of(p, m).values) if len(seeds_of(p, m)) else "–" for p in plants) + " |")
 
-    for baseline in (BASELINE, "pi_tuned_robust"):
+    for baseline in ("pi_tuned_anodec_preview_families", BASELINE, "pi_tuned_robust"):
         if baseline in methods:
             lines += _ratio_table(plants, methods, seeds_of, baseline)
 
