@@ -43,7 +43,7 @@ RECIPES: dict[str, Recipe] = {"paper": PAPER, "paper-text": PAPER_TEXT, "pi-loop
 #: the recipe :func:`design` runs when none is named: the one the plant-suite scoreboard recommends for a user's plant
 #: (``benchmarks/feedforward/summary.md``, 8 plants x 3 seeds: the feedforward recipe with its ``keep_rule="families"``
 #: check has the lower excess ratio over the transient floor, 0.56 against the PI-loop recipe's 0.69, and no plant
-#: worse than the PI-loop recipe; it beats a PI tuned with the same rig time on 8 of 8 plants)
+#: worse than the PI-loop recipe; against a PI tuned with the same rig time its RMSE ratio is 0.89 +- 0.07, better on 6 of 8)
 RECOMMENDED = "feedforward"
 
 #: :func:`design`'s keywords that set a :class:`PaperRecipe` option
