@@ -533,12 +533,12 @@ class PreviewPI(_PIRange):
         return PreviewPIRuntime(self)
 
 
-class PreviewPIRuntime(FeedforwardRuntime):
-    """The sampled :class:`PreviewPI`: the reference window from :meth:`plan`'s trajectory (held past its end);
-    without one, the current reference held over the window."""
+class _ReferenceFeedforwardRuntime(FeedforwardRuntime):
+    """A runtime whose feedforward is a function of the reference (``controller.feedforward(reference)``): from
+    :meth:`plan`'s trajectory, or, without one, from the present reference alone (:meth:`_present`)."""
 
-    def __init__(self, controller: PreviewPI) -> None:
-        self.preview = controller
+    def __init__(self, controller: Any) -> None:
+        self.source = controller
         self._pi = controller.pid.runtime(controller.dt)
         self._ff = np.zeros(1)
         self._k = 0
@@ -549,16 +549,31 @@ class PreviewPIRuntime(FeedforwardRuntime):
         self._planned = False
 
     def plan(self, reference: Any) -> None:
-        """The feedforward over the whole trial from its reference (the same as sample by sample from the window)."""
-        self._ff = self.preview.feedforward(reference)
+        """The feedforward over the whole trial from its reference."""
+        self._ff = self.source.feedforward(reference)
         self._k = 0
         self._planned = True
 
+    def _present(self, reference: float) -> np.ndarray:
+        raise NotImplementedError
+
     def step(self, phi: float, reference: float) -> float:
-        if not self._planned:  # no preview: the window is the present reference
-            self._ff = self.preview.feedforward(np.full(self.preview.horizon + 1, float(reference)))[:1]
+        if not self._planned:
+            self._ff = self._present(reference)
             self._k = 0
         return self._step(phi, reference)
+
+
+class PreviewPIRuntime(_ReferenceFeedforwardRuntime):
+    """The sampled :class:`PreviewPI`: the reference window from :meth:`plan`'s trajectory (held past its end; the
+    same as sample by sample from the window); without one, the current reference held over the window."""
+
+    def __init__(self, controller: PreviewPI) -> None:
+        super().__init__(controller)
+        self.preview = controller
+
+    def _present(self, reference: float) -> np.ndarray:
+        return self.preview.feedforward(np.full(self.preview.horizon + 1, float(reference)))[:1]
 
 
 # ---------------------------------------------------------------------------
@@ -625,32 +640,16 @@ class StaticInversePI(_PIRange):
         return StaticInversePIRuntime(self)
 
 
-class StaticInversePIRuntime(FeedforwardRuntime):
+class StaticInversePIRuntime(_ReferenceFeedforwardRuntime):
     """The sampled :class:`StaticInversePI`: the shifted reference from :meth:`plan`'s trajectory; without one,
     the present reference (no shift)."""
 
     def __init__(self, controller: StaticInversePI) -> None:
+        super().__init__(controller)
         self.static = controller
-        self._pi = controller.pid.runtime(controller.dt)
-        self._ff = np.zeros(1)
-        self._k = 0
-        self._planned = False
 
-    def reset(self) -> None:
-        super().reset()
-        self._planned = False
-
-    def plan(self, reference: Any) -> None:
-        """The feedforward over the whole trial from its reference."""
-        self._ff = self.static.feedforward(reference)
-        self._k = 0
-        self._planned = True
-
-    def step(self, phi: float, reference: float) -> float:
-        if not self._planned:
-            self._ff = np.interp([float(reference)], self.static.levels, self.static.commands)
-            self._k = 0
-        return self._step(phi, reference)
+    def _present(self, reference: float) -> np.ndarray:
+        return np.interp([float(reference)], self.static.levels, self.static.commands)
 
 
 #: the level fractions of the band :func:`fit_static_inverse` holds, one tuple per trial
