@@ -56,3 +56,16 @@ def test_every_recipe_checks_what_it_returns():
     h = ff.config["hold_still"]
     assert h["where"] == "on the rig, on the feedforward's check references"
     assert h["controller_rmse_deg"] == pytest.approx(np.mean(ff.config["feedforward"]["feedforward_rig_rmse_per_reference_deg"]))
+
+
+def test_a_paper_design_whose_model_loop_blows_up_still_returns_and_says_so(monkeypatch):
+    import anodec.pipeline
+
+    def blows_up(*a, **k):
+        raise anodec.pipeline.RigError("angle nan at sample 3")
+
+    monkeypatch.setattr(anodec.pipeline, "evaluate", blows_up)
+    with pytest.warns(PoorDesignWarning, match="could not be checked against holding still on its learned model: angle nan"):
+        result = design(Tank(), seed=0, recipe=PaperRecipe(model_steps=5, controller_steps=2, n_trials=3), trial_duration=0.5,
+                        progress=False)
+    assert result.config["hold_still"]["better"] is False and "angle nan" in result.config["hold_still"]["error"]

@@ -40,14 +40,14 @@ def _source(cell: dict) -> str:
 
 
 def test_there_are_notebooks():
-    assert len(NOTEBOOKS) == 10
+    assert len(NOTEBOOKS) == 11
 
 
 def test_the_reproduction_runs_the_papers_notebooks_and_only_those():
-    """``make reproduce`` runs 01-08; the quickstart and the explorer reproduce nothing and are left out of it."""
-    from anodec.cli import DEFAULT_RECIPE_NOTEBOOK, SETUP_NOTEBOOKS, TABLE_NOTEBOOK
+    """``make reproduce`` runs 01-09; the quickstart and the explorer reproduce nothing and are left out of it."""
+    from anodec.cli import DEFAULT_RECIPE_NOTEBOOK, PREVIEW_RECIPE_NOTEBOOK, SETUP_NOTEBOOKS, TABLE_NOTEBOOK
 
-    reproduced = {*SETUP_NOTEBOOKS, TABLE_NOTEBOOK, DEFAULT_RECIPE_NOTEBOOK}
+    reproduced = {*SETUP_NOTEBOOKS, TABLE_NOTEBOOK, DEFAULT_RECIPE_NOTEBOOK, PREVIEW_RECIPE_NOTEBOOK}
     assert reproduced | set(NOT_REPRODUCED) == {p.name for p in NOTEBOOKS} and not reproduced & set(NOT_REPRODUCED)
 
 

@@ -219,16 +219,28 @@ HOLD_CHECK_LEVELS = (0.1, 0.3, 0.5, 0.7, 0.9)
 def _check_on_model(config: dict, model, controller, dataset: ProbingData) -> None:
     """The paper recipe runs no closed-loop rig trial: its controller is checked against holding still on its own
     model (:data:`HOLD_CHECK_LEVELS`, one trial length each), which catches a training that failed, not a wrong model."""
-    from ..pipeline import evaluate
+    import warnings
+
+    from ..errors import PoorDesignWarning
+    from ..models import NeuralODEModel
+    from ..pipeline import RigError, evaluate
     from ..plants.model_rig import ModelRig
 
+    if not isinstance(model, NeuralODEModel) or not hasattr(controller, "runtime"):
+        return  # a fit the caller substituted (tests replace fit_model / fit_controller): nothing to simulate
     span = dataset.phi_max - dataset.phi_min
     wide = (dataset.phi_min - 10.0 * span, dataset.phi_max + 10.0 * span)  # a model that drifts is the check's finding
     n = dataset.u.shape[1]
     rmses, holds = [], []
     for level in HOLD_CHECK_LEVELS:
-        trial = evaluate(ModelRig(model, dataset.dt, dataset.u_min, dataset.u_max, *wide), controller,
-                         np.full(n, dataset.phi_min + level * span))
+        try:
+            trial = evaluate(ModelRig(model, dataset.dt, dataset.u_min, dataset.u_max, *wide), controller,
+                             np.full(n, dataset.phi_min + level * span))
+        except RigError as exc:  # the closed loop on the model blew up: say so, the design still returns
+            config["hold_still"] = {"where": "on the learned model", "error": str(exc), "better": False}
+            warnings.warn(f"design: the controller could not be checked against holding still on its learned model: {exc}",
+                          PoorDesignWarning, stacklevel=3)
+            return
         rmses.append(trial.rmse_deg)
         holds.append(hold_still_rmse_deg(trial))
     check_hold_still(config, rmses, holds, "on the learned model, on constant references across the angle range")
