@@ -616,7 +616,8 @@ class StaticInversePI(_PIRange):
             raise ValueError(f"StaticInversePI.levels and .commands must be two 1-D arrays of one length >= 2, got shapes "
                              f"{self.levels.shape} and {self.commands.shape}")
         if not (np.isfinite(self.levels).all() and np.isfinite(self.commands).all()) or (np.diff(self.levels) <= 0).any():
-            raise ValueError("StaticInversePI.levels must be finite and increasing, .commands finite")
+            raise ValueError(f"StaticInversePI.levels must be finite and increasing, .commands finite; got levels "
+                             f"{self.levels.tolist()}, commands {self.commands.tolist()}")
         if isinstance(self.delay, bool) or int(self.delay) != self.delay or self.delay < 0:
             raise ValueError(f"StaticInversePI.delay must be an integer >= 0 (samples), got {self.delay!r}")
         self.delay = int(self.delay)

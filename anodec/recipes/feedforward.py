@@ -35,8 +35,8 @@ from ..pipeline import DesignResult
 from ..protocols import Rig, RigLimits
 from ..signals import time_grid
 from ._base import DesignRun, check_hold_still
-from ._robust_parts import _LOOP_TAG, reference_pool
-from .robust import ROBUST, RobustRecipe, _rig_trials, loop_references
+from ._robust_parts import reference_pool
+from .robust import ROBUST, RobustRecipe, _rig_trials, loop_pool, loop_references
 
 __all__ = ["FeedforwardRecipe", "FEEDFORWARD", "KEEP_RULES", "family_references"]
 
@@ -47,7 +47,7 @@ KEEP_RULES = ("every", "mean", "families", "always")
 def family_references(base: RobustRecipe, lo: float, hi: float, n: int, dt: float, seed: int) -> np.ndarray:
     """The constant and the step reference ``keep_rule="families"`` adds: the two references of the loop pool's draw
     that precede :func:`~anodec.recipes.robust.loop_references` (training references, never evaluation ones)."""
-    return reference_pool(lo, hi, n, base.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[:2]
+    return loop_pool(base, lo, hi, n, dt, seed)[:2]
 
 
 def _predicted_rmse_deg(models, pid: PID, refs: np.ndarray, dt: float, plans: np.ndarray | None) -> float:

@@ -320,9 +320,14 @@ class _State:
         return None
 
 
+def loop_pool(recipe: "RobustRecipe", lo: float, hi: float, n: int, dt: float, seed: int) -> np.ndarray:
+    """The loop stream's draw: a constant, a step, then the :func:`loop_references` (training references only)."""
+    return reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)
+
+
 def loop_references(recipe: "RobustRecipe", lo: float, hi: float, n: int, dt: float, seed: int) -> np.ndarray:
     """The ``(loop_references, n)`` training references every rig candidate of a design runs on (never evaluation ones)."""
-    return reference_pool(lo, hi, n, recipe.loop_references + 2, dt=dt, seed=seed ^ _LOOP_TAG)[2:]
+    return loop_pool(recipe, lo, hi, n, dt, seed)[2:]
 
 
 def _tuning_summary(pid) -> dict | None:
